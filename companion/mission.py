@@ -1,0 +1,400 @@
+"""Mission config: the one loader and validator, and the mission fingerprint.
+
+A mission YAML holds the paper's Table I, the model's decisions (MODEL.md), the Q-learning
+protocol, the rUAV cells and the deployment/failsafe settings. Every error names the file and the
+dotted key and says what was expected; it is raised as ``UserError`` (exit code 2 at the CLI).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.errors import UserError
+
+# ---------------------------------------------------------------- typed view of a mission
+
+
+@dataclass(frozen=True)
+class Grid:
+    rows: int
+    cols: int
+    cell_size_m: float
+
+    @property
+    def n_cells(self) -> int:
+        return self.rows * self.cols
+
+
+@dataclass(frozen=True)
+class Radio:
+    pt_w: float
+    gt_dbi: float
+    gr_dbi: float
+    freq_hz: float
+    efficiency: float
+    separation_m: float  # (D) charger altitude above the rUAVs
+
+
+@dataclass(frozen=True)
+class Battery:
+    capacity_wh: float
+    consumption_w: float
+    reserve_wh: float
+    init_range_wh: tuple[float, float]
+    levels: int
+
+
+@dataclass(frozen=True)
+class Reward:
+    mu: float
+    nu: float
+
+
+@dataclass(frozen=True)
+class QLearning:
+    """The paper's protocol: eps_k = max(0, 1 - k/eps_zero_episode), constant alpha."""
+
+    episodes: int
+    eps_zero_episode: int
+    alpha: float
+    gamma: float
+
+
+@dataclass(frozen=True)
+class Deployment:
+    ruav_system_ids: tuple[int, ...]
+    origin_ned_m: tuple[float, float]  # grid's south-west corner in the autopilot's local NED
+    ruav_altitude_m: float
+    max_speed_m_s: float
+    max_accel_m_s2: float
+    start_cell: tuple[int, int] | None  # None: the cell nearest the charger after takeoff
+    on_end: str  # "land" | "hold"
+
+
+@dataclass(frozen=True)
+class Failsafe:
+    heartbeat_timeout_s: float
+    resume_after_link_loss: bool
+    link_stable_s: float
+    ruav_telemetry_timeout_s: float
+    geofence_margin_m: float
+    altitude_min_m: float
+    altitude_max_m: float
+    command_retries: int
+    command_timeout_s: float
+
+
+@dataclass(frozen=True)
+class Mission:
+    name: str
+    grid: Grid
+    ruav_cells: tuple[tuple[int, int], ...]
+    radio: Radio
+    battery: Battery
+    step_s: float
+    reward: Reward
+    qlearning: QLearning
+    deployment: Deployment
+    failsafe: Failsafe
+    source: str = "<memory>"
+
+    @property
+    def n_ruavs(self) -> int:
+        return len(self.ruav_cells)
+
+    @property
+    def ruav_cell_indices(self) -> tuple[int, ...]:
+        return tuple(r * self.grid.cols + c for r, c in self.ruav_cells)
+
+    @property
+    def n_states(self) -> int:
+        return self.grid.n_cells * self.battery.levels**self.n_ruavs
+
+    def fingerprint(self) -> dict[str, Any]:
+        """What a policy depends on: a policy trained for another fingerprint is refused."""
+        return {
+            "grid": [self.grid.rows, self.grid.cols],
+            "cell_size_m": self.grid.cell_size_m,
+            "ruav_cells": [list(c) for c in self.ruav_cells],
+            "levels": self.battery.levels,
+            "capacity_wh": self.battery.capacity_wh,
+            "reserve_wh": self.battery.reserve_wh,
+            "step_s": self.step_s,
+        }
+
+    def replace(self, section: str | None = None, **changes) -> "Mission":
+        """A copy with fields changed (``section`` names a sub-dataclass), validated again."""
+        if section is None:
+            new = dataclasses.replace(self, **changes)
+        else:
+            new = dataclasses.replace(self, **{section: dataclasses.replace(getattr(self, section), **changes)})
+        check_model(new, new.source)
+        return new
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form, as in the YAML (used to keep a run's full config beside its results)."""
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        d["ruavs"] = [{"cell": list(c)} for c in d.pop("ruav_cells")]
+        return _lists(d)
+
+
+def _lists(x):
+    if isinstance(x, dict):
+        return {k: _lists(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_lists(v) for v in x]
+    return x
+
+
+# ---------------------------------------------------------------- schema
+
+_REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Field:
+    kind: str  # int, float, bool, str, pair_float, pair_int, int_list, choice
+    default: Any = _REQUIRED
+    positive: bool = False
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] = ()
+    nullable: bool = False
+
+
+SCHEMA: dict[str, dict[str, Field]] = {
+    "grid": {
+        "rows": Field("int", positive=True),
+        "cols": Field("int", positive=True),
+        "cell_size_m": Field("float", positive=True),
+    },
+    "radio": {
+        "pt_w": Field("float", positive=True),
+        "gt_dbi": Field("float"),
+        "gr_dbi": Field("float"),
+        "freq_hz": Field("float", positive=True),
+        "efficiency": Field("float", positive=True, hi=1.0),
+        "separation_m": Field("float", positive=True),
+    },
+    "battery": {
+        "capacity_wh": Field("float", positive=True),
+        "consumption_w": Field("float", positive=True),
+        "reserve_wh": Field("float", positive=True),
+        "init_range_wh": Field("pair_float"),
+        "levels": Field("int", lo=2),
+    },
+    "reward": {"mu": Field("float"), "nu": Field("float")},
+    "qlearning": {
+        "episodes": Field("int", positive=True),
+        "eps_zero_episode": Field("int", positive=True),
+        "alpha": Field("float", positive=True, hi=1.0),
+        "gamma": Field("float", lo=0.0, hi=1.0),
+    },
+    "deployment": {
+        "ruav_system_ids": Field("int_list"),
+        "origin_ned_m": Field("pair_float", default=(0.0, 0.0)),
+        "ruav_altitude_m": Field("float", positive=True, default=10.0),
+        "max_speed_m_s": Field("float", positive=True, default=8.0),
+        "max_accel_m_s2": Field("float", positive=True, default=4.0),
+        "start_cell": Field("pair_int", nullable=True, default=None),
+        "on_end": Field("choice", choices=("land", "hold"), default="land"),
+    },
+    "failsafe": {
+        "heartbeat_timeout_s": Field("float", positive=True, default=1.5),
+        "resume_after_link_loss": Field("bool", default=True),
+        "link_stable_s": Field("float", lo=0.0, default=2.0),
+        "ruav_telemetry_timeout_s": Field("float", positive=True, default=5.0),
+        "geofence_margin_m": Field("float", lo=0.0, default=2.0),
+        "altitude_min_m": Field("float", lo=0.0, default=2.0),
+        "altitude_max_m": Field("float", positive=True, default=50.0),
+        "command_retries": Field("int", lo=0, default=3),
+        "command_timeout_s": Field("float", positive=True, default=1.0),
+    },
+}
+TOP_LEVEL = ("name", "grid", "ruavs", "radio", "battery", "step_s", "reward", "qlearning", "deployment", "failsafe")
+OPTIONAL_SECTIONS = ("deployment", "failsafe")  # every key in them has a default
+
+
+def _err(src: str, key: str, msg: str) -> UserError:
+    return UserError(f"{src}: {key}: {msg}")
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_value(src: str, key: str, f: Field, v):
+    if v is None:
+        if f.nullable:
+            return None
+        raise _err(src, key, f"expected {f.kind.replace('_', ' ')}, got null")
+    if f.kind == "int":
+        if not isinstance(v, int) or isinstance(v, bool):
+            raise _err(src, key, f"expected an integer, got {v!r}")
+    elif f.kind == "float":
+        if not _is_num(v):
+            hint = ""
+            if isinstance(v, str) and re.fullmatch(r"[-+]?[0-9.]+e[0-9]+", v.strip()):
+                hint = " (YAML reads 25.0e9 as text: write 25.0e+9)"
+            raise _err(src, key, f"expected a number, got {v!r}{hint}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise _err(src, key, f"expected a finite number, got {v!r}")
+    elif f.kind == "bool":
+        if not isinstance(v, bool):
+            raise _err(src, key, f"expected true or false, got {v!r}")
+        return v
+    elif f.kind == "str":
+        if not isinstance(v, str):
+            raise _err(src, key, f"expected a string, got {v!r}")
+        return v
+    elif f.kind == "choice":
+        if v not in f.choices:
+            raise _err(src, key, f"expected one of {', '.join(f.choices)}, got {v!r}")
+        return v
+    elif f.kind in ("pair_float", "pair_int"):
+        want_int = f.kind == "pair_int"
+        ok = isinstance(v, list) and len(v) == 2 and all(
+            (isinstance(x, int) and not isinstance(x, bool)) if want_int else _is_num(x) for x in v)
+        if not ok:
+            raise _err(src, key, f"expected a list of two {'integers' if want_int else 'numbers'}, got {v!r}")
+        return tuple(int(x) for x in v) if want_int else tuple(float(x) for x in v)
+    elif f.kind == "int_list":
+        if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
+            raise _err(src, key, f"expected a list of integers, got {v!r}")
+        return tuple(v)
+    if f.positive and v <= 0:
+        raise _err(src, key, f"expected a positive value, got {v!r}")
+    if f.lo is not None and v < f.lo:
+        raise _err(src, key, f"expected a value >= {f.lo}, got {v!r}")
+    if f.hi is not None and v > f.hi:
+        raise _err(src, key, f"expected a value <= {f.hi}, got {v!r}")
+    return v
+
+
+def _check_keys(src: str, where: str, data: dict, allowed, required):
+    for k in data:
+        if k not in allowed:
+            raise _err(src, f"{where}{k}", f"unknown key (expected one of: {', '.join(allowed)})")
+    for k in required:
+        if k not in data:
+            raise _err(src, f"{where}{k}", "missing key")
+
+
+def _section(src: str, name: str, data: Any) -> dict[str, Any]:
+    spec = SCHEMA[name]
+    if data is None and name in OPTIONAL_SECTIONS:
+        data = {}
+    if not isinstance(data, dict):
+        raise _err(src, name, f"expected a mapping of {', '.join(spec)}, got {data!r}")
+    required = [k for k, f in spec.items() if f.default is _REQUIRED]
+    _check_keys(src, f"{name}.", data, list(spec), required)
+    return {k: _check_value(src, f"{name}.{k}", f, data.get(k, f.default)) for k, f in spec.items()}
+
+
+def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
+    """Validate plain data (as parsed from YAML) and build a Mission; raises UserError."""
+    src = source
+    if not isinstance(data, dict):
+        raise UserError(f"{src}: expected a YAML mapping with keys {', '.join(TOP_LEVEL)}")
+    _check_keys(src, "", data, TOP_LEVEL, [k for k in TOP_LEVEL if k not in OPTIONAL_SECTIONS])
+    if not isinstance(data["name"], str):
+        raise _err(src, "name", f"expected a string, got {data['name']!r}")
+    step_s = _check_value(src, "step_s", Field("float", positive=True), data["step_s"])
+    s = {name: _section(src, name, data.get(name)) for name in SCHEMA}
+
+    ruavs = data["ruavs"]
+    if not isinstance(ruavs, list) or not ruavs:
+        raise _err(src, "ruavs", f"expected a non-empty list of {{cell: [row, col]}}, got {ruavs!r}")
+    cells = []
+    for i, item in enumerate(ruavs):
+        key = f"ruavs[{i}]"
+        if not isinstance(item, dict):
+            raise _err(src, key, f"expected a mapping {{cell: [row, col]}}, got {item!r}")
+        _check_keys(src, f"{key}.", item, ["cell"], ["cell"])
+        cells.append(_check_value(src, f"{key}.cell", Field("pair_int"), item["cell"]))
+
+    dep = s["deployment"]
+    if "ruav_system_ids" not in (data.get("deployment") or {}):
+        dep["ruav_system_ids"] = tuple(11 + i for i in range(len(cells)))  # default: 11, 12, ...
+    mission = Mission(
+        name=data["name"],
+        grid=Grid(**s["grid"]),
+        ruav_cells=tuple(cells),
+        radio=Radio(**s["radio"]),
+        battery=Battery(**s["battery"]),
+        step_s=step_s,
+        reward=Reward(**s["reward"]),
+        qlearning=QLearning(**s["qlearning"]),
+        deployment=Deployment(**dep),
+        failsafe=Failsafe(**s["failsafe"]),
+        source=src,
+    )
+    check_model(mission, src)
+    return mission
+
+
+def check_model(m: Mission, src: str) -> None:
+    """Cross-field rules: rUAVs on the grid and apart, battery ranges, an episode that ends."""
+    g = m.grid
+    seen: dict[tuple[int, int], int] = {}
+    for i, (r, c) in enumerate(m.ruav_cells):
+        if not (0 <= r < g.rows and 0 <= c < g.cols):
+            raise _err(src, f"ruavs[{i}].cell", f"({r}, {c}) is outside the {g.rows} x {g.cols} grid")
+        if (r, c) in seen:
+            raise _err(src, f"ruavs[{i}].cell", f"({r}, {c}) already holds ruavs[{seen[(r, c)]}]; one rUAV per cell")
+        seen[(r, c)] = i
+    b = m.battery
+    if b.reserve_wh >= b.capacity_wh:
+        raise _err(src, "battery.reserve_wh", f"must be below battery.capacity_wh ({b.capacity_wh}), got {b.reserve_wh}")
+    lo, hi = b.init_range_wh
+    if not (b.reserve_wh <= lo <= hi <= b.capacity_wh):
+        raise _err(src, "battery.init_range_wh",
+                   f"expected [low, high] with reserve ({b.reserve_wh}) <= low <= high <= capacity "
+                   f"({b.capacity_wh}), got [{lo}, {hi}]")
+    from companion.power import received_power_w  # local: power imports nothing from here
+
+    max_pr = float(received_power_w(m, m.radio.separation_m))  # directly overhead
+    if max_pr >= b.consumption_w:
+        raise _err(src, "radio.pt_w",
+                   f"max received power {max_pr:.3g} W (charger overhead) must be below battery.consumption_w "
+                   f"({b.consumption_w} W), or the episode never ends")
+    d = m.deployment
+    if len(d.ruav_system_ids) != m.n_ruavs:
+        raise _err(src, "deployment.ruav_system_ids", f"expected {m.n_ruavs} ids (one per rUAV), got {len(d.ruav_system_ids)}")
+    if len(set(d.ruav_system_ids)) != len(d.ruav_system_ids) or not all(1 <= x <= 255 for x in d.ruav_system_ids):
+        raise _err(src, "deployment.ruav_system_ids", f"expected distinct ids in 1..255, got {list(d.ruav_system_ids)}")
+    if d.start_cell is not None and not (0 <= d.start_cell[0] < g.rows and 0 <= d.start_cell[1] < g.cols):
+        raise _err(src, "deployment.start_cell", f"{list(d.start_cell)} is outside the {g.rows} x {g.cols} grid")
+    f = m.failsafe
+    if f.altitude_min_m >= f.altitude_max_m:
+        raise _err(src, "failsafe.altitude_min_m", f"must be below failsafe.altitude_max_m ({f.altitude_max_m})")
+    alt = d.ruav_altitude_m + m.radio.separation_m
+    if not (f.altitude_min_m <= alt <= f.altitude_max_m):
+        raise _err(src, "deployment.ruav_altitude_m",
+                   f"charging altitude {alt} m (rUAV altitude + separation) is outside the failsafe altitude band "
+                   f"[{f.altitude_min_m}, {f.altitude_max_m}]")
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read, parse and validate a mission YAML; every failure is a UserError naming the file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{p}: mission file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{p}: cannot read mission file: {e}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise UserError(f"{p}: not valid YAML: {' '.join(str(e).split())}") from None
+    return mission_from_dict(data, str(p))
