@@ -1,0 +1,82 @@
+"""``tuav simulate``: one episode offline from given initial conditions (the reference step)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from companion import grid
+from companion.errors import UserError
+from companion.mission import load_mission
+from sim.episode import POLICY_NAMES, simulate_episode
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mission", required=True, help="mission YAML (e.g. mission_configs/scenario-1.yaml)")
+    p.add_argument("--policy", required=True,
+                   help=f"a policy file (.npz, greedy over available actions) or one of: {', '.join(POLICY_NAMES)}")
+    p.add_argument("--batteries", required=True,
+                   help="initial battery of each rUAV in Wh, comma-separated, config order (e.g. 80,70,90)")
+    p.add_argument("--start-cell", required=True,
+                   help="charger's start cell as row,col (ignored by 'static', which starts in the centre)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the 'random' policy (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+
+
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise UserError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+
+
+def _cell(text: str) -> tuple[int, int]:
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return int(parts[0]), int(parts[1])
+    except ValueError:
+        raise UserError(f"--start-cell: expected row,col (two integers), got {text!r}") from None
+
+
+def format_table(result: dict, cols: int) -> str:
+    n = len(result["battery_wh"])
+    head = f"{'t_s':>7} {'action':>6} {'cell':>6} " + " ".join(f"{'B' + str(i) + '_wh':>8}" for i in range(n))
+    head += f" {'harv_wh':>9} {'reward':>9}  left"
+    lines = [
+        f"mission {result['mission']}, policy {result['policy']}, seed {result['seed']}",
+        f"start cell {tuple(result['start_cell'])}" + ("  (--start-cell ignored: static starts in the centre cell)"
+                                                       if result["start_cell_ignored"] else ""),
+        f"initial batteries (Wh): {', '.join(f'{b:.2f}' for b in result['battery_wh'])}",
+        "",
+        head,
+    ]
+    for st in result["steps"]:
+        r, c = grid.cell_rowcol(st["cell"], cols)
+        left = ",".join(str(i) for i in st["left"])
+        lines.append(f"{st['t_s']:7.0f} {grid.ACTION_NAMES[st['action']]:>6} {f'({r},{c})':>6} "
+                     + " ".join(f"{b:8.3f}" for b in st["battery_wh"])
+                     + f" {sum(st['harvested_wh']):9.5f} {st['reward']:9.3f}  {left}")
+    lines += [
+        "",
+        f"steps: {result['n_steps']}, harvested {result['harvested_wh_total']:.4f} Wh, return {result['return']:.3f}",
+        "flying time (min): " + ", ".join(f"rUAV {i} {t:.3f}" for i, t in enumerate(result["flying_time_min"]))
+        + f"; mean {result['mean_flying_time_min']:.3f}",
+    ]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = load_mission(args.mission)
+    result = simulate_episode(mission, args.policy, _floats(args.batteries, "--batteries"),
+                              _cell(args.start_cell), seed=args.seed)
+    if args.json:
+        json.dump(result, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(format_table(result, mission.grid.cols))
+        if result["start_cell_ignored"]:
+            print("note: --start-cell ignored: the static policy starts in the centre cell", file=sys.stderr)
+    return 0
