@@ -128,7 +128,7 @@ def train(mission, protocol: str | Protocol = "paper", seed: int = 0, episodes: 
         from tqdm import tqdm
 
         bar = tqdm(total=proto.episodes, file=sys.stderr, unit="ep", desc=f"train {mission.name} ({proto.name})",
-                   dynamic_ncols=True)
+                   dynamic_ncols=True, mininterval=0.25)
     steps = 0
     seconds = 0.0
     try:
@@ -139,7 +139,8 @@ def train(mission, protocol: str | Protocol = "paper", seed: int = 0, episodes: 
             seconds += time.perf_counter() - t0
             if bar is not None:
                 bar.update(k1 - k0)
-                bar.set_postfix_str(f"flying {flying[k0:k1].mean():.2f} min, eps {eps[k1 - 1]:.2f}")
+                recent = flying[max(0, k1 - 1000):k1]  # running mean over the last 1000 episodes
+                bar.set_postfix_str(f"flying {recent.mean():.2f} min, eps {eps[k1 - 1]:.2f}", refresh=False)
     finally:
         if bar is not None:
             bar.close()

@@ -1,0 +1,65 @@
+"""``tuav evaluate``: compare policies (files or named baselines) on common random numbers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from companion.errors import UserError
+from companion.mission import load_mission
+from companion.policy_file import load_policy
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mission", required=True, metavar="YAML", help="mission config")
+    p.add_argument("--policy", required=True, nargs="+", metavar="P",
+                   help="policy files (.npz) and/or named policies: random, static, oracle, no-charge")
+    p.add_argument("--episodes", type=int, default=10_000, help="evaluation episodes (default 10000)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the initial conditions and of the random policy (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+
+
+def _label(spec: str, taken: dict) -> str:
+    base = Path(spec).stem if spec.endswith(".npz") else spec
+    label, k = base, 2
+    while label in taken:
+        label, k = f"{base}#{k}", k + 1
+    return label
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.evaluate import POLICY_NAMES, compare, sample_conditions
+
+    mission = load_mission(args.mission)
+    if args.seed < 0:
+        raise UserError(f"--seed: expected a non-negative integer, got {args.seed}")
+    policies: dict[str, object] = {}
+    for spec in args.policy:
+        if spec in POLICY_NAMES:
+            policies[_label(spec, policies)] = spec
+        elif spec.endswith(".npz") or Path(spec).exists():
+            policies[_label(spec, policies)] = load_policy(spec, mission).q
+        else:
+            raise UserError(f"--policy: {spec!r} is neither a policy file nor one of: {', '.join(POLICY_NAMES)}")
+    cond = sample_conditions(mission, args.episodes, args.seed)
+    result = compare(mission, policies, cond, seed=args.seed)
+    result["mission"] = mission.name
+    result["policy_sources"] = dict(zip(policies, args.policy, strict=True))
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(f"{mission.name}: {result['n_episodes']} episodes on common random numbers (seed {args.seed}); "
+          "episode mean flying time over the rUAVs")
+    w = max(10, *(len(k) for k in policies))
+    print(f"  {'policy':<{w}}  {'mean min':>9}  {'SE':>6}  {'harvested Wh':>12}")
+    for name, v in result["policies"].items():
+        print(f"  {name:<{w}}  {v['mean_min']:9.3f}  {v['se_min']:6.3f}  {v['harvested_wh_mean']:12.3f}")
+    if result["paired"]:
+        print("paired differences (a - b), 'better' only beyond 3 paired SE:")
+        for d in result["paired"]:
+            z = "" if d["z"] is None else f"  z {d['z']:+7.1f}"
+            print(f"  {d['a']:>{w}} - {d['b']:<{w}}  {d['mean_diff_min']:+8.4f} ± {d['se_min']:.4f} min{z}  "
+                  f"{d['verdict']}")
+    return 0

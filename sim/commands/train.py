@@ -1,0 +1,43 @@
+"""``tuav train``: train a Q-table for a mission and write it as a policy file."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from companion.errors import UserError
+from companion.mission import load_mission
+from companion.policy_file import save_policy
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from sim.train import PROTOCOLS
+
+    p.add_argument("--mission", required=True, metavar="YAML", help="mission config")
+    p.add_argument("--seed", type=int, default=0, help="training seed (numpy SeedSequence); default 0")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="number of training episodes (default: the protocol's; the eps schedule is stretched to fit)")
+    p.add_argument("--protocol", default="paper", choices=PROTOCOLS,
+                   help="training protocol: 'paper' (the paper's, from the mission's qlearning section; the default) "
+                        "or 'decay' (learning rate 1/visits^0.7, the shipped policies' protocol)")
+    p.add_argument("--out", required=True, metavar="FILE", help="policy file to write (.npz)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.train import train, training_metadata
+
+    mission = load_mission(args.mission)
+    if args.seed < 0:
+        raise UserError(f"--seed: expected a non-negative integer, got {args.seed}")
+    result = train(mission, args.protocol, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
+    meta = training_metadata(result)
+    try:
+        path = save_policy(args.out, result.q, mission, meta)
+    except OSError as e:
+        raise UserError(f"--out: cannot write {args.out}: {e}") from None
+    print(f"trained {mission.name} ({result.protocol.name}, seed {result.seed}): {result.protocol.episodes} episodes, "
+          f"{result.steps} steps in {result.seconds:.2f} s ({result.steps / max(result.seconds, 1e-9) / 1e6:.1f} M "
+          f"steps/s); last 10% of episodes fly {meta['final_mean_flying_time_min']:.2f} min on average; "
+          f"wrote {path}", file=sys.stdout)
+    return 0
