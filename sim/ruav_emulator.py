@@ -195,11 +195,13 @@ class BatteryIntegrator:
 
 
 def initial_batteries_from_seed(mission, seed: int) -> tuple[np.ndarray, int]:
-    """Initial batteries and start cell for ``seed``: the simulator's own draw (MODEL.md)."""
-    from sim.model import model_arrays, random_initial_state
+    """Initial batteries and start cell for ``seed``: episode 0 of the evaluator's conditions stream
+    (``sim.evaluate.sample_conditions``), so ``tuav ruavs --seed S`` and ``tuav demo --seed S`` start
+    from what the offline tools draw for that seed."""
+    from sim.evaluate import sample_conditions
 
-    s = random_initial_state(model_arrays(mission), np.random.default_rng(seed))
-    return s.battery_wh.copy(), int(s.cell)
+    c = sample_conditions(mission, 1, seed)
+    return c.battery_wh[0].copy(), int(c.start_cell[0])
 
 
 # ---------------------------------------------------------------- the process

@@ -117,8 +117,11 @@ def test_a_teleporting_charger_reproduces_the_model_episode(mission):
 
 
 def test_seed_gives_the_simulators_initial_conditions(mission):
+    from sim.evaluate import sample_conditions
+
     b, cell = initial_batteries_from_seed(mission, 3)
-    s = model.random_initial_state(model.model_arrays(mission), np.random.default_rng(3))
-    assert b.tolist() == s.battery_wh.tolist() and cell == s.cell
+    c = sample_conditions(mission, 1, 3)
+    assert b.tolist() == c.battery_wh[0].tolist() and cell == int(c.start_cell[0])
     lo, hi = mission.battery.init_range_wh
     assert all(lo <= x <= hi for x in b)
+    assert initial_batteries_from_seed(mission, 4)[0].tolist() != b.tolist()
