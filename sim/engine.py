@@ -290,6 +290,50 @@ def evaluate_kernel(kind, q, battery0, start_cell, rng,
         out_harvested_wh[ep] = total_harvest
 
 
+@njit(cache=True)
+def replay_kernel(actions, battery0, start_cell,
+                  harvest_w, delta_wh, step_harvest_wh, next_cell, level_pow, cell_stride,
+                  levels, capacity_wh, consumption_w, reserve_wh, step_s, mu, nu,
+                  out_cell, out_state, out_battery, out_harvested, out_reward, out_flying_min):
+    """Apply a given action sequence from one initial condition, recording every step.
+
+    Stops when the episode ends or the actions run out; returns the number of steps taken, or
+    -(k + 1) if action k is unavailable. ``out_state[k]`` is the state index after step k.
+    """
+    n = harvest_w.shape[1]
+    level_wh = capacity_wh / levels
+    battery = battery0.copy()
+    live = np.ones(n, dtype=np.bool_)
+    ft = np.full(n, np.nan)
+    lvl = np.empty(n, dtype=np.int64)
+    thr = np.empty(n)
+    lsum = _init_levels(battery, n, level_wh, levels, level_pow, lvl, thr)
+    cell = start_cell
+    n_live = n
+    t_s = 0.0
+    k = 0
+    while n_live > 0 and k < actions.shape[0]:
+        nxt = next_cell[cell, actions[k]]
+        if nxt < 0:
+            return -(k + 1)
+        cell = nxt
+        harvested, n_left, dsum = _move(cell, battery, live, t_s, n, harvest_w, delta_wh, step_harvest_wh,
+                                        capacity_wh, consumption_w, reserve_wh, ft, level_wh, levels,
+                                        level_pow, lvl, thr)
+        lsum += dsum
+        t_s += step_s
+        n_live -= n_left
+        out_cell[k] = cell
+        out_state[k] = cell * cell_stride + lsum
+        out_battery[k] = battery
+        out_harvested[k] = harvested
+        out_reward[k] = mu * harvested + nu * n_left  # as in the training kernel
+        k += 1
+    for i in range(n):
+        out_flying_min[i] = ft[i] / 60.0
+    return k
+
+
 # ---------------------------------------------------------------- Python entry points
 
 
@@ -328,3 +372,28 @@ def run_evaluation(ea: EngineArrays, kind: int, q: np.ndarray | None, battery_wh
                     ea.level_pow, ea.cell_stride, m.levels, m.capacity_wh, m.consumption_w, m.reserve_wh, m.step_s,
                     centre, m.ruav_cells, m.cols, ft, hv)
     return ft, hv
+
+
+def run_actions(ea: EngineArrays, battery_wh, start_cell: int, actions) -> dict[str, np.ndarray]:
+    """The engine's dynamics under a given action sequence (for tests and step-by-step tools).
+
+    Returns per-step ``cell``, ``state`` (after the step), ``battery_wh`` [steps, n],
+    ``harvested_wh``, ``reward`` and the final ``flying_time_min`` [n] (NaN while still live).
+    """
+    m = ea.m
+    acts = np.ascontiguousarray(actions, dtype=np.int64)
+    k_max = acts.shape[0]
+    cell = np.empty(k_max, dtype=np.int64)
+    state = np.empty(k_max, dtype=np.int64)
+    battery = np.empty((k_max, m.n_ruavs))
+    harvested = np.empty(k_max)
+    reward = np.empty(k_max)
+    flying = np.empty(m.n_ruavs)
+    b0 = np.ascontiguousarray(battery_wh, dtype=np.float64)
+    k = replay_kernel(acts, b0, int(start_cell), ea.harvest_w, ea.delta_wh, ea.step_harvest_wh, ea.next_cell,
+                      ea.level_pow, ea.cell_stride, m.levels, m.capacity_wh, m.consumption_w, m.reserve_wh,
+                      m.step_s, m.mu, m.nu, cell, state, battery, harvested, reward, flying)
+    if k < 0:
+        raise ValueError(f"action {acts[-k - 1]} at step {-k - 1} is unavailable")
+    return {"cell": cell[:k], "state": state[:k], "battery_wh": battery[:k], "harvested_wh": harvested[:k],
+            "reward": reward[:k], "flying_time_min": flying}
