@@ -1,0 +1,65 @@
+"""Vehicle time, from the autopilot's own timestamps (``time_boot_ms``).
+
+Decisions happen every ``T`` seconds of *vehicle* time, so a simulator running faster than real
+time gives the same decisions. Between two timestamps, and when none arrive (link lost), the
+clock extrapolates with wall time times an estimated speed-up: ``--speedup-hint`` if given,
+otherwise measured from the timestamps themselves (vehicle seconds per wall second over the last
+~2 wall seconds). A timestamp older than the newest one (reordered or duplicated packet) is
+ignored; one much older (> 10 s: the autopilot rebooted) resets the clock.
+"""
+
+from __future__ import annotations
+
+import time
+
+REBOOT_JUMP_S = 10.0
+ESTIMATE_WINDOW_WALL_S = 2.0
+
+
+class VehicleClock:
+    def __init__(self, speedup_hint: float | None = None, wall=time.monotonic):
+        self._wall = wall
+        self.hint = speedup_hint
+        self.speedup = float(speedup_hint) if speedup_hint else 1.0
+        self.last_vehicle_s: float | None = None
+        self.last_wall_s = 0.0
+        self._anchor: tuple[float, float] | None = None  # (vehicle_s, wall_s) window start
+        self.reboots = 0
+
+    @property
+    def valid(self) -> bool:
+        return self.last_vehicle_s is not None
+
+    def update_ms(self, time_boot_ms: int, wall_s: float | None = None) -> bool:
+        """Feed a vehicle timestamp; returns False if it was ignored as stale/reordered."""
+        w = self._wall() if wall_s is None else wall_s
+        v = time_boot_ms / 1000.0
+        last = self.last_vehicle_s
+        if last is not None and v <= last:
+            if last - v > REBOOT_JUMP_S:
+                self.reboots += 1
+                self._anchor = None
+            else:
+                return False
+        self.last_vehicle_s, self.last_wall_s = v, w
+        if self._anchor is None:
+            self._anchor = (v, w)
+        else:
+            av, aw = self._anchor
+            if w - aw >= ESTIMATE_WINDOW_WALL_S and self.hint is None:
+                self.speedup = max(1e-3, (v - av) / (w - aw))
+                self._anchor = (v, w)
+            elif self.hint is None and w - aw >= 0.2 and self.speedup == 1.0:
+                self.speedup = max(1e-3, (v - av) / (w - aw))  # a first estimate early on
+        return True
+
+    def now(self, wall_s: float | None = None) -> float:
+        """Best estimate of the current vehicle time in seconds (0 before any timestamp)."""
+        if self.last_vehicle_s is None:
+            return 0.0
+        w = self._wall() if wall_s is None else wall_s
+        return self.last_vehicle_s + max(0.0, w - self.last_wall_s) * self.speedup
+
+    def wall_for(self, vehicle_dt_s: float) -> float:
+        """Wall seconds corresponding to ``vehicle_dt_s`` at the current speed-up estimate."""
+        return vehicle_dt_s / self.speedup

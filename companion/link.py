@@ -1,0 +1,174 @@
+"""One MAVLink link of the companion: open from a URL, non-blocking receive, send, .tlog, counters.
+
+URL forms are pymavlink's: ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``,
+``tcpin:HOST:PORT``, or a serial device, with its baud either as ``DEVICE,BAUD`` or ``--baud``.
+
+Hostile input never crashes or stalls the receive loop: malformed, truncated or badly signed
+frames come out of pymavlink's robust parser as ``BAD_DATA`` and are counted here; an exception
+inside the parser is counted and its buffer dropped; every receive call is bounded.
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+from dataclasses import dataclass, field
+
+from companion.errors import UserError
+from companion.mavlink import mavlink, mavutil
+from companion.signing import enable_signing, signing_counts
+
+NET_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "udpbcast:")
+
+
+def split_device(url: str, baud: int | None) -> tuple[str, int]:
+    """``/dev/ttyACM0,57600`` -> (device, 57600); network URLs pass through."""
+    if url.startswith(NET_PREFIXES):
+        return url, baud or 57600
+    if "," in url:
+        dev, _, b = url.rpartition(",")
+        try:
+            return dev, int(b)
+        except ValueError:
+            raise UserError(f"link {url!r}: baud after ',' must be an integer, got {b!r}") from None
+    return url, baud or 57600
+
+
+def check_url(url: str) -> None:
+    """Refuse a network URL whose HOST:PORT part is malformed, with a clear message."""
+    for p in NET_PREFIXES:
+        if url.startswith(p):
+            host, sep, port = url[len(p):].rpartition(":")
+            if not sep or not host or not port.isdigit() or not (0 < int(port) < 65536):
+                raise UserError(f"link {url!r}: expected {p}HOST:PORT with a port in 1..65535")
+            return
+
+
+class TlogWriter:
+    """A MAVLink telemetry log: each frame preceded by its 8-byte big-endian Unix time in usec.
+
+    This is the format MAVExplorer, mavlogdump and QGroundControl read; both directions go in.
+    """
+
+    def __init__(self, path):
+        self._f = open(path, "xb")  # noqa: SIM115 - never overwrite; lives as long as the flight
+
+    def write(self, frame: bytes) -> None:
+        if self._f is not None:
+            usec = int(time.time() * 1e6)
+            self._f.write(struct.pack(">Q", usec) + bytes(frame))
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
+@dataclass
+class LinkCounters:
+    received: int = 0
+    sent: int = 0
+    bad_frames: int = 0  # BAD_DATA from the parser: malformed, truncated, bad CRC, bad signature
+    parser_errors: int = 0  # exceptions inside the parser (buffer dropped)
+    send_errors: int = 0
+    bad_bytes: int = 0
+    bad_reasons: dict = field(default_factory=dict)
+
+
+class Link:
+    def __init__(self, conn, name: str, url: str, tlog: TlogWriter | None = None):
+        self.conn = conn
+        self.name = name
+        self.url = url
+        self.tlog = tlog
+        self.counters = LinkCounters()
+
+    def fileno(self) -> int | None:
+        for obj in (getattr(self.conn, "port", None), self.conn):
+            try:
+                fd = obj.fileno()
+                if isinstance(fd, int) and fd >= 0:
+                    return fd
+            except Exception:  # noqa: BLE001, S112 - some connection kinds have no fd
+                continue
+        fd = getattr(self.conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+    def poll(self, max_messages: int = 200) -> list:
+        """Every message waiting now (at most ``max_messages``); never blocks; BAD_DATA not returned."""
+        out = []
+        c = self.counters
+        for _ in range(max_messages):
+            try:
+                msg = self.conn.recv_msg()
+            except (OSError, EOFError) as e:
+                c.parser_errors += 1
+                c.bad_reasons[type(e).__name__] = c.bad_reasons.get(type(e).__name__, 0) + 1
+                break
+            except Exception as e:  # noqa: BLE001 - a parser bug on hostile bytes must not kill the loop
+                c.parser_errors += 1
+                c.bad_reasons[type(e).__name__] = c.bad_reasons.get(type(e).__name__, 0) + 1
+                self._reset_parser()
+                continue
+            if msg is None:
+                break
+            if msg.get_type() == "BAD_DATA":
+                c.bad_frames += 1
+                c.bad_bytes += len(getattr(msg, "data", b"") or b"")
+                reason = str(getattr(msg, "reason", "?")).split(" ")[0:3]
+                key = " ".join(reason)
+                if len(c.bad_reasons) < 50 or key in c.bad_reasons:
+                    c.bad_reasons[key] = c.bad_reasons.get(key, 0) + 1
+                continue
+            c.received += 1
+            if self.tlog is not None:
+                try:
+                    self.tlog.write(msg.get_msgbuf())
+                except Exception:  # noqa: BLE001, S110 - an unpackable oddity is not worth a crash
+                    pass
+            out.append(msg)
+        return out
+
+    def _reset_parser(self) -> None:
+        mav = self.conn.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+    def send(self, msg) -> bool:
+        try:
+            self.conn.mav.send(msg)
+        except OSError:
+            self.counters.send_errors += 1
+            return False
+        self.counters.sent += 1
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
+        return True
+
+    def signing(self) -> dict[str, int]:
+        return signing_counts(self.conn)
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except Exception:  # noqa: BLE001, S110 - closing at exit, nothing to do about it
+            pass
+
+
+def open_link(url: str, name: str, sysid: int, compid: int, baud: int | None = None,
+              secret: bytes | None = None, tlog: TlogWriter | None = None) -> Link:
+    """Open a pymavlink connection as system ``sysid``; errors become UserError naming the URL."""
+    check_url(url)
+    device, baud_rate = split_device(url, baud)
+    try:
+        conn = mavutil.mavlink_connection(device, baud=baud_rate, source_system=sysid,
+                                          source_component=compid, autoreconnect=True)
+    except (OSError, ValueError) as e:
+        raise UserError(f"{name} link {url!r}: cannot open: {e}") from None
+    except Exception as e:  # noqa: BLE001 - pymavlink raises assorted types for a bad device
+        raise UserError(f"{name} link {url!r}: cannot open: {type(e).__name__}: {e}") from None
+    conn.mav.robust_parsing = True
+    if secret is not None:
+        enable_signing(conn, secret)
+    return Link(conn, name, url, tlog)

@@ -1,0 +1,763 @@
+"""The companion's flight: connect, check, arm, take off, fly the policy, end; with its failsafes.
+
+Single-threaded: every wait is a loop of :meth:`Companion.spin`, which reads both links, keeps
+the 1 Hz HEARTBEAT and the setpoint stream going, retries pending commands, watches the
+failsafes and takes due decisions. So nothing ever blocks the stream or the failsafes.
+
+Phases: CONNECT (heartbeats only) -> PREPARE (intervals, arm, takeoff, OFFBOARD/GUIDED) ->
+TO_START (fly to the start cell) -> MISSION (a decision every T s of vehicle time) -> END
+(land/hold) -> DONE. After a pilot takeover the companion is PASSIVE: it never commands again.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import time
+from dataclasses import dataclass, field
+
+from companion import autopilot as ap
+from companion import grid
+from companion.clock import VehicleClock
+from companion.decision import DecisionTable
+from companion.errors import UserError
+from companion.flight_log import FlightLog
+from companion.geofence import Geofence
+from companion.link import Link
+from companion.mavlink import mavlink
+from companion.ruav_state import RuavTracker
+
+POSITION_ONLY_MASK = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+TIMESTAMPED = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME")
+FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision time counts as "at" it
+MAX_EVENTS_PER_KIND = 50
+
+
+class Interrupted(Exception):
+    def __init__(self, signame: str):
+        super().__init__(signame)
+        self.signame = signame
+
+
+@dataclass
+class Options:
+    sysid: int = 191
+    compid: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    speedup_hint: float | None = None
+    setpoint_rate_hz: float = 15.0  # vehicle time; >= 10 Hz
+    position_rate_hz: float = 10.0
+    connect_timeout_s: float = 30.0  # wall
+    ruav_wait_s: float = 30.0  # wall
+    arrive_tol_m: float = 0.5
+    decision_grace_s: float = 0.5  # vehicle: how long a decision waits for the reports at its time
+    prestream_s: float = 1.5  # vehicle: PX4 wants > 1 s of setpoints before OFFBOARD
+    land_wait_s: float = 20.0  # wall
+
+
+@dataclass
+class Pending:
+    cmd: int
+    params: tuple[float, ...]
+    attempts: int = 0
+    sent_wall: float = 0.0
+    result: int | None = None
+    done: bool = False
+    timed_out: bool = False
+
+
+@dataclass
+class Vehicle:
+    sysid: int | None = None
+    compid: int = 1
+    flavour: str | None = None
+    custom_mode: int = 0
+    armed: bool = False
+    hb_v: float | None = None  # vehicle time of the latest autopilot HEARTBEAT
+    hb_count: int = 0
+    pos: tuple[float, float, float] | None = None
+    vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pos_ms: int = 0
+    landed_state: int = 0
+    params: dict = field(default_factory=dict)
+
+
+class Companion:
+    def __init__(self, mission, policy, ap_link: Link, ruav_link: Link | None, log: FlightLog,
+                 opts: Options | None = None, say=None):
+        self.m = mission
+        self.opts = opts or Options()
+        self.ap_link = ap_link
+        self.ruav_link = ruav_link
+        self.log = log
+        self.say = say or (lambda s: None)
+        self.fence = Geofence.for_mission(mission)
+        self.table = DecisionTable(mission, policy.q, self.fence)
+        self.clock = VehicleClock(self.opts.speedup_hint)
+        self.v = Vehicle()
+        f = mission.failsafe
+        self.ruavs = RuavTracker(mission.deployment.ruav_system_ids, mission.battery.capacity_wh,
+                                 mission.battery.reserve_wh, f.ruav_telemetry_timeout_s)
+        self.ruav_ids = set(mission.deployment.ruav_system_ids)
+        self.phase = "CONNECT"
+        self.stop_signal: str | None = None
+        # commanding state
+        self.controlled = False  # the vehicle is in OFFBOARD/GUIDED under our control (HEARTBEAT-confirmed)
+        self.passive = False  # pilot took over or we gave up: never command again
+        self.link_lost = False
+        self.link_back_v: float | None = None
+        self.resume: dict | None = None  # re-entering the mode after a link loss
+        self.guided = None  # ModeSpec, once the flavour is known
+        self.stream_sp: tuple[float, float, float] | None = None
+        self.next_sp_v = 0.0
+        self.sp_sent = 0
+        self.sp_first_v: float | None = None
+        self.sp_first_wall = 0.0
+        self.next_hb_wall = 0.0
+        self.pending: dict[int, Pending] = {}
+        # episode
+        self.start_cell: int | None = None
+        self.cell: int | None = None
+        self.t0_v: float | None = None
+        self.t0_ms: int | None = None
+        self.k = 0
+        self.next_ep_start_v = 0.0
+        self.latencies_us: list[float] = []
+        self.decisions = 0
+        self.completed = False
+        self.failure: str | None = None
+        self.override = False
+        # counters of ignored input
+        self.ignored = {"unknown_system": 0, "second_autopilot": 0, "invalid_battery": 0, "stale_timestamp": 0}
+        self._event_counts: dict[str, int] = {}
+        self._seen_unknown: set[int] = set()
+        self._seen_second_ap: set[int] = set()
+        self._last_bad_frames = 0
+
+    # ------------------------------------------------------------------ events
+
+    def event(self, kind: str, **detail) -> None:
+        n = self._event_counts.get(kind, 0) + 1
+        self._event_counts[kind] = n
+        if n > MAX_EVENTS_PER_KIND:
+            return  # counted, but hostile input must not flood the log
+        t = self.clock.now() if self.clock.valid else None
+        self.log.event(kind, t, **detail)
+        if kind not in ("ruav_invalid_battery", "unknown_system", "bad_frames"):
+            self.say(f"[{'-' if t is None else f'{t:9.2f}'}] {kind} {detail if detail else ''}".rstrip())
+
+    # ------------------------------------------------------------------ receive
+
+    def _handle_ap(self, msg, wall: float) -> None:
+        src = msg.get_srcSystem()
+        mtype = msg.get_type()
+        if src == self.opts.sysid:
+            return
+        if src in self.ruav_ids:
+            self._handle_ruav(msg, wall)
+            return
+        if self.v.sysid is None:
+            if mtype == "HEARTBEAT" and ap.flavour_of(msg) is not None:
+                self._lock_vehicle(msg)
+            return
+        if src != self.v.sysid:
+            if mtype == "HEARTBEAT" and ap.flavour_of(msg) is not None:
+                self.ignored["second_autopilot"] += 1
+                if src not in self._seen_second_ap:
+                    self._seen_second_ap.add(src)
+                    self.event("second_autopilot_ignored", sysid=src, autopilot=int(msg.autopilot))
+            return
+        if mtype == "HEARTBEAT":
+            if msg.get_srcComponent() != self.v.compid or ap.flavour_of(msg) != self.v.flavour:
+                return  # e.g. a camera/gimbal of the same system
+            self._heartbeat(msg)
+        elif mtype in TIMESTAMPED:
+            if not self.clock.update_ms(msg.time_boot_ms, wall):
+                self.ignored["stale_timestamp"] += 1
+                return
+            if mtype == "LOCAL_POSITION_NED":
+                vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+                if all(math.isfinite(x) for x in vals):
+                    self.v.pos = (msg.x, msg.y, msg.z)
+                    self.v.vel = (msg.vx, msg.vy, msg.vz)
+                    self.v.pos_ms = msg.time_boot_ms
+        elif mtype == "COMMAND_ACK":
+            if getattr(msg, "target_system", 0) not in (0, self.opts.sysid):
+                return
+            p = self.pending.get(msg.command)
+            if p is None or p.done:
+                return
+            if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                p.sent_wall = wall  # keep waiting
+                return
+            p.result = msg.result
+            p.done = True
+        elif mtype == "EXTENDED_SYS_STATE":
+            self.v.landed_state = msg.landed_state
+        elif mtype == "PARAM_VALUE":
+            self.v.params[msg.param_id] = msg.param_value
+        elif mtype == "STATUSTEXT":
+            self.event("autopilot_text", severity=int(msg.severity), text=str(msg.text)[:50])
+
+    def _lock_vehicle(self, hb) -> None:
+        self.v.sysid = hb.get_srcSystem()
+        self.v.compid = hb.get_srcComponent()
+        self.v.flavour = ap.flavour_of(hb)
+        self.guided = ap.guided_mode(self.v.flavour)
+        self.event("autopilot_found", sysid=self.v.sysid, compid=self.v.compid, flavour=self.v.flavour)
+        self._heartbeat(hb)
+
+    def _heartbeat(self, hb) -> None:
+        v = self.v
+        v.hb_count += 1
+        v.hb_v = self.clock.now()
+        v.armed = ap.is_armed(hb)
+        v.custom_mode = hb.custom_mode
+        if self.link_lost:
+            self.link_lost = False
+            self.link_back_v = v.hb_v
+            self._link_regained()
+        elif self.controlled and not self.passive:
+            if not v.armed:
+                self._pilot_override("disarmed")
+            elif not ap.in_mode(v.flavour, v.custom_mode, self.guided):
+                self._pilot_override(f"mode changed to {ap.mode_name(v.flavour, v.custom_mode)}")
+
+    def _handle_ruav(self, msg, wall: float) -> None:
+        src = msg.get_srcSystem()
+        mtype = msg.get_type()
+        if src not in self.ruav_ids:
+            self.ignored["unknown_system"] += 1
+            if src not in self._seen_unknown and len(self._seen_unknown) < 20:
+                self._seen_unknown.add(src)
+                self.event("unknown_system", sysid=src, message=mtype)
+            return
+        now = self.clock.now()
+        if mtype == "BATTERY_STATUS":
+            r, ev = self.ruavs.battery_status(src, msg, now, wall)
+            if ev == "ruav_invalid_battery":
+                self.ignored["invalid_battery"] += 1
+                self.event(ev, sysid=src, energy_consumed=_num(msg.energy_consumed),
+                           battery_remaining=_num(msg.battery_remaining))
+            elif ev == "ruav_left":
+                self.event("ruav_left", sysid=src, battery_wh=round(r.battery_wh, 3),
+                           t_episode_s=None if self.t0_v is None else round(now - self.t0_v, 3))
+            elif ev == "ruav_telemetry_restored":
+                self.event(ev, sysid=src)
+        elif mtype == "NAMED_VALUE_FLOAT" and msg.name == "LEFT_S":
+            r = self.ruavs.left_time(src, msg.value)
+            if r is not None and r.left_s is not None and self._event_counts.get(f"left_s_{src}") is None:
+                self._event_counts[f"left_s_{src}"] = 1
+                self.log.record("ruav_left_time", sysid=src, left_s=r.left_s)
+
+    # ------------------------------------------------------------------ send
+
+    def _send_ap(self, msg) -> None:
+        self.ap_link.send(msg)
+
+    def _heartbeat_out(self, wall: float) -> None:
+        if wall < self.next_hb_wall:
+            return
+        self.next_hb_wall = wall + 1.0
+        hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                               0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+        self.ap_link.send(hb)
+        if self.ruav_link is not None:
+            self.ruav_link.send(hb)
+
+    def may_command(self) -> bool:
+        return not self.passive and not self.link_lost and self.v.sysid is not None
+
+    def _send_setpoint(self, sp, now_v: float) -> None:
+        if not self.fence.contains(*sp):
+            safe, _ = self.fence.clamp(*sp)
+            self.event("geofence_clamp", requested=list(sp), sent=list(safe))
+            sp = safe
+        msg = mavlink.MAVLink_set_position_target_local_ned_message(
+            int(now_v * 1000) & 0xFFFFFFFF, self.v.sysid, self.v.compid, mavlink.MAV_FRAME_LOCAL_NED,
+            POSITION_ONLY_MASK, sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, 0, 0)
+        self._send_ap(msg)
+        self.sp_sent += 1
+        if self.sp_first_v is None:
+            self.sp_first_v, self.sp_first_wall = now_v, time.perf_counter()
+
+    def _stream(self, now_v: float) -> None:
+        if self.stream_sp is None or not self.may_command():
+            return
+        if self.resume is None and self.phase not in ("PREPARE", "TO_START", "MISSION"):
+            return
+        if now_v >= self.next_sp_v:
+            self._send_setpoint(self.stream_sp, now_v)
+            period = 1.0 / self.opts.setpoint_rate_hz
+            # stay on a fixed vehicle-time grid, but never burst to catch up after a stall
+            self.next_sp_v = max(self.next_sp_v + period, now_v + 0.5 * period)
+
+    def _send_ep_start(self, now_v: float) -> None:
+        if self.t0_ms is None or now_v < self.next_ep_start_v:
+            return
+        self.next_ep_start_v = now_v + 1.0
+        msg = mavlink.MAVLink_named_value_int_message(self.t0_ms, b"EP_START", 1)
+        (self.ruav_link or self.ap_link).send(msg)
+
+    # ------------------------------------------------------------------ commands
+
+    def start_command(self, cmd: int, *params: float) -> Pending:
+        p7 = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+        p = Pending(cmd, p7)
+        self.pending[cmd] = p
+        self._send_command(p, time.monotonic())
+        return p
+
+    def _send_command(self, p: Pending, wall: float) -> None:
+        msg = mavlink.MAVLink_command_long_message(self.v.sysid, self.v.compid, p.cmd, min(p.attempts, 255), *p.params)
+        p.attempts += 1
+        p.sent_wall = wall
+        self._send_ap(msg)
+
+    def _retry_commands(self, wall: float) -> None:
+        f = self.m.failsafe
+        for p in self.pending.values():
+            if p.done or wall - p.sent_wall < f.command_timeout_s:
+                continue
+            if self.link_lost or self.passive:
+                p.done = p.timed_out = True
+            elif p.attempts <= f.command_retries:
+                self._send_command(p, wall)
+            else:
+                p.done = p.timed_out = True
+
+    def command(self, cmd: int, *params: float, what: str = "") -> int:
+        """Send a COMMAND_LONG, wait for its ACK (bounded retries); raise on refusal or silence."""
+        p = self.start_command(cmd, *params)
+        while not p.done:
+            self.spin()
+        return self._check_result(p, what)
+
+    def _check_result(self, p: Pending, what: str) -> int:
+        name = what or ap.command_name(p.cmd)
+        if p.timed_out:
+            f = self.m.failsafe
+            raise ap.CommandTimeout(f"{name}: no COMMAND_ACK from the autopilot after {p.attempts} attempts "
+                                    f"({f.command_timeout_s} s each; failsafe.command_retries={f.command_retries})")
+        if p.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise ap.CommandRefused(f"{name}: refused by the autopilot ({ap.result_name(p.result)})")
+        return p.result
+
+    def set_mode(self, spec: ap.ModeSpec, confirm_wall_s: float = 5.0) -> None:
+        """DO_SET_MODE, then wait until the HEARTBEAT shows it; a refusal is reported, not retried."""
+        try:
+            self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                         spec.param2, spec.param3, what=f"mode change to {spec.name}")
+        except ap.CommandRefused as e:
+            self.event("mode_change_refused", mode=spec.name, detail=str(e))
+            raise
+        self.wait_for(lambda: ap.in_mode(self.v.flavour, self.v.custom_mode, spec),
+                      f"HEARTBEAT to show mode {spec.name}", wall_s=confirm_wall_s)
+
+    # ------------------------------------------------------------------ the loop
+
+    def spin(self, max_wall_s: float = 0.01) -> None:
+        if self.stop_signal:
+            raise Interrupted(self.stop_signal)
+        timeout = max_wall_s
+        if self.stream_sp is not None and self.clock.valid:
+            timeout = min(timeout, max(0.0, self.clock.wall_for(self.next_sp_v - self.clock.now())))
+        fds = [x for x in (self.ap_link.fileno(), self.ruav_link.fileno() if self.ruav_link else None)
+               if x is not None]
+        if timeout > 0:
+            try:
+                if fds:
+                    select.select(fds, [], [], timeout)
+                else:
+                    time.sleep(min(timeout, 0.002))
+            except (InterruptedError, ValueError, OSError):
+                pass
+        wall = time.perf_counter()
+        for msg in self.ap_link.poll():
+            self._handle_ap(msg, wall)
+        if self.ruav_link is not None:
+            for msg in self.ruav_link.poll():
+                self._handle_ruav(msg, wall)
+        self._tick(wall)
+
+    def _tick(self, wall: float) -> None:
+        mono = time.monotonic()
+        self._heartbeat_out(mono)
+        now = self.clock.now()
+        self._check_link(now)
+        self._retry_commands(mono)
+        bad = self.ap_link.counters.bad_frames + (self.ruav_link.counters.bad_frames if self.ruav_link else 0)
+        if bad != self._last_bad_frames:
+            if self._last_bad_frames == 0:
+                self.event("bad_frames", detail="malformed/unsigned MAVLink input dropped (counted in summary)")
+            self._last_bad_frames = bad
+        if self.t0_v is not None:
+            for r in self.ruavs.check_stale(now):
+                self.event("ruav_telemetry_stale", sysid=r.sysid,
+                           silent_s=None if r.last_report_v is None else round(now - r.last_report_v, 3),
+                           detail="counts as gone (level 0)")
+            self._send_ep_start(now)
+        if self.resume is not None:
+            self._resume_tick(now)
+        if self.phase == "MISSION":
+            self._decision_tick(now, wall)
+        self._stream(now)
+
+    def wait_for(self, pred, what: str, wall_s: float | None = None, vehicle_s: float | None = None) -> None:
+        w0 = time.monotonic()
+        v0 = self.clock.now()
+        while not pred():
+            self.spin()
+            if wall_s is not None and time.monotonic() - w0 > wall_s:
+                raise ap.FlightError(f"timed out after {wall_s:g} s (wall) waiting for {what}")
+            if vehicle_s is not None and self.clock.valid and self.clock.now() - v0 > vehicle_s:
+                raise ap.FlightError(f"timed out after {vehicle_s:g} s (vehicle time) waiting for {what}")
+            if self.passive and self.phase != "CONNECT":
+                raise ap.FlightError(f"gave up waiting for {what}: the companion is passive")
+
+    # ------------------------------------------------------------------ failsafes
+
+    def _check_link(self, now: float) -> None:
+        if self.v.hb_v is None or self.link_lost:
+            return
+        age = now - self.v.hb_v
+        if age > self.m.failsafe.heartbeat_timeout_s:
+            self.link_lost = True
+            self.resume = None
+            self.event("failsafe_heartbeat_lost", heartbeat_age_s=round(age, 3),
+                       detail="stopped commanding", speedup_estimate=round(self.clock.speedup, 3))
+
+    def _link_regained(self) -> None:
+        v = self.v
+        mode = ap.mode_name(v.flavour, v.custom_mode)
+        if self.passive or not self.controlled:
+            self.event("heartbeat_regained", mode=mode, armed=v.armed)
+            return
+        if v.armed and ap.in_mode(v.flavour, v.custom_mode, self.guided):
+            self.event("failsafe_cleared", mode=mode, detail="still in control; resuming the setpoint stream")
+            return
+        if not v.armed:
+            self.controlled = False
+            self.passive = True
+            self.event("failsafe_passive", reason="disarmed during the link loss", mode=mode)
+            return
+        self.controlled = False
+        if self.m.failsafe.resume_after_link_loss:
+            self.resume = {"since_v": v.hb_v, "pending": None}
+            self.event("failsafe_resume_wait", mode=mode, link_stable_s=self.m.failsafe.link_stable_s)
+        else:
+            self.passive = True
+            self.event("failsafe_passive", reason=f"vehicle left {self.guided.name} during the link loss "
+                       f"(now {mode}) and failsafe.resume_after_link_loss is false", mode=mode)
+
+    def _resume_tick(self, now: float) -> None:
+        r = self.resume
+        if self.link_lost or self.passive:
+            self.resume = None
+            return
+        if r["pending"] is None:
+            need = self.m.failsafe.link_stable_s
+            if self.v.flavour == ap.PX4:
+                need = max(need, self.opts.prestream_s)  # the stream (sent meanwhile) must precede OFFBOARD
+            if now - r["since_v"] >= need:
+                r["pending"] = self.start_command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                  self.guided.param2, self.guided.param3)
+                r["acked_wall"] = None
+            return
+        p = r["pending"]
+        if not p.done:
+            return
+        if p.timed_out or p.result != mavlink.MAV_RESULT_ACCEPTED:
+            self.passive = True
+            self.resume = None
+            self.event("failsafe_passive", reason=f"re-entering {self.guided.name} failed: "
+                       f"{'no ACK' if p.timed_out else ap.result_name(p.result)}")
+            return
+        if ap.in_mode(self.v.flavour, self.v.custom_mode, self.guided) and self.v.armed:
+            self.controlled = True
+            self.resume = None
+            self.event("failsafe_cleared", mode=self.guided.name, detail="re-entered after the link loss")
+            return
+        if r["acked_wall"] is None:
+            r["acked_wall"] = time.monotonic()
+        elif time.monotonic() - r["acked_wall"] > 5.0:
+            self.passive = True
+            self.resume = None
+            self.event("failsafe_passive", reason=f"{self.guided.name} acknowledged but not reported by HEARTBEAT")
+
+    def _pilot_override(self, why: str) -> None:
+        self.controlled = False
+        self.passive = True
+        self.override = True
+        self.stream_sp = None
+        self.resume = None
+        self.event("pilot_override", reason=why, detail="stopped streaming; will not switch the mode back")
+
+    # ------------------------------------------------------------------ decisions
+
+    def _decision_tick(self, now: float, wall: float) -> None:
+        # Decision k belongs to vehicle time t0 + k*T. It is taken as soon as every live rUAV's report
+        # for that time has arrived (received within FRESH_REPORT_WINDOW_S of it: the emulator
+        # reports at t0 + whole seconds), or at the latest decision_grace_s after it.
+        due = self.t0_v + self.k * self.m.step_s
+        if now < due - FRESH_REPORT_WINDOW_S:
+            return
+        need = [r for r in self.ruavs.ruavs if not r.gone and not r.stale]
+        fresh = all(r.last_report_v is not None and r.last_report_v >= due - FRESH_REPORT_WINDOW_S for r in need)
+        if fresh:
+            self._decide(now, max((r.last_report_wall for r in need), default=wall), "reports")
+        elif now >= due + self.opts.decision_grace_s:
+            self._decide(now, wall, "deadline")
+
+    def _decide(self, now: float, trigger_wall: float, how: str) -> None:
+        rs = self.ruavs.ruavs
+        levels = [self.table.level(r.battery_wh, self.ruavs.live(r)) for r in rs]
+        d = self.table.decide(self.cell, levels)
+        sending = self.may_command() and (self.controlled or self.resume is not None)
+        if sending:
+            self.stream_sp = d.setpoint_ned
+            self.next_sp_v = now
+            self._stream(now)
+            latency_us = (time.perf_counter() - trigger_wall) * 1e6
+            self.latencies_us.append(latency_us)
+        else:
+            latency_us = None
+        self.cell = d.target_cell
+        self.log.decision({
+            "k": self.k, "t_vehicle_s": round(now, 4), "t_episode_s": round(now - self.t0_v, 4),
+            "state": d.state, "cell": d.cell, "levels": list(levels), "action": d.action,
+            "action_name": grid.ACTION_NAMES[d.action], "target_cell": d.target_cell,
+            "setpoint_ned": [round(x, 3) for x in d.setpoint_ned], "sent": sending,
+            "batteries_wh": [None if r.battery_wh is None else round(r.battery_wh, 3) for r in rs],
+            "live": [self.ruavs.live(r) for r in rs], "trigger": how,
+            "latency_us": None if latency_us is None else round(latency_us, 1),
+            "bad_frames": self._last_bad_frames,
+        })
+        self.decisions += 1
+        self.k += 1
+
+    # ------------------------------------------------------------------ phases
+
+    def connect(self) -> None:
+        """Heartbeats only, until the autopilot's HEARTBEAT and every rUAV's first report arrive."""
+        url = self.ap_link.url
+        self.say(f"waiting for an autopilot HEARTBEAT on {url} ...")
+        w0 = time.monotonic()
+        while self.v.sysid is None:
+            self.spin()
+            if time.monotonic() - w0 > self.opts.connect_timeout_s:
+                raise UserError(f"--autopilot {url}: no PX4/ArduPilot HEARTBEAT within {self.opts.connect_timeout_s:g} s "
+                                f"(check the URL: udpin:0.0.0.0:14540 for PX4 SITL, tcp:127.0.0.1:5760 for ArduPilot SITL)")
+        self.say(f"autopilot: {self.v.flavour} (system {self.v.sysid}), mode "
+                 f"{ap.mode_name(self.v.flavour, self.v.custom_mode)}; waiting for the rUAVs' BATTERY_STATUS ...")
+        w0 = time.monotonic()
+        while not self.ruavs.all_reported():
+            self.spin()
+            if time.monotonic() - w0 > self.opts.ruav_wait_s:
+                missing = [r.sysid for r in self.ruavs.ruavs if r.battery_wh is None]
+                where = self.ruav_link.url if self.ruav_link else url
+                raise UserError(f"no BATTERY_STATUS from rUAV system(s) {missing} on {where} within "
+                                f"{self.opts.ruav_wait_s:g} s (deployment.ruav_system_ids, --ruav-link)")
+        self.event("vehicle_checked", flavour=self.v.flavour,
+                   batteries_wh=[round(r.battery_wh, 3) for r in self.ruavs.ruavs])
+
+    def prepare(self) -> None:
+        """Streams, arm, take off, OFFBOARD/GUIDED; ends with the vehicle under our control."""
+        self.phase = "PREPARE"
+        fl = self.v.flavour
+        for msg_id, rate in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.opts.position_rate_hz),
+                             (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0)):
+            try:
+                self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate,
+                             what=f"SET_MESSAGE_INTERVAL {msg_id}")
+            except ap.FlightError as e:
+                self.event("message_interval_failed", message_id=msg_id, detail=str(e))
+        self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", wall_s=10.0)
+        alt = self.m.deployment.ruav_altitude_m + self.m.radio.separation_m
+        airborne = self.v.armed and -self.v.pos[2] > 1.0
+        if airborne:
+            self.event("already_airborne", altitude_m=round(-self.v.pos[2], 2))
+        if fl == ap.ARDUPILOT and not ap.in_mode(fl, self.v.custom_mode, self.guided):
+            self.set_mode(self.guided)  # ArduCopter takes off in GUIDED
+        if fl == ap.PX4 and not airborne:
+            self._set_param("MIS_TAKEOFF_ALT", alt)
+        if not self.v.armed:
+            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
+            self.wait_for(lambda: self.v.armed, "HEARTBEAT to show armed", wall_s=5.0)
+            self.event("armed")
+        if not airborne:
+            self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
+                         ap.takeoff_altitude_param(fl, alt), what="takeoff")
+            self.event("takeoff", altitude_m=alt)
+            self._wait_takeoff(alt)
+        x, y, _ = self.v.pos
+        if self.m.deployment.start_cell is not None:
+            r, c = self.m.deployment.start_cell
+            self.start_cell = grid.cell_index(r, c, self.m.grid.cols)
+        else:
+            self.start_cell = grid.nearest_cell(self.m, x, y)
+        self.cell = self.start_cell
+        self.stream_sp = self.table.setpoints[self.start_cell]
+        self.next_sp_v = self.clock.now()
+        if fl == ap.PX4:
+            v0 = self.clock.now()
+            self.wait_for(lambda: self.clock.now() - v0 >= self.opts.prestream_s, "setpoint pre-stream", wall_s=30.0)
+        if not ap.in_mode(fl, self.v.custom_mode, self.guided):
+            self.set_mode(self.guided)
+        self.controlled = True
+        self.event("in_control", mode=self.guided.name, start_cell=self.start_cell)
+
+    def _set_param(self, name: str, value: float) -> None:
+        for _ in range(self.m.failsafe.command_retries + 1):
+            self._send_ap(mavlink.MAVLink_param_set_message(self.v.sysid, self.v.compid, name.encode(), float(value),
+                                                            mavlink.MAV_PARAM_TYPE_REAL32))
+            try:
+                self.wait_for(lambda: name in self.v.params, f"PARAM_VALUE {name}",
+                              wall_s=self.m.failsafe.command_timeout_s)
+                return
+            except ap.FlightError:
+                continue
+        self.event("param_set_unconfirmed", param=name)
+
+    def _wait_takeoff(self, alt: float) -> None:
+        state = {"still_v": None}
+
+        def done() -> bool:
+            z, vz = -self.v.pos[2], self.v.vel[2]
+            if z >= 0.9 * alt:
+                return True
+            if z >= 1.0 and abs(vz) < 0.1:  # takeoff finished at the autopilot's own altitude
+                if state["still_v"] is None:
+                    state["still_v"] = self.clock.now()
+                return self.clock.now() - state["still_v"] > 1.0
+            state["still_v"] = None
+            return False
+        self.wait_for(done, f"takeoff to {alt:g} m", vehicle_s=120.0, wall_s=60.0)
+
+    def fly_to_start(self) -> None:
+        self.phase = "TO_START"
+        sp = self.table.setpoints[self.start_cell]
+        tol = self.opts.arrive_tol_m
+
+        def arrived() -> bool:
+            x, y, z = self.v.pos
+            return math.hypot(x - sp[0], y - sp[1]) <= tol and abs(z - sp[2]) <= tol
+        x, y, z = self.v.pos
+        dist = math.dist((x, y, z), sp)
+        budget_v = 30.0 + 3.0 * dist / self.m.deployment.max_speed_m_s
+        self.wait_for(lambda: self.passive or arrived(), f"the charger to reach start cell {self.start_cell}",
+                      vehicle_s=budget_v + 60.0, wall_s=budget_v + 60.0)
+        if self.passive:
+            raise ap.FlightError("pilot took over before the start cell was reached")
+        self.t0_ms = int(self.v.pos_ms)
+        self.t0_v = self.t0_ms / 1000.0
+        self.event("episode_start", t0_ms=self.t0_ms, start_cell=self.start_cell,
+                   batteries_wh=[round(r.battery_wh, 3) for r in self.ruavs.ruavs])
+        for r in self.ruavs.ruavs:
+            r.initial_wh = r.battery_wh
+        self.next_ep_start_v = 0.0
+        self._send_ep_start(self.clock.now())
+
+    def fly_mission(self) -> None:
+        self.phase = "MISSION"
+        self.k = 0
+        self._decide(self.clock.now(), time.perf_counter(), "start")
+        while not self.ruavs.all_left():
+            self.spin()
+        self.completed = not self.passive and not self.override
+        self.event("mission_over", completed=self.completed)
+
+    def end(self) -> None:
+        self.phase = "END"
+        self.stream_sp = None
+        in_control = self.may_command() and self.controlled
+        self.controlled = False  # our own mode change below is no pilot override
+        self.resume = None
+        if not in_control:
+            self.event("end_without_control", detail="not commanding the vehicle (passive, link lost or resuming)")
+            return
+        fl = self.v.flavour
+        if self.m.deployment.on_end == "hold":
+            if fl == ap.PX4:
+                self.set_mode(ap.hold_mode(fl))
+            self.event("holding", detail="ArduCopter GUIDED holds the last setpoint" if fl == ap.ARDUPILOT else "AUTO.LOITER")
+            return
+        if fl == ap.PX4:
+            self.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan"),
+                         what="land")
+        else:
+            self.set_mode(ap.land_mode(fl))
+        self.event("landing")
+        try:
+            self.wait_for(lambda: not self.v.armed or self.v.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
+                          "the vehicle to land", wall_s=self.opts.land_wait_s)
+            self.event("landed")
+        except ap.FlightError:
+            self.event("landing_unconfirmed", detail=f"not on the ground after {self.opts.land_wait_s:g} s")
+
+    def run(self) -> None:
+        self.connect()
+        self.prepare()
+        self.fly_to_start()
+        self.fly_mission()
+        self.end()
+        self.phase = "DONE"
+
+    # ------------------------------------------------------------------ results
+
+    def summary(self) -> dict:
+        m = self.m
+        pc, reserve = m.battery.consumption_w, m.battery.reserve_wh
+        times, sources, harvested, harvested_ok = [], [], 0.0, True
+        for r in self.ruavs.ruavs:
+            if self.t0_v is None:
+                t, src = None, "no episode"
+            elif r.left_s is not None:
+                t, src = r.left_s, "LEFT_S"
+            elif r.gone_v is not None:
+                t, src = r.gone_v - self.t0_v, "gone report"
+            elif r.stale and r.last_report_v is not None:
+                t, src = max(0.0, r.last_report_v - self.t0_v), "last report (silent)"
+            else:
+                t, src = None, "still flying"
+            times.append(None if t is None else round(t / 60.0, 4))
+            sources.append(src)
+            if t is None or r.initial_wh is None:
+                harvested_ok = False
+            else:
+                # energy balance: B_leave = B0 + H - Pc*t, B_leave = reserve at the crossing
+                harvested += reserve - r.initial_wh + pc * t / 3600.0
+        lat = sorted(self.latencies_us)
+
+        def pct(q):
+            return None if not lat else round(lat[min(len(lat) - 1, int(q * (len(lat) - 1) + 0.5))], 1)
+        sp_rate_v = sp_rate_wall = None
+        if self.sp_first_v is not None and self.sp_sent > 1 and self.clock.valid:
+            dv = self.clock.now() - self.sp_first_v
+            dw = time.perf_counter() - self.sp_first_wall
+            sp_rate_v = round(self.sp_sent / dv, 2) if dv > 0 else None
+            sp_rate_wall = round(self.sp_sent / dw, 2) if dw > 0 else None
+        links = {"autopilot": vars(self.ap_link.counters) | {"signing": self.ap_link.signing()}}
+        if self.ruav_link is not None:
+            links["ruav"] = vars(self.ruav_link.counters) | {"signing": self.ruav_link.signing()}
+        return {
+            "mission": m.name, "flavour": self.v.flavour, "completed": self.completed,
+            "failure": self.failure, "pilot_override": self.override,
+            "flying_time_min": times, "flying_time_source": sources,
+            "harvested_wh": round(harvested, 4) if harvested_ok else None,
+            "initial_batteries_wh": [None if r.initial_wh is None else round(r.initial_wh, 3) for r in self.ruavs.ruavs],
+            "ruav_system_ids": list(m.deployment.ruav_system_ids),
+            "start_cell": self.start_cell, "t0_vehicle_s": self.t0_v, "decisions": self.decisions,
+            "decision_latency_us": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] if lat else None, "n": len(lat)},
+            "setpoints_sent": self.sp_sent, "setpoint_rate_hz_vehicle": sp_rate_v, "setpoint_rate_hz_wall": sp_rate_wall,
+            "speedup_estimate": round(self.clock.speedup, 3),
+            "ignored": dict(self.ignored), "links": links,
+            "event_counts": dict(self._event_counts), "events": list(self.log.events),
+        }
+
+
+def _num(x):
+    return x if isinstance(x, (int, float)) else None
