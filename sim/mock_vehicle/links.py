@@ -1,0 +1,141 @@
+"""The mock vehicle's MAVLink ports: any pymavlink URL, opened with pymavlink, read as raw bytes
+(so every malformed byte is seen and counted) and written with bytes packed once for all links.
+
+pymavlink's ``tcpin`` keeps returning b"" once the peer has closed; here that is detected and the
+port goes back to listening, so a reconnecting client (e.g. a second MAVProxy) is served again.
+"""
+
+from __future__ import annotations
+
+import errno
+import re
+import socket
+
+from companion.errors import UserError
+from companion.mavlink import mavlink, mavutil
+
+MAX_READS_PER_POLL = 256   # bounded work per poll, whatever arrives
+TCP_READ_BYTES = 65536
+
+_HOSTPORT = re.compile(r"^(?P<host>[^:]+):(?P<port>\d+)$")
+_NET_PREFIXES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcpin:", "tcp:")
+
+
+def check_url(url: str) -> None:
+    """Raise UserError unless ``url`` looks like a pymavlink connection string this mock can open."""
+    where = f"--link {url!r}"
+    if not url:
+        raise UserError(f"{where}: empty link URL (expected e.g. udpout:127.0.0.1:14540, udpin:127.0.0.1:14550, "
+                        "tcpin:127.0.0.1:5760 or /dev/ttyUSB0,57600)")
+    for prefix in _NET_PREFIXES:
+        if url.startswith(prefix):
+            m = _HOSTPORT.match(url[len(prefix):])
+            if not m or not 0 < int(m.group("port")) < 65536:
+                raise UserError(f"{where}: expected {prefix}HOST:PORT with a port in 1..65535")
+            return
+    if url.startswith("/dev/") or re.match(r"^COM\d+", url):
+        return  # a serial device, optionally ",BAUD"
+    raise UserError(f"{where}: unknown link URL (expected udpin:/udpout:/udp:/tcpin:/tcp:HOST:PORT or a serial "
+                    "device such as /dev/ttyUSB0,57600)")
+
+
+class Link:
+    """One MAVLink port. ``parser`` is its own pymavlink parser (with its own signing state)."""
+
+    def __init__(self, url: str, sysid: int, compid: int):
+        check_url(url)
+        self.url = url
+        device, baud = url, 115200
+        if url.startswith(("/dev/", "COM")) and "," in url:
+            device, b = url.rsplit(",", 1)
+            if not b.isdigit():
+                raise UserError(f"--link {url!r}: baud rate {b!r} is not a number")
+            baud = int(b)
+        try:
+            self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=sysid, source_component=compid,
+                                                   autoreconnect=False, retries=1)
+        except (OSError, ValueError) as e:
+            raise UserError(f"--link {url!r}: cannot open: {getattr(e, 'strerror', None) or e}") from None
+        except Exception as e:  # noqa: BLE001 - serial.SerialException and friends
+            raise UserError(f"--link {url!r}: cannot open: {e}") from None
+        self.parser: mavlink.MAVLink = self.conn.mav
+        self.parser.robust_parsing = True
+        self.is_tcpin = isinstance(self.conn, mavutil.mavtcpin)
+        self.is_udp = isinstance(self.conn, mavutil.mavudp)
+        self.write_errors = 0
+        self.bytes_in = 0
+        self.bytes_out = 0
+
+    def fileno(self) -> int | None:
+        fd = getattr(self.conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+    def read_chunks(self) -> list[bytes]:
+        """Everything available now, as received chunks (datagrams for UDP). Never blocks."""
+        out: list[bytes] = []
+        for _ in range(MAX_READS_PER_POLL):
+            try:
+                data = self._read_one()
+            except OSError:
+                break
+            if not data:
+                break
+            out.append(bytes(data))
+            self.bytes_in += len(data)
+        return out
+
+    def _read_one(self) -> bytes:
+        if not self.is_tcpin:
+            return self.conn.recv() if self.is_udp else self.conn.recv(TCP_READ_BYTES)
+        c = self.conn
+        if c.port is None:
+            try:
+                c.port, _ = c.listen.accept()
+            except (BlockingIOError, OSError):
+                return b""
+            c.port.setsockopt(socket.SOL_TCP, socket.TCP_NODELAY, 1)
+            c.port.setblocking(False)
+            c.fd = c.port.fileno()
+            self.parser.buf = bytearray()  # a new client: no leftovers from the last one
+            self.parser.buf_index = 0
+        try:
+            data = c.port.recv(TCP_READ_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError:
+            data = b""
+        if not data:  # the peer closed: listen again
+            self._drop_tcp_client()
+        return data
+
+    def _drop_tcp_client(self) -> None:
+        c = self.conn
+        try:
+            c.port.close()
+        except OSError:
+            pass
+        c.port = None
+        c.fd = c.listen.fileno()
+
+    def write(self, buf: bytes) -> None:
+        try:
+            if self.is_tcpin:
+                c = self.conn
+                if c.port is None:
+                    return
+                c.port.sendall(buf)  # non-blocking: a stalled client raises, and is dropped
+            else:
+                self.conn.write(buf)
+            self.bytes_out += len(buf)
+        except (BlockingIOError, InterruptedError):
+            self.write_errors += 1
+        except OSError as e:
+            self.write_errors += 1
+            if self.is_tcpin and e.errno in (errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN):
+                self._drop_tcp_client()
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except (OSError, AttributeError):  # closing must never fail a shutdown
+            self.write_errors += 0

@@ -1,0 +1,309 @@
+"""The mock vehicle's loop: links in, vehicle logic, physics and telemetry out, on a vehicle
+clock that runs ``speedup`` times faster than the wall clock.
+
+The loop runs in wall time and sleeps in ``select`` on the links' sockets until the next thing
+is due (a telemetry message, a held frame, a fault event), so it does not spin a core. Physics
+and telemetry advance in vehicle time in steps of at most ``physics_step_s``: every message is
+stamped with the vehicle time of the step it belongs to, whatever the wall-clock jitter.
+"""
+
+from __future__ import annotations
+
+import select
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.mavlink import mavlink
+from companion.signing import enable_signing, signing_counts
+from sim.faults import FaultSpec, command_name
+from sim.mock_vehicle.events import EventLog
+from sim.mock_vehicle.link_faults import LinkFaults
+from sim.mock_vehicle.links import Link
+from sim.mock_vehicle.vehicle import Faults, MockVehicle, VehicleConfig
+
+MIN_SLEEP_WALL_S = 0.001   # batch work below this: no busy spinning at high speedups
+MAX_SLEEP_WALL_S = 0.02
+CATCH_UP_MAX_STEPS = 200   # physics steps per loop iteration when far behind (e.g. after a pause)
+SUMMARY_EVERY_S = 10.0     # vehicle seconds between bad-input summaries
+SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 us units since 2015-01-01
+
+
+@dataclass
+class ServerConfig:
+    links: list[str]
+    vehicle: VehicleConfig
+    speedup: float = 1.0
+    faults: FaultSpec = field(default_factory=FaultSpec)
+    seed: int = 0
+    signing_key: bytes | None = None
+    physics_step_s: float = 0.02
+
+
+class _Capture:
+    """The encoder's 'file': keeps the last packed frame so it can go to every link."""
+
+    def __init__(self):
+        self.buf = b""
+
+    def write(self, buf) -> None:
+        self.buf = bytes(buf)
+
+
+def _signing_now() -> int:
+    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+class MockVehicleServer:
+    def __init__(self, cfg: ServerConfig, events: EventLog | None = None):
+        if not cfg.links:
+            raise ValueError("at least one link")
+        if not cfg.speedup > 0:
+            raise ValueError("speedup must be > 0")
+        self.cfg = cfg
+        self.events = events if events is not None else EventLog()
+        spec = cfg.faults
+        vcfg = cfg.vehicle
+        vcfg.faults = Faults(nak_commands=frozenset(spec.nak_commands), refuse_modes=frozenset(spec.refuse_modes))
+        self.vehicle = MockVehicle(vcfg, self.events)
+        self.vehicle.boot_unix_s = time.time()
+        self.links: list[Link] = []
+        self._capture = _Capture()
+        self.encoder = mavlink.MAVLink(self._capture, vcfg.sysid, vcfg.compid)
+        self.faults = (LinkFaults(spec, np.random.default_rng(np.random.SeedSequence(cfg.seed)), self.events)
+                       if spec.link_faults else None)
+        self._overrides = list(spec.overrides)
+        self._stop = threading.Event()
+        self.sim_t = 0.0
+        self._wall0: float | None = None
+        self._next_due: dict[int, float] = {}
+        self._sched_rate: dict[int, float] = {}
+        self._next_summary_s = SUMMARY_EVERY_S
+        self._bad_reported = 0
+        self.counters: dict[str, int] = {"messages_in": 0, "messages_out": 0, "own_echo": 0, "unknown_msgid": 0,
+                                         "parser_errors": 0}
+        self.bad_frames: dict[str, int] = {}
+        self.peers: set[tuple[int, int]] = set()
+        self.ready = threading.Event()  # set once every link is open
+
+    # ------------------------------------------------------------------ lifecycle
+    def open(self) -> None:
+        try:
+            for url in self.cfg.links:
+                link = Link(url, self.cfg.vehicle.sysid, self.cfg.vehicle.compid)
+                self.links.append(link)
+                if self.cfg.signing_key is not None:
+                    enable_signing(link.conn, self.cfg.signing_key)
+        except Exception:
+            self.close()
+            raise
+        if self.cfg.signing_key is not None:
+            s = self.encoder.signing
+            s.secret_key = self.cfg.signing_key
+            s.sign_outgoing = True
+            s.link_id = 0
+            s.timestamp = _signing_now()
+        v = self.vehicle
+        self.events("start", 0.0, flavour=v.fl.name, sysid=v.cfg.sysid, links=list(self.cfg.links),
+                    speedup=self.cfg.speedup, home_ned_m=list(v.home[:2]), signing=self.cfg.signing_key is not None,
+                    faults=self.cfg.faults.to_dict() if self.cfg.faults.any else None, seed=self.cfg.seed)
+        self.ready.set()
+
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    def vehicle_time_s(self) -> float:
+        if self._wall0 is None:
+            return 0.0
+        return (time.monotonic() - self._wall0) * self.cfg.speedup
+
+    def serve(self, max_vehicle_s: float | None = None) -> None:
+        """Run until request_stop() (or a signal handler calls it), or ``max_vehicle_s``."""
+        if not self.links:
+            self.open()
+        self._wall0 = time.monotonic()
+        self._emit_due(0.0)
+        try:
+            while not self._stop.is_set():
+                now_v = self.vehicle_time_s()
+                if max_vehicle_s is not None and now_v >= max_vehicle_s:
+                    break
+                self._receive(now_v)
+                self._advance(now_v)
+                self._release_held(now_v)
+                self._wait(now_v)
+        finally:
+            self.events("stop", self.sim_t, **self.stats())
+            self.close()
+
+    # ------------------------------------------------------------------ time
+    def _advance(self, now_v: float) -> None:
+        lag = now_v - self.sim_t
+        if lag <= 0:
+            return
+        step = max(self.cfg.physics_step_s, lag / CATCH_UP_MAX_STEPS)
+        while self.sim_t < now_v - 1e-12:
+            dt = min(step, now_v - self.sim_t)
+            t = self.sim_t + dt
+            while self._overrides and self._overrides[0] <= t:
+                self._overrides.pop(0)
+                self.events("fault_override", t, mode=self.vehicle.fl.override_mode, previous=self.vehicle.mode)
+                self.vehicle.pilot_set_mode(self.vehicle.fl.override_mode, t)
+            self.vehicle.step(dt, t)
+            self.sim_t = t
+            if self.faults is not None:
+                self.faults.update(t)
+            self._emit_due(t)
+        if self.sim_t >= self._next_summary_s:
+            self._next_summary_s = self.sim_t + SUMMARY_EVERY_S
+            self._summarise_bad_input()
+
+    def _emit_due(self, t: float) -> None:
+        for msg_id, rate in self.vehicle.rates_hz.items():
+            if rate != self._sched_rate.get(msg_id):
+                self._sched_rate[msg_id] = rate
+                self._next_due[msg_id] = t
+            if rate <= 0 or self._next_due[msg_id] > t + 1e-9:
+                continue
+            period = 1.0 / rate
+            nd = self._next_due[msg_id] + period
+            self._next_due[msg_id] = nd if nd > t else t + period
+            self.send(self.vehicle.build(msg_id, t), t)
+
+    def _wait(self, now_v: float) -> None:
+        candidates = [d for m, d in self._next_due.items() if self.vehicle.rates_hz.get(m, 0) > 0]
+        if self.faults is not None and self.faults.next_due_s() is not None:
+            candidates.append(self.faults.next_due_s())
+        if self._overrides:
+            candidates.append(self._overrides[0])
+        next_v = min(candidates) if candidates else now_v + 1.0
+        timeout = min(MAX_SLEEP_WALL_S, max(MIN_SLEEP_WALL_S, (next_v - now_v) / self.cfg.speedup))
+        fds = [fd for fd in (link.fileno() for link in self.links) if fd is not None]
+        if fds and len(fds) == len(self.links):
+            try:
+                select.select(fds, [], [], timeout)
+            except (OSError, ValueError):
+                time.sleep(timeout)  # a socket closed under us (tcpin peer left): poll next time
+        else:
+            time.sleep(timeout)
+
+    # ------------------------------------------------------------------ out
+    def send(self, msg, t: float) -> None:
+        """Pack once (signed if a key is set) and write to every link, through the fault layer."""
+        if msg is None:
+            return
+        if self.encoder.signing.sign_outgoing:
+            self.encoder.signing.timestamp = max(self.encoder.signing.timestamp, _signing_now())
+        self.encoder.send(msg)
+        buf = self._capture.buf
+        self.counters["messages_out"] += 1
+        for i, link in enumerate(self.links):
+            if self.faults is None:
+                link.write(buf)
+            else:
+                for frame in self.faults.outgoing(i, buf, t):
+                    link.write(frame)
+
+    def _release_held(self, now_v: float) -> None:
+        if self.faults is None:
+            return
+        for h in self.faults.due(now_v):
+            if h.direction == "out":
+                self.links[h.link_index].write(h.item)
+            else:
+                self._dispatch(h.item, now_v)
+
+    # ------------------------------------------------------------------ in
+    def _receive(self, now_v: float) -> None:
+        for i, link in enumerate(self.links):
+            for chunk in link.read_chunks():
+                for msg in self._parse(link, chunk, now_v):
+                    if self.faults is None:
+                        self._dispatch(msg, now_v)
+                    else:
+                        for m in self.faults.incoming(i, msg, now_v):
+                            self._dispatch(m, now_v)
+
+    def _parse(self, link: Link, chunk: bytes, now_v: float) -> list:
+        try:
+            msgs = link.parser.parse_buffer(chunk) or []
+        except Exception as e:  # noqa: BLE001 - robust parsing should never raise; if it does, resync
+            self.counters["parser_errors"] += 1
+            link.parser.buf = bytearray()
+            link.parser.buf_index = 0
+            self._bad("parser_exception", now_v, link, detail=type(e).__name__)
+            return []
+        good = []
+        for m in msgs:
+            t = m.get_type()
+            if t == "BAD_DATA":
+                self._bad(_classify(m.reason), now_v, link)
+            elif t.startswith("UNKNOWN_"):
+                self.counters["unknown_msgid"] += 1
+            else:
+                good.append(m)
+        return good
+
+    def _bad(self, kind: str, now_v: float, link: Link, detail: str | None = None) -> None:
+        n = self.bad_frames.get(kind, 0) + 1
+        self.bad_frames[kind] = n
+        if n == 1:  # the first of each kind at once, then periodic summaries
+            extra = {"detail": detail} if detail else {}
+            self.events("bad_input", now_v, kind=kind, link=link.url, **extra)
+
+    def _summarise_bad_input(self) -> None:
+        total = sum(self.bad_frames.values())
+        if total != self._bad_reported:
+            self._bad_reported = total
+            self.events("bad_input_summary", self.sim_t, counts=dict(self.bad_frames))
+
+    def _dispatch(self, msg, now_v: float) -> None:
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src == (self.vehicle.cfg.sysid, self.vehicle.cfg.compid):
+            self.counters["own_echo"] += 1  # our own frames looped back (e.g. a UDP broadcast)
+            return
+        self.counters["messages_in"] += 1
+        if msg.get_type() == "HEARTBEAT" and src not in self.peers:
+            self.peers.add(src)
+            self.events("peer", now_v, sysid=src[0], compid=src[1], type=msg.type)
+        try:
+            replies = self.vehicle.handle(msg, now_v)
+        except (ValueError, TypeError, OverflowError, KeyError, IndexError, AttributeError) as e:
+            # a well-formed frame with values the vehicle cannot take (e.g. NaN where an int goes)
+            self._bad("unusable_message", now_v, self.links[0], detail=f"{msg.get_type()}: {type(e).__name__}")
+            return
+        for r in replies:
+            self.send(r, now_v)
+
+    # ------------------------------------------------------------------ stats
+    def stats(self) -> dict:
+        s = {"vehicle_time_s": round(self.sim_t, 3), **self.counters, "bad_frames": dict(self.bad_frames),
+             "vehicle": dict(self.vehicle.counters)}
+        if self.cfg.signing_key is not None:
+            s["signing"] = [signing_counts(link.conn) for link in self.links]
+        if self.faults is not None:
+            s["faults"] = self.faults.counters.as_dict()
+        if self.vehicle.cfg.faults.nak_commands:
+            s["nak_commands"] = [command_name(c) for c in self.vehicle.cfg.faults.nak_commands]
+        return s
+
+
+def _classify(reason: str) -> str:
+    r = reason.lower()
+    if "signature" in r:
+        return "bad_signature_or_unsigned"
+    if "prefix" in r:
+        return "bad_prefix"
+    if "crc" in r:
+        return "bad_crc"
+    if "length" in r:
+        return "bad_length"
+    if "incompat" in r:
+        return "bad_flags"
+    return "bad_frame"
