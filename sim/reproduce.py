@@ -1,0 +1,368 @@
+"""Reproduction of the paper's results: Fig. 3, 4, 5 and a results table, from nothing.
+
+Plan: seven *settings* (scenario 1-3 at the paper's 35 W; scenario 1 also at 15, 25, 45, 55 W).
+In each setting every training protocol is trained from K seeds, and every learned Q-table and
+every reference policy is evaluated on the same ``eval_episodes`` initial conditions (common
+random numbers, sim.evaluate.sample_conditions with the run's seed). Jobs (one per setting,
+protocol and seed, plus one per setting for the baselines) run on a spawn-safe process pool; their
+results are gathered by key, so the numbers do not depend on scheduling or worker count.
+
+Errors of the learned policy (``_two_way_se``): a learned figure varies with the training seed
+and with the evaluation episodes. With Y[j, e] (seed j of K, episode e of E; for a paired
+difference Y = learned - baseline on the same episode) the standard error of the grand mean is
+    SE = sqrt( var_j(mean_e Y[j, :]) / K  +  var_e(mean_j Y[:, e]) / E )
+the between-seed term plus the episode term. The seeds share the episodes, so the episode term
+is that of the seed-averaged episode values. With K = 1 only the episode term exists (flagged).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import multiprocessing
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.mission import load_mission, mission_from_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION_DIR = ROOT / "mission_configs"
+SCENARIOS = ("scenario-1", "scenario-2", "scenario-3")
+PAPER_PT_W = 35.0
+POWERS_W = (15.0, 25.0, 35.0, 45.0, 55.0)
+POWER_SCENARIO = "scenario-1"
+BASELINES = ("random", "static", "oracle", "no-charge")
+COMPARED_WITH = ("random", "static", "no-charge")  # every policy's paired difference against these
+CURVE_POINTS = 500  # learning curves are stored as means of episodes // 500 consecutive episodes
+SIGNIFICANCE_SE = 3.0
+
+# What the paper reports (Section V), beside ours in the table.
+PAPER_CLAIMS = {
+    "training_start_min": 71.5,
+    "training_end_min": 77.0,
+    "beats_random_and_static": "significantly outperforms both (Fig. 4)",
+    "gain_vs_random_pct_55w": 14.0,
+    "gain_vs_static_pct_55w": 19.0,
+}
+
+
+@dataclass(frozen=True)
+class Setting:
+    key: str  # e.g. "scenario-1@35W"
+    scenario: str
+    pt_w: float
+    figures: tuple[str, ...]  # which figures use it: "fig3", "fig4", "fig5"
+
+
+def settings() -> list[Setting]:
+    out = []
+    for sc in SCENARIOS:
+        figs = ("fig3", "fig4") + (("fig5",) if sc == POWER_SCENARIO else ())
+        out.append(Setting(f"{sc}@{PAPER_PT_W:g}W", sc, PAPER_PT_W, figs))
+    for pt in POWERS_W:
+        if pt != PAPER_PT_W:
+            out.append(Setting(f"{POWER_SCENARIO}@{pt:g}W", POWER_SCENARIO, pt, ("fig5",)))
+    return out
+
+
+def learned_name(protocol: str) -> str:
+    return f"q-{protocol}"
+
+
+# ---------------------------------------------------------------- jobs (run in worker processes)
+
+
+def _conditions(mission, n_episodes: int, seed: int):
+    from sim.evaluate import sample_conditions
+
+    return sample_conditions(mission, n_episodes, seed)
+
+
+def train_job(job: dict) -> dict:
+    """Train one (setting, protocol, seed), evaluate the greedy policy on the run's conditions."""
+    from sim.evaluate import evaluate
+    from sim.train import train
+
+    mission = mission_from_dict(job["mission"], job["key"])
+    t0 = time.perf_counter()
+    res = train(mission, job["protocol"], seed=job["seed"], episodes=job["episodes"])
+    cond = _conditions(mission, job["eval_episodes"], job["run_seed"])
+    ev = evaluate(mission, res.q, cond, seed=job["run_seed"])
+    curve = res.episode_flying_time_min
+    n = curve.size
+    window = max(1, n // 50)  # 1,000 of the paper's 50,000 episodes
+    bin_size = max(1, n // CURVE_POINTS)
+    nb = n // bin_size
+    return {
+        "kind": "train", "key": job["key"], "protocol": job["protocol"], "seed": job["seed"],
+        "episode_mean_min": ev.episode_mean_min,
+        "curve_binned_min": curve[: nb * bin_size].reshape(nb, bin_size).mean(axis=1),
+        "curve_bin_episodes": bin_size,
+        "start_mean_min": float(curve[:window].mean()),
+        "end_mean_min": float(curve[-window:].mean()),
+        "window_episodes": window,
+        "eps_zero_episode": int(res.protocol.eps_zero_episode),
+        "episodes": int(res.protocol.episodes),
+        "steps": int(res.steps),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def baseline_job(job: dict) -> dict:
+    from sim.evaluate import evaluate
+
+    mission = mission_from_dict(job["mission"], job["key"])
+    t0 = time.perf_counter()
+    cond = _conditions(mission, job["eval_episodes"], job["run_seed"])
+    out = {name: evaluate(mission, name, cond, seed=job["run_seed"]).episode_mean_min for name in BASELINES}
+    return {"kind": "baseline", "key": job["key"], "episode_mean_min": out, "seconds": time.perf_counter() - t0}
+
+
+def _run_job(job: dict) -> dict:
+    return train_job(job) if job["kind"] == "train" else baseline_job(job)
+
+
+# ---------------------------------------------------------------- statistics
+
+
+def _mean_se_1d(x: np.ndarray) -> tuple[float, float]:
+    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else float("nan")
+
+
+def _two_way_se(y: np.ndarray) -> tuple[float, float]:
+    """Mean and SE of a [K seeds, E episodes] array: between-seed plus episode term (module doc)."""
+    k, e = y.shape
+    episode_term = y.mean(axis=0).var(ddof=1) / e if e > 1 else 0.0
+    seed_term = y.mean(axis=1).var(ddof=1) / k if k > 1 else 0.0
+    return float(y.mean()), float(np.sqrt(seed_term + episode_term))
+
+
+def _paired(y: np.ndarray, base: np.ndarray) -> dict[str, Any]:
+    """Learned-or-baseline ``y`` ([K, E] or [E]) minus a baseline [E], on the same episodes."""
+    d = np.atleast_2d(y) - base[None, :]
+    mean, se = _two_way_se(d)
+    per_seed = d.mean(axis=1)
+    per_seed_se = d.std(axis=1, ddof=1) / np.sqrt(d.shape[1])
+    z = mean / se if se > 0 else (float("inf") if mean > 0 else float("-inf") if mean < 0 else 0.0)
+    return {
+        "diff_min": mean, "se_min": se, "z": float(z),
+        "better_3se": bool(z > SIGNIFICANCE_SE), "worse_3se": bool(z < -SIGNIFICANCE_SE),
+        "gain_pct": float(100.0 * mean / base.mean()),
+        "seeds_better_3se": int(np.sum(per_seed > SIGNIFICANCE_SE * per_seed_se)),
+        "n_seeds": int(d.shape[0]),
+        "per_seed_diff_min": [float(x) for x in per_seed],
+    }
+
+
+def summarise_setting(setting: Setting, baselines: dict[str, np.ndarray], learned: dict[str, np.ndarray],
+                      training: dict[str, dict]) -> dict[str, Any]:
+    """All numbers of one setting: means, SEs, paired differences, share of the oracle's gain."""
+    nc, oracle = baselines["no-charge"], baselines["oracle"]
+    oracle_gain = float((oracle - nc).mean())
+    pols: dict[str, Any] = {}
+    for name, y in baselines.items():
+        mean, se = _mean_se_1d(y)
+        pols[name] = {"kind": "baseline", "mean_min": mean, "se_min": se}
+    for name, y in learned.items():
+        mean, se = _two_way_se(y)
+        pols[name] = {"kind": "learned", "mean_min": mean, "se_min": se,
+                      "per_seed_mean_min": [float(x) for x in y.mean(axis=1)],
+                      "se_between_seeds_included": y.shape[0] > 1}
+    for name, entry in pols.items():
+        y = learned.get(name, baselines.get(name))
+        entry["vs"] = {b: _paired(y, baselines[b]) for b in COMPARED_WITH if b != name}
+        gains = (np.atleast_2d(y) - nc[None, :]).mean(axis=1)
+        entry["oracle_gain_pct"] = float(100.0 * gains.mean() / oracle_gain) if oracle_gain > 0 else float("nan")
+        entry["oracle_gain_pct_per_seed"] = [float(100.0 * g / oracle_gain) for g in gains]
+    return {"key": setting.key, "scenario": setting.scenario, "pt_w": setting.pt_w,
+            "figures": list(setting.figures), "policies": pols, "training": training,
+            "oracle_gain_over_no_charge_min": oracle_gain}
+
+
+# ---------------------------------------------------------------- the run
+
+
+def package_versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for pkg in ("tuav", "numpy", "numba", "matplotlib", "gymnasium", "pyyaml"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def build_config(n_seeds: int, seed: int, episodes: int | None, eval_episodes: int,
+                 mission_dir: Path = MISSION_DIR) -> dict[str, Any]:
+    """Everything the run depends on: with it, ``run_reproduction`` regenerates every figure."""
+    from sim.train import DEFAULT_PROTOCOL, PROTOCOLS, get_protocol
+
+    if n_seeds < 1:
+        from companion.errors import UserError
+
+        raise UserError(f"--seeds: expected at least 1 training seed, got {n_seeds}")
+    sets = []
+    for st in settings():
+        base = load_mission(Path(mission_dir) / f"{st.scenario}.yaml")
+        mission = base.replace("radio", pt_w=st.pt_w)
+        protos = {}
+        for p in PROTOCOLS:
+            pr = get_protocol(p, mission)
+            protos[p] = (pr.with_episodes(episodes) if episodes else pr).to_dict()
+        sets.append({"key": st.key, "scenario": st.scenario, "pt_w": st.pt_w, "figures": list(st.figures),
+                     "mission": mission.to_dict(), "protocols": protos})
+    return {
+        "format": "tuav-reproduce-config", "version": 1,
+        "seed": int(seed),
+        "training_seeds": [int(seed) + i for i in range(n_seeds)],
+        "training_episodes": episodes,  # None: each protocol's own (the mission's 50,000)
+        "eval_episodes": int(eval_episodes),
+        "protocols": list(PROTOCOLS), "default_protocol": DEFAULT_PROTOCOL,
+        "baselines": list(BASELINES),
+        "settings": sets,
+        "significance_se": SIGNIFICANCE_SE,
+        "se_method": "two-way: sqrt(var over seeds of per-seed means / K + var over episodes of seed-averaged values / E)",
+        "paper_claims": PAPER_CLAIMS,
+        "versions": package_versions(),
+    }
+
+
+def _jobs(config: dict) -> list[dict]:
+    jobs = []
+    for st in config["settings"]:
+        common = {"key": st["key"], "mission": st["mission"], "eval_episodes": config["eval_episodes"],
+                  "run_seed": config["seed"]}
+        jobs.append({"kind": "baseline", **common})
+        for p in config["protocols"]:
+            for s in config["training_seeds"]:
+                jobs.append({"kind": "train", **common, "protocol": p, "seed": s,
+                             "episodes": config["training_episodes"]})
+    # Longest first (training), so the pool's two workers finish together.
+    return sorted(jobs, key=lambda j: j["kind"] != "train")
+
+
+def _log(msg: str, progress: bool) -> None:
+    if progress:
+        print(f"[reproduce] {msg}", file=sys.stderr, flush=True)
+
+
+def run_jobs(jobs: list[dict], workers: int, progress: bool) -> list[dict]:
+    t0 = time.perf_counter()
+    results = []
+    if workers <= 1:
+        for i, job in enumerate(jobs):
+            results.append(_run_job(job))
+            _log(f"{i + 1}/{len(jobs)} jobs ({time.perf_counter() - t0:.1f} s)", progress)
+        return results
+    ctx = multiprocessing.get_context("spawn")  # spawn: safe with numba and threads, same on every OS
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [pool.submit(_run_job, j) for j in jobs]
+        for i, fut in enumerate(cf.as_completed(futures)):
+            r = fut.result()
+            results.append(r)
+            what = f"{r['key']} {r.get('protocol', 'baselines')}" + (f" seed {r['seed']}" if "seed" in r else "")
+            _log(f"{i + 1}/{len(jobs)} jobs ({time.perf_counter() - t0:.1f} s): {what}", progress)
+    return results
+
+
+def aggregate(config: dict, results: list[dict]) -> tuple[dict, dict[str, np.ndarray]]:
+    """Job results -> summary (JSON) and learning curves (arrays), independent of job order."""
+    by_key: dict[str, dict] = {st["key"]: {"baseline": None, "train": {}} for st in config["settings"]}
+    for r in results:
+        if r["kind"] == "baseline":
+            by_key[r["key"]]["baseline"] = r
+        else:
+            by_key[r["key"]]["train"][(r["protocol"], r["seed"])] = r
+    curves: dict[str, np.ndarray] = {}
+    out_settings = []
+    for st in config["settings"]:
+        setting = Setting(st["key"], st["scenario"], st["pt_w"], tuple(st["figures"]))
+        got = by_key[st["key"]]
+        baselines = got["baseline"]["episode_mean_min"]
+        learned, training = {}, {}
+        for p in config["protocols"]:
+            runs = [got["train"][(p, s)] for s in config["training_seeds"]]
+            learned[learned_name(p)] = np.stack([r["episode_mean_min"] for r in runs])
+            c = np.stack([r["curve_binned_min"] for r in runs])
+            curves[f"{st['key']}|{p}"] = c
+            training[p] = {
+                "start_mean_min": float(np.mean([r["start_mean_min"] for r in runs])),
+                "end_mean_min": float(np.mean([r["end_mean_min"] for r in runs])),
+                "window_episodes": runs[0]["window_episodes"],
+                "eps_zero_episode": runs[0]["eps_zero_episode"],
+                "episodes": runs[0]["episodes"],
+                "curve_bin_episodes": runs[0]["curve_bin_episodes"],
+                "steps_per_seed": [r["steps"] for r in runs],
+            }
+        out_settings.append(summarise_setting(setting, baselines, learned, training))
+    summary = {"format": "tuav-reproduce-summary", "version": 1, "seed": config["seed"],
+               "training_seeds": config["training_seeds"], "eval_episodes": config["eval_episodes"],
+               "protocols": config["protocols"], "default_protocol": config["default_protocol"],
+               "baselines": config["baselines"], "paper_claims": config["paper_claims"],
+               "significance_se": config["significance_se"], "settings": out_settings}
+    return summary, curves
+
+
+def write_outputs(out: Path, config: dict, summary: dict, curves: dict[str, np.ndarray]) -> list[Path]:
+    from sim import figures
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    with open(out / "learning_curves.npz", "wb") as f:
+        np.savez(f, **{k.replace("|", "__"): v for k, v in sorted(curves.items())})
+    return [out / "config.json", out / "summary.json", out / "learning_curves.npz",
+            *figures.write_all(out, summary, curves)]
+
+
+def load_outputs(out: Path) -> tuple[dict, dict, dict[str, np.ndarray]]:
+    config = json.loads((out / "config.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    with np.load(out / "learning_curves.npz", allow_pickle=False) as z:
+        curves = {k.replace("__", "|"): z[k] for k in z.files}
+    return config, summary, curves
+
+
+def run_reproduction(out: str | Path = "results", n_seeds: int = 5, seed: int = 0, episodes: int | None = None,
+                     eval_episodes: int = 10_000, workers: int | None = None, progress: bool = True,
+                     config: dict | None = None) -> dict[str, Any]:
+    """Train, evaluate, aggregate and write every figure and table into ``out``.
+
+    ``config`` (a config.json of an earlier run) overrides the other arguments: that run again.
+    """
+    out = Path(out)
+    t0 = time.perf_counter()
+    config = config or build_config(n_seeds, seed, episodes, eval_episodes)
+    workers = workers or min(2, os.cpu_count() or 1)
+    jobs = _jobs(config)
+    _log(f"{len(config['settings'])} settings x {len(config['protocols'])} protocols x "
+         f"{len(config['training_seeds'])} seeds: {len(jobs)} jobs on {workers} worker(s)", progress)
+    results = run_jobs(jobs, workers, progress)
+    t_jobs = time.perf_counter() - t0
+    summary, curves = aggregate(config, results)
+    files = write_outputs(out, config, summary, curves)
+    wall = time.perf_counter() - t0
+    timing = {"wall_s": wall, "jobs_s": t_jobs, "workers": workers, "cpu_count": os.cpu_count(),
+              "train_job_cpu_s": sum(r["seconds"] for r in results if r["kind"] == "train"),
+              "baseline_job_cpu_s": sum(r["seconds"] for r in results if r["kind"] == "baseline"),
+              "training_steps": sum(r["steps"] for r in results if r["kind"] == "train")}
+    (out / "timing.json").write_text(json.dumps(timing, indent=2, sort_keys=True) + "\n")
+    _log(f"done in {wall:.1f} s; wrote {', '.join(p.name for p in files)} and timing.json into {out}", progress)
+    return {"summary": summary, "timing": timing, "files": [*files, out / "timing.json"]}
+
+
+def replot(out: str | Path) -> list[Path]:
+    """Redraw the figures and tables of an earlier run from its summary.json and learning_curves.npz."""
+    from sim import figures
+
+    _, summary, curves = load_outputs(Path(out))
+    return figures.write_all(Path(out), summary, curves)
