@@ -47,9 +47,13 @@ class Kinematics:
         self.acc = [0.0, 0.0, 0.0]
 
     @staticmethod
-    def _approach_speed(dist_m: float, v_max: float, a_max: float) -> float:
-        # the fastest speed from which the vehicle can still brake to rest at the target
-        return min(v_max, math.sqrt(2.0 * a_max * dist_m), POSITION_GAIN_PER_S * dist_m)
+    def _approach_speed(dist_m: float, v_along_m_s: float, v_max: float, a_max: float, dt_s: float) -> float:
+        """The fastest speed V to take on this step from which the vehicle still brakes to rest at
+        the target: (v + V)/2 dt + V^2/(2 a) = d, the discrete (trapezoid) form of sqrt(2 a d),
+        which alone would overshoot by up to a step's travel."""
+        d_eff = max(0.0, dist_m - max(v_along_m_s, 0.0) * dt_s / 2.0)
+        brake = a_max * (math.sqrt(dt_s * dt_s / 4.0 + 2.0 * d_eff / a_max) - dt_s / 2.0)
+        return min(v_max, brake, POSITION_GAIN_PER_S * dist_m)
 
     def step(self, dt_s: float, target_pos: list[float] | None, target_vel: list[float] | None = None,
              speed_scale: float = 1.0) -> None:
@@ -64,11 +68,13 @@ class Kinematics:
         if target_pos is not None:
             ex, ey = target_pos[0] - self.pos[0], target_pos[1] - self.pos[1]
             d_xy = math.hypot(ex, ey)
-            s = self._approach_speed(d_xy, vxy_max, lim.max_accel_xy_m_s2)
+            v_along = (self.vel[0] * ex + self.vel[1] * ey) / d_xy if d_xy > 1e-9 else 0.0
+            s = self._approach_speed(d_xy, v_along, vxy_max, lim.max_accel_xy_m_s2, dt_s)
             vdx, vdy = (ex / d_xy * s, ey / d_xy * s) if d_xy > 1e-9 else (0.0, 0.0)
             ez = target_pos[2] - self.pos[2]
             vz_max = lim.max_speed_down_m_s if ez > 0 else lim.max_speed_up_m_s
-            vdz = math.copysign(self._approach_speed(abs(ez), vz_max, lim.max_accel_z_m_s2), ez)
+            vz_along = math.copysign(self.vel[2], ez) if ez else 0.0
+            vdz = math.copysign(self._approach_speed(abs(ez), vz_along, vz_max, lim.max_accel_z_m_s2, dt_s), ez)
         elif target_vel is not None:
             vdx, vdy, vdz = target_vel
             sxy = math.hypot(vdx, vdy)
