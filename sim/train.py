@@ -91,8 +91,8 @@ def get_protocol(name: str, mission) -> Protocol:
                         description="the paper's: eps linear 1 -> 0, constant learning rate (mission qlearning)")
     if name == IMPROVED:
         return Protocol(name=IMPROVED, episodes=ql.episodes, eps_zero_episode=ql.eps_zero_episode,
-                        alpha=1.0, alpha_decay=0.7, alpha_min=0.0, gamma=ql.gamma,
-                        description="the paper's eps schedule and gamma, learning rate 1/visits^0.7 per (state, action)")
+                        alpha=1.0, alpha_decay=0.6, alpha_min=0.0, gamma=ql.gamma,
+                        description="the paper's eps schedule and gamma, learning rate 1/visits^0.6 per (state, action)")
     raise UserError(f"--protocol: unknown training protocol {name!r} (expected one of: {', '.join(PROTOCOLS)})")
 
 

@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="number of training episodes (default: the protocol's; the eps schedule is stretched to fit)")
     p.add_argument("--protocol", default="paper", choices=PROTOCOLS,
                    help="training protocol: 'paper' (the paper's, from the mission's qlearning section; the default) "
-                        "or 'decay' (learning rate 1/visits^0.7, the shipped policies' protocol)")
+                        "or 'decay' (learning rate 1/visits^0.6, the shipped policies' protocol)")
     p.add_argument("--out", required=True, metavar="FILE", help="policy file to write (.npz)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

@@ -1,0 +1,41 @@
+"""The shipped policies load against their missions (every check of the policy file) and beat random."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from companion.mission import load_mission
+from companion.policy_file import load_policy
+from sim.evaluate import compare, sample_conditions
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = [(f"policies/{sub}scenario-{k}.npz", k) for sub in ("", "paper-protocol/") for k in (1, 2, 3)]
+
+
+@pytest.mark.parametrize(("path", "k"), SHIPPED)
+def test_shipped_policy_loads_and_beats_random(path, k):
+    mission = load_mission(ROOT / "mission_configs" / f"scenario-{k}.yaml")
+    pol = load_policy(ROOT / path, mission)
+    expected = "paper" if "paper-protocol" in path else None
+    if expected:
+        assert pol.meta["training"]["protocol"] == expected
+    assert pol.meta["training"]["seed"] == 0
+    cond = sample_conditions(mission, 2000, 17)
+    out = compare(mission, {"q": pol.q, "random": "random"}, cond)
+    (pair,) = out["paired"]
+    assert pair["mean_diff_min"] > 3 * pair["se_min"], pair
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_shipped_default_policy_beats_static_too(k):
+    mission = load_mission(ROOT / "mission_configs" / f"scenario-{k}.yaml")
+    pol = load_policy(ROOT / f"policies/scenario-{k}.npz", mission)
+    from sim.train import DEFAULT_PROTOCOL
+
+    assert pol.meta["training"]["protocol"] == DEFAULT_PROTOCOL
+    cond = sample_conditions(mission, 2000, 18)
+    out = compare(mission, {"q": pol.q, "static": "static"}, cond)
+    (pair,) = out["paired"]
+    assert pair["mean_diff_min"] > 3 * pair["se_min"], pair
