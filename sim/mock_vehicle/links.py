@@ -98,6 +98,7 @@ class Link:
             c.fd = c.port.fileno()
             self.parser.buf = bytearray()  # a new client: no leftovers from the last one
             self.parser.buf_index = 0
+            self.parser.expected_length = mavlink.HEADER_LEN_V1 + 2
         try:
             data = c.port.recv(TCP_READ_BYTES)
         except (BlockingIOError, InterruptedError):

@@ -235,10 +235,14 @@ class MockVehicleServer:
             msgs = link.parser.parse_buffer(chunk) or []
         except Exception as e:  # noqa: BLE001 - robust parsing should never raise; if it does, resync
             self.counters["parser_errors"] += 1
-            link.parser.buf = bytearray()
-            link.parser.buf_index = 0
+            _reset_parser(link.parser)
             self._bad("parser_exception", now_v, link, detail=type(e).__name__)
             return []
+        if link.is_udp and link.parser.buf_len() > 0:
+            # A datagram carries whole frames: leftovers are a truncated frame. Dropping them here
+            # keeps a fragment from swallowing the next datagram's good frames.
+            self._bad("truncated_frame", now_v, link)
+            _reset_parser(link.parser)
         good = []
         for m in msgs:
             t = m.get_type()
@@ -292,6 +296,12 @@ class MockVehicleServer:
         if self.vehicle.cfg.faults.nak_commands:
             s["nak_commands"] = [command_name(c) for c in self.vehicle.cfg.faults.nak_commands]
         return s
+
+
+def _reset_parser(parser) -> None:
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
 
 
 def _classify(reason: str) -> str:
