@@ -229,11 +229,22 @@ def claims_rows(summary: dict) -> list[list[str]]:
             parts = []
             for s in fig4:
                 v = s["policies"][f"q-{p}"]["vs"][b]
-                parts.append(f"{s['scenario'][-1]}: {v['diff_min']:+.2f} ± {v['se_min']:.2f} min "
+                parts.append(f"{s['scenario'][-1]}: {v['diff_min']:+.3f} ± {v['se_min']:.3f} min "
                              f"({'yes' if v['better_3se'] else 'NO'}, {v['seeds_better_3se']}/{v['n_seeds']} seeds)")
             rows.append([f"Q-learning ({p}) beats {b} by > 3 paired SE at 35 W, per scenario",
                          "\"significantly outperforms\"", "; ".join(parts)])
-    p55 = [s for s in _settings(summary, "fig5") if s["pt_w"] == 55.0]
+    fig5 = sorted(_settings(summary, "fig5"), key=lambda s: s["pt_w"])
+    for p in protos:
+        parts = []
+        for s in fig5:
+            q = s["policies"][f"q-{p}"]["vs"]
+            ok = q["random"]["better_3se"] and q["static"]["better_3se"]
+            parts.append(f"{s['pt_w']:g} W: {'yes' if ok else 'NO'}")
+        if fig5:
+            rows.append([(f"Q-learning ({p}) beats both random and static by > 3 paired SE, {fig5[0]['scenario']}, "
+                         "per transmit power"), "more effective than the baselines, more so at higher power",
+                         "; ".join(parts)])
+    p55 = [s for s in fig5 if s["pt_w"] == 55.0]
     if p55:
         s = p55[0]
         for b, key in (("random", "gain_vs_random_pct_55w"), ("static", "gain_vs_static_pct_55w")):
