@@ -1,0 +1,74 @@
+"""``tuav demo``: one mission end to end on loopback beside the offline simulation (sim/demo.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from companion.signing import add_signing_argument
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from sim.demo import DEFAULT_MISSION
+
+    p.add_argument("--mission", default=str(DEFAULT_MISSION), metavar="YAML",
+                   help="mission config (default mission_configs/scenario-1.yaml)")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="mock autopilot flavour")
+    p.add_argument("--seed", type=int, default=0, help="initial batteries and start cell (the evaluator's draw)")
+    p.add_argument("--speedup", type=float, default=100.0, help="vehicle time / wall time (default 100)")
+    p.add_argument("--policy", default=None, metavar="NPZ",
+                   help="policy file (default: the mission's shipped policy under policies/)")
+    p.add_argument("--faults", default=None, metavar="SPEC",
+                   help="fault injection for the mock vehicle, e.g. loss=0.1,latency_ms=50,blackout=600:3,override=1200")
+    p.add_argument("--log-dir", default=None, metavar="DIR", help="where the three processes log (default: a temp dir)")
+    p.add_argument("--timeout", type=float, default=150.0, help="wall seconds before the run is abandoned")
+    p.add_argument("--json", action="store_true", help="print one JSON object {e2e, sim, run} on stdout")
+    p.add_argument("-v", "--verbose", action="store_true", help="show every line the three processes log")
+    add_signing_argument(p)
+
+
+def _fmt(x, nd=2) -> str:
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def format_summary(out: dict) -> str:
+    e2e, sim, run = out["e2e"], out["sim"], out["run"]
+    lines = [(f"mission {run['mission']} ({run['flavour']}, seed {run['seed']}, speedup {run['speedup']:g}), "
+             f"batteries {[round(b, 2) for b in run['battery_wh']]} Wh, start cell {run['start_cell']}"),
+             f"{'rUAV':>5} {'e2e min':>9} {'sim min':>9} {'diff':>7}"]
+    for i, (a, b) in enumerate(zip(e2e["flying_time_min"], sim["flying_time_min"])):
+        d = None if a is None else a - b
+        lines.append(f"{i:>5} {_fmt(a):>9} {_fmt(b):>9} {_fmt(d):>7}")
+    lines.append(f"harvested: e2e {_fmt(e2e['harvested_wh'], 3)} Wh, sim {_fmt(sim['harvested_wh'], 3)} Wh")
+    lines.append(f"completed: {e2e['completed']}, wall {run['wall_s']:.1f} s, logs {run['log_dir']}")
+    for ev in e2e["events"]:
+        if ev.get("source") != "ruavs":
+            t = ev.get("t_vehicle_s")
+            lines.append(f"  event t={_fmt(t, 1)} s {ev.get('source')}: "
+                         + ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("source", "t_vehicle_s")))
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.demo import DemoOptions, run_demo
+
+    if args.faults:
+        from sim.faults import parse_faults
+
+        parse_faults(args.faults)  # a bad SPEC is the user's error, reported before anything starts
+    opt = DemoOptions(mission_path=Path(args.mission), flavour=args.flavour, seed=args.seed, speedup=args.speedup,
+                      faults=args.faults, signing_key_file=args.signing_key_file,
+                      policy_path=Path(args.policy) if args.policy else None,
+                      log_dir=Path(args.log_dir) if args.log_dir else None, timeout_s=args.timeout,
+                      verbose=args.verbose)
+    out = run_demo(opt)
+    if args.json:
+        print(json.dumps(out, sort_keys=True), flush=True)
+    else:
+        print(format_summary(out), flush=True)
+    ok = out["e2e"]["completed"] or (args.faults and "override" in args.faults)
+    if not out["e2e"]["completed"]:
+        print("tuav demo: the end-to-end mission did not complete", file=sys.stderr)
+    return 0 if ok else 1

@@ -1,0 +1,360 @@
+"""End to end on loopback: mock vehicle + rUAV emulator + companion as subprocesses (``tuav demo``).
+
+Ports (all 127.0.0.1, chosen free by the kernel)::
+
+    mock vehicle --udpout--> companion   (autopilot link, like PX4 SITL's onboard port 14540)
+    mock vehicle --udpout--> emulator    (the vehicle's second link: LOCAL_POSITION_NED)
+    emulator     --udpout--> companion   (the rUAV link: HEARTBEAT/BATTERY_STATUS; EP_START back)
+
+The initial batteries and the start cell come from the seed (``sim.evaluate.sample_conditions``,
+episode 0); the mock's home is put over the start cell, so the companion (start cell "nearest after
+takeoff") starts the episode there, and the offline simulation (``sim.episode.simulate_episode``)
+runs from the very same conditions.
+
+Every child runs in its own process group. Whatever happens (end, error, Ctrl-C, SIGTERM), every
+group is sent SIGTERM, then SIGKILL after a bounded wait: nothing is left behind.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion import grid
+from companion.errors import UserError
+from companion.mission import load_mission
+from sim.netutil import free_udp_ports
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_MISSION = ROOT / "mission_configs" / "scenario-1.yaml"
+TERM_WAIT_S = 3.0
+
+
+def default_policy_path(mission) -> Path:
+    """The mission's shipped policy: policies/<name>.npz, else policies/paper-protocol/<name>.npz."""
+    for p in (ROOT / "policies" / f"{mission.name}.npz", ROOT / "policies" / "paper-protocol" / f"{mission.name}.npz"):
+        if p.exists():
+            return p
+    raise UserError(f"no shipped policy for mission {mission.name!r} (looked for policies/{mission.name}.npz and "
+                    f"policies/paper-protocol/{mission.name}.npz); pass --policy")
+
+
+# ---------------------------------------------------------------- child processes
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    stderr_path: Path
+    thread: threading.Thread | None = None
+    lines: list[str] = field(default_factory=list)
+
+
+class Children:
+    """The demo's subprocesses, each in its own process group; ``stop_all`` is idempotent."""
+
+    def __init__(self, progress=None):
+        self.children: list[Child] = []
+        self._lock = threading.Lock()
+        self.progress = progress  # callable(name, line) for a child's stderr line, or None
+
+    def start(self, name: str, argv: list[str], log_dir: Path) -> Child:
+        path = log_dir / f"{name}.stderr.log"
+        proc = subprocess.Popen(argv, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, bufsize=1, start_new_session=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        child = Child(name, proc, path)
+        child.thread = threading.Thread(target=self._pump, args=(child,), daemon=True)
+        child.thread.start()
+        with self._lock:
+            self.children.append(child)
+        return child
+
+    def _pump(self, child: Child) -> None:
+        with open(child.stderr_path, "w", encoding="utf-8") as f:
+            for line in child.proc.stderr:
+                f.write(line)
+                f.flush()
+                child.lines.append(line.rstrip("\n"))
+                if self.progress is not None:
+                    self.progress(child.name, line.rstrip("\n"))
+
+    def stop_all(self) -> None:
+        with self._lock:
+            live = [c for c in self.children if c.proc.poll() is None]
+        for c in live:
+            _signal_group(c.proc, signal.SIGTERM)
+        deadline = time.monotonic() + TERM_WAIT_S
+        for c in live:
+            try:
+                c.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _signal_group(c.proc, signal.SIGKILL)
+                try:
+                    c.proc.wait(TERM_WAIT_S)
+                except subprocess.TimeoutExpired:
+                    pass  # unkillable (zombie parent?): nothing more we can do
+        for c in self.children:
+            # A child's own children share its group: make sure none survive the leader.
+            _signal_group(c.proc, signal.SIGKILL)
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)  # start_new_session: the group id is the child's pid
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _install_cleanup(children: Children):
+    """Stop the children on exit and on SIGINT/SIGTERM/SIGHUP; returns a function restoring the handlers."""
+    atexit.register(children.stop_all)
+    old = {}
+
+    def handler(signum, _frame):
+        children.stop_all()
+        raise KeyboardInterrupt
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        try:
+            old[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread (tests): atexit + finally still clean up
+            pass
+
+    def restore():
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        atexit.unregister(children.stop_all)
+
+    return restore
+
+
+# ---------------------------------------------------------------- one run
+
+
+@dataclass
+class DemoOptions:
+    mission_path: Path = DEFAULT_MISSION
+    flavour: str = "px4"
+    seed: int = 0
+    speedup: float = 100.0
+    faults: str | None = None
+    signing_key_file: str | None = None
+    policy_path: Path | None = None
+    log_dir: Path | None = None
+    timeout_s: float = 120.0  # wall
+    verbose: bool = False
+    injector: str | None = None  # "unsigned": an unsigned intruder on the companion's autopilot link
+
+
+def _tuav(*args: str) -> list[str]:
+    return [sys.executable, "-m", "sim.cli", *args]
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _read_jsonl(path: Path) -> list[dict]:
+    out = []
+    try:
+        with open(path, encoding="utf-8") as f:
+            for line in f:
+                try:
+                    out.append(json.loads(line))
+                except json.JSONDecodeError:
+                    continue
+    except OSError:
+        pass
+    return out
+
+
+def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
+    """Fly one mission end to end and simulate it offline from the same conditions; the --json object."""
+    from sim.episode import simulate_episode
+    from sim.ruav_emulator import initial_batteries_from_seed
+
+    say = say or (lambda text: print(f"[demo] {text}", file=sys.stderr, flush=True))
+    wall0 = time.monotonic()
+    mission = load_mission(opt.mission_path)
+    if opt.flavour not in ("px4", "ardupilot"):
+        raise UserError(f"--flavour: expected px4 or ardupilot, got {opt.flavour!r}")
+    if not opt.speedup > 0:
+        raise UserError(f"--speedup: expected a positive number, got {opt.speedup}")
+    policy = Path(opt.policy_path) if opt.policy_path else default_policy_path(mission)
+    from companion.policy_file import load_policy
+
+    load_policy(policy, mission)  # refuse a mismatch here, before anything starts
+    if opt.signing_key_file is not None:
+        from companion.signing import load_signing_key
+
+        load_signing_key(opt.signing_key_file)  # a missing/empty key file is a user error now, not in a child
+    batteries, start_cell = initial_batteries_from_seed(mission, opt.seed)
+    home_n, home_e, _ = grid.cell_setpoint_ned(mission, start_cell)
+    log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    comp_log = log_dir / "companion"
+    emu_summary = log_dir / "ruavs-summary.json"
+    mock_events = log_dir / "mock-events.jsonl"
+    p_comp, p_emu, p_ruav = free_udp_ports(3)
+    sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
+    say(f"mission {mission.name}, {opt.flavour}, seed {opt.seed}: batteries "
+        f"{[round(float(b), 2) for b in batteries]} Wh, start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
+        f"speedup {opt.speedup:g}, logs in {log_dir}")
+
+    def progress(name: str, line: str) -> None:
+        if opt.verbose or _interesting(name, line):
+            print(f"[{name}] {line}", file=sys.stderr, flush=True)
+
+    children = Children(progress)
+    restore = _install_cleanup(children)
+    status: dict[str, Any] = {"timed_out": False}
+    try:
+        companion = children.start("companion", _tuav(
+            "companion", "--policy", str(policy), "--mission", str(opt.mission_path),
+            "--autopilot", f"udpin:127.0.0.1:{p_comp}", "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
+            "--log", str(comp_log), "--speedup-hint", f"{opt.speedup:g}", *sign), log_dir)
+        emulator = children.start("ruavs", _tuav(
+            "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
+            "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
+            "--speedup", f"{opt.speedup:g}", "--summary-json", str(emu_summary), *sign), log_dir)
+        mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
+                     "--flavour", opt.flavour, "--speedup", f"{opt.speedup:g}", "--home-ned", f"{home_n},{home_e}",
+                     "--mission", str(opt.mission_path), "--events", str(mock_events), *sign]
+        if opt.faults:
+            mock_args += ["--faults", opt.faults]
+        mock = children.start("mock", _tuav(*mock_args), log_dir)
+        injector = None
+        say("mock vehicle, rUAV emulator and companion started")
+        deadline = wall0 + opt.timeout_s
+        while companion.proc.poll() is None:
+            if time.monotonic() > deadline:
+                status["timed_out"] = True
+                say(f"timeout: the companion did not finish within {opt.timeout_s:g} s wall")
+                break
+            for c in (mock, emulator):
+                if c.proc.poll() not in (None, 0) and "died" not in status:
+                    status["died"] = c.name
+                    say(f"{c.name} exited with code {c.proc.returncode}; see {c.stderr_path}")
+            if "died" in status and status["died"] == "mock":
+                break
+            if injector is not None:
+                injector.tick()
+            time.sleep(0.05)
+        status["companion_rc"] = companion.proc.poll()
+        # Let the emulator finish its last reports and write its summary, then stop everyone.
+        try:
+            emulator.proc.wait(min(3.0, max(0.5, 5.0 * 3 / opt.speedup)))
+        except subprocess.TimeoutExpired:
+            pass
+    finally:
+        children.stop_all()
+        restore()
+    for c in children.children:
+        if c.thread is not None:
+            c.thread.join(2.0)
+    wall_s = time.monotonic() - wall0
+
+    comp_summary = _read_json(comp_log / "summary.json") or {}
+    emu = _read_json(emu_summary) or {}
+    if not emu and emulator.proc.stdout is not None:
+        try:
+            emu = json.loads((emulator.proc.stdout.read() or "{}").strip().splitlines()[-1])
+        except (OSError, ValueError, IndexError):
+            emu = {}
+    if injector is not None:
+        status["injector"] = injector.result()
+        injector.close()
+
+    sim = simulate_episode(mission, str(policy), batteries, start_cell, seed=opt.seed)
+    e2e = _e2e_figures(mission, comp_summary, emu, status)
+    e2e["events"] = _events(comp_log, comp_summary, mock_events, emu)
+    out = {
+        "e2e": e2e,
+        "sim": {"flying_time_min": sim["flying_time_min"], "harvested_wh": sim["harvested_wh_total"],
+                "n_steps": sim["n_steps"]},
+        "run": {
+            "mission": mission.name, "flavour": opt.flavour, "seed": opt.seed, "speedup": opt.speedup,
+            "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(policy),
+            "battery_wh": [float(b) for b in batteries],
+            "start_cell": list(grid.cell_rowcol(start_cell, mission.grid.cols)),
+            "wall_s": round(wall_s, 2), "log_dir": str(log_dir),
+            "exit_codes": {c.name: c.proc.returncode for c in children.children}, **status,
+        },
+    }
+    return out
+
+
+def _interesting(name: str, line: str) -> bool:
+    """Progress worth showing without --verbose: episode start, rUAVs leaving, failsafes, errors."""
+    low = line.lower()
+    keys = ("episode_start", "ruav_left", "all_left", "error", "failsafe", "override", "left", "summary",
+            "blackout", "refused", "traceback", "takeoff", "offboard", "guided", "landed", "warning")
+    return any(k in low for k in keys)
+
+
+def _e2e_figures(mission, comp: dict, emu: dict, status: dict) -> dict[str, Any]:
+    n = mission.n_ruavs
+    ft = comp.get("flying_time_min")
+    if not (isinstance(ft, list) and len(ft) == n):
+        ruavs = comp.get("ruavs")
+        if isinstance(ruavs, list) and len(ruavs) == n and all(isinstance(r, dict) for r in ruavs):
+            ft = [r.get("flying_time_min") for r in ruavs]
+        else:
+            ft = [None] * n
+    emu_ft = [r.get("flying_time_min") for r in emu.get("ruavs", [])] or [None] * n
+    completed = bool(comp.get("completed", False)) and status.get("companion_rc") == 0 and not status["timed_out"]
+    return {
+        "flying_time_min": ft,
+        "harvested_wh": emu.get("harvested_wh"),
+        "completed": completed,
+        "emulator_flying_time_min": emu_ft,
+        "emulator_harvested_wh": [r.get("harvested_wh") for r in emu.get("ruavs", [])],
+        "companion_exit_code": status.get("companion_rc"),
+    }
+
+
+# Mock vehicle log lines that are bookkeeping, not failsafe or fault events.
+_MOCK_ROUTINE = ("message_interval", "peer", "param_set", "start", "stop")
+
+
+def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict) -> list[dict]:
+    """Failsafe and fault events with vehicle times: the companion's log, the mock's log, the emulator's."""
+    events: list[dict] = []
+    for rec in _read_jsonl(comp_log / "flight_log.jsonl"):
+        if rec.get("type") == "event":
+            events.append({"source": "companion", **{k: v for k, v in rec.items() if k != "type"}})
+    if not events and isinstance(comp.get("events"), list):
+        events += [{"source": "companion", **e} for e in comp["events"] if isinstance(e, dict)]
+    for rec in _read_jsonl(mock_events):
+        rec = dict(rec)
+        if "t_vehicle_s" not in rec and isinstance(rec.get("t"), (int, float)):
+            rec["t_vehicle_s"] = rec.pop("t")
+        if rec.get("event") in _MOCK_ROUTINE:
+            continue
+        events.append({"source": "mock", **rec})
+    for rec in emu.get("events", []):
+        if rec.get("event") in ("episode_start", "ruav_left", "all_left"):
+            events.append({"source": "ruavs", **rec})
+
+    def key(e):
+        t = e.get("t_vehicle_s")
+        return t if isinstance(t, (int, float)) else float("inf")
+
+    return sorted(events, key=key)
+
+
