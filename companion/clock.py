@@ -17,7 +17,7 @@ ESTIMATE_WINDOW_WALL_S = 2.0
 
 
 class VehicleClock:
-    def __init__(self, speedup_hint: float | None = None, wall=time.monotonic):
+    def __init__(self, speedup_hint: float | None = None, wall=time.perf_counter):
         self._wall = wall
         self.hint = speedup_hint
         self.speedup = float(speedup_hint) if speedup_hint else 1.0
@@ -25,6 +25,7 @@ class VehicleClock:
         self.last_wall_s = 0.0
         self._anchor: tuple[float, float] | None = None  # (vehicle_s, wall_s) window start
         self.reboots = 0
+        self._last_now = 0.0
 
     @property
     def valid(self) -> bool:
@@ -39,6 +40,7 @@ class VehicleClock:
             if last - v > REBOOT_JUMP_S:
                 self.reboots += 1
                 self._anchor = None
+                self._last_now = 0.0
             else:
                 return False
         self.last_vehicle_s, self.last_wall_s = v, w
@@ -58,7 +60,10 @@ class VehicleClock:
         if self.last_vehicle_s is None:
             return 0.0
         w = self._wall() if wall_s is None else wall_s
-        return self.last_vehicle_s + max(0.0, w - self.last_wall_s) * self.speedup
+        t = self.last_vehicle_s + max(0.0, w - self.last_wall_s) * self.speedup
+        # never backwards: a fresh timestamp may land a little behind the extrapolation
+        self._last_now = t = max(t, self._last_now)
+        return t
 
     def wall_for(self, vehicle_dt_s: float) -> float:
         """Wall seconds corresponding to ``vehicle_dt_s`` at the current speed-up estimate."""

@@ -71,6 +71,7 @@ class LinkCounters:
     bad_frames: int = 0  # BAD_DATA from the parser: malformed, truncated, bad CRC, bad signature
     parser_errors: int = 0  # exceptions inside the parser (buffer dropped)
     send_errors: int = 0
+    unknown_frames: int = 0  # frames of message ids we do not know (random junk often parses as these)
     bad_bytes: int = 0
     bad_reasons: dict = field(default_factory=dict)
 
@@ -119,6 +120,9 @@ class Link:
                 key = " ".join(reason)
                 if len(c.bad_reasons) < 50 or key in c.bad_reasons:
                     c.bad_reasons[key] = c.bad_reasons.get(key, 0) + 1
+                continue
+            if msg.get_type().startswith("UNKNOWN"):
+                c.unknown_frames += 1  # pymavlink does not CRC-check unknown ids: junk, not data
                 continue
             c.received += 1
             if self.tlog is not None:

@@ -213,9 +213,11 @@ class Companion:
     def _heartbeat(self, hb) -> None:
         v = self.v
         v.hb_count += 1
-        v.hb_v = self.clock.now()
         v.armed = ap.is_armed(hb)
         v.custom_mode = hb.custom_mode
+        if not self.clock.valid:
+            return  # no vehicle time yet: loss detection starts with the first timestamp
+        v.hb_v = self.clock.now()
         if self.link_lost:
             self.link_lost = False
             self.link_back_v = v.hb_v
@@ -375,13 +377,13 @@ class Companion:
                     time.sleep(min(timeout, 0.002))
             except (InterruptedError, ValueError, OSError):
                 pass
-        wall = time.perf_counter()
+        clock = time.perf_counter
         for msg in self.ap_link.poll():
-            self._handle_ap(msg, wall)
+            self._handle_ap(msg, clock())
         if self.ruav_link is not None:
             for msg in self.ruav_link.poll():
-                self._handle_ruav(msg, wall)
-        self._tick(wall)
+                self._handle_ruav(msg, clock())  # stamped when parsed: the latency starts here
+        self._tick(clock())
 
     def _tick(self, wall: float) -> None:
         mono = time.monotonic()
@@ -652,7 +654,9 @@ class Companion:
                       vehicle_s=budget_v + 60.0, wall_s=budget_v + 60.0)
         if self.passive:
             raise ap.FlightError("pilot took over before the start cell was reached")
-        self.t0_ms = int(self.v.pos_ms)
+        # t0 = the next whole vehicle second: the rUAVs report at whole seconds, so with a whole T
+        # every decision time t0 + k*T coincides with a report (same batteries as offline).
+        self.t0_ms = int(math.ceil(self.v.pos_ms / 1000.0) * 1000)
         self.t0_v = self.t0_ms / 1000.0
         self.event("episode_start", t0_ms=self.t0_ms, start_cell=self.start_cell,
                    batteries_wh=[round(r.battery_wh, 3) for r in self.ruavs.ruavs])
@@ -663,8 +667,7 @@ class Companion:
 
     def fly_mission(self) -> None:
         self.phase = "MISSION"
-        self.k = 0
-        self._decide(self.clock.now(), time.perf_counter(), "start")
+        self.k = 0  # decision 0 is due at t0 (_decision_tick)
         while not self.ruavs.all_left():
             self.spin()
         self.completed = not self.passive and not self.override
