@@ -10,6 +10,7 @@ stamped with the vehicle time of the step it belongs to, whatever the wall-clock
 from __future__ import annotations
 
 import select
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -200,7 +201,12 @@ class MockVehicleServer:
             return
         if self.encoder.signing.sign_outgoing:
             self.encoder.signing.timestamp = max(self.encoder.signing.timestamp, _signing_now())
-        self.encoder.send(msg)
+        try:
+            self.encoder.send(msg)
+        except (struct.error, TypeError, ValueError, OverflowError) as e:
+            # a reply built from a field the client chose out of range: never crash over it
+            self._bad("unsendable_reply", t, self.links[0], detail=f"{msg.get_type()}: {e}")
+            return
         buf = self._capture.buf
         self.counters["messages_out"] += 1
         for i, link in enumerate(self.links):

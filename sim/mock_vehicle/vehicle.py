@@ -28,6 +28,7 @@ STREAM_MAX_GAP_S = 0.5     # "more than 2 Hz": consecutive setpoints at most thi
 STREAM_MIN_LENGTH_S = 1.0  # "for more than 1 s" before OFFBOARD is accepted
 TAKEOFF_DONE_M = 0.2       # takeoff complete within this of the target altitude
 FORCE_DISARM_MAGIC = 21196
+MAX_TAKEOFF_ALT_M = 1000.0  # (D) a takeoff above this is refused as nonsense
 ARDUPILOT_LAND_DISARM_S = 1.0
 
 FULL_ATTITUDE_Q = (1.0, 0.0, 0.0, 0.0)
@@ -332,8 +333,10 @@ class MockVehicle:
 
     # --- commands: each returns (MAV_RESULT, extra messages)
     def _cmd_arm(self, p, now_s, frame):
-        arm, force = p[0] >= 0.5, _int_param(p[1]) == FORCE_DISARM_MAGIC
-        if arm:
+        action, force = _int_param(p[0], -1), _int_param(p[1]) == FORCE_DISARM_MAGIC
+        if action not in (0, 1):
+            return mavlink.MAV_RESULT_DENIED, []  # param1 is 1 (arm) or 0 (disarm), nothing else
+        if action == 1:
             if self.armed:
                 return mavlink.MAV_RESULT_ACCEPTED, []
             if self.mode not in self.fl.armable_modes and not force:
@@ -372,7 +375,7 @@ class MockVehicle:
         if not self.fl.is_px4 and self.mode != "GUIDED":
             return mavlink.MAV_RESULT_DENIED, []  # ArduPilot takes off by command in GUIDED only
         alt = self._takeoff_altitude(p[6], frame)
-        if not math.isfinite(alt) or alt <= 0.0:
+        if not math.isfinite(alt) or not 0.0 < alt <= MAX_TAKEOFF_ALT_M:
             return mavlink.MAV_RESULT_DENIED, []
         if self.fl.is_px4:
             self._set_mode("TAKEOFF", now_s, reason="takeoff command")
@@ -438,6 +441,8 @@ class MockVehicle:
 
     def _cmd_get_message_interval(self, p, now_s, frame):
         msg_id = _int_param(p[0], -1)
+        if not 0 <= msg_id <= 0xFFFF:
+            return mavlink.MAV_RESULT_DENIED, []
         rate = self.rates_hz.get(msg_id)
         if rate is None:
             interval = 0
