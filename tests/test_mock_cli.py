@@ -31,6 +31,7 @@ def _run(*args: str, timeout_s: float = 20.0) -> subprocess.CompletedProcess:
     (["--faults", "nak=frobnicate"], "nak=frobnicate"),
     (["--mission", "/nonexistent/mission.yaml"], "mission.yaml"),
     (["--signing-key-file", "/nonexistent/key"], "signing key file not found"),
+    (["--events", "/nonexistent/dir/ev.jsonl"], "--events"),
 ])
 def test_bad_arguments_exit_2_with_a_message(args, needle):
     r = _run(*args)

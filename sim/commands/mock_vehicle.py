@@ -77,7 +77,10 @@ def run(args: argparse.Namespace) -> int:
     from sim.mock_vehicle.events import EventLog
 
     cfg = build_config(args)
-    events = EventLog(path=args.events, keep=False)
+    try:
+        events = EventLog(path=args.events, keep=False)
+    except OSError as e:
+        raise UserError(f"--events {args.events}: cannot open for appending: {e.strerror or e}") from None
     server = MockVehicleServer(cfg, events)
     server.open()  # UserError for a link that cannot be opened (port in use, no device)
 
