@@ -42,6 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="wall seconds to wait for the autopilot's HEARTBEAT (default 30)")
     p.add_argument("--ruav-wait", type=float, default=30.0, metavar="S",
                    help="wall seconds to wait for every rUAV's first BATTERY_STATUS (default 30)")
+    p.add_argument("--failsafe-wall-floor", type=float, default=0.1, metavar="S",
+                   help="(D) a vehicle-time failsafe timeout also waits this many wall seconds (default 0.1; "
+                        "matters only at high speed-ups, where 1.5 vehicle s are a few ms)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
@@ -55,6 +58,8 @@ def _check_args(args, mission) -> None:
         raise UserError(f"--speedup-hint: expected a positive number, got {args.speedup_hint}")
     if not args.setpoint_rate_hz >= 10:
         raise UserError(f"--setpoint-rate-hz: expected >= 10 (vehicle time), got {args.setpoint_rate_hz}")
+    if not args.failsafe_wall_floor >= 0:
+        raise UserError(f"--failsafe-wall-floor: expected >= 0, got {args.failsafe_wall_floor}")
     if not (args.connect_timeout > 0 and args.ruav_wait > 0):
         raise UserError("--connect-timeout and --ruav-wait must be positive")
 
@@ -94,7 +99,8 @@ def run(args) -> int:
     secret = load_signing_key(args.signing_key_file)
     log_dir = check_log_dir(args.log)
     opts = Options(sysid=args.sysid, speedup_hint=args.speedup_hint, setpoint_rate_hz=args.setpoint_rate_hz,
-                   connect_timeout_s=args.connect_timeout, ruav_wait_s=args.ruav_wait)
+                   connect_timeout_s=args.connect_timeout, ruav_wait_s=args.ruav_wait,
+                   failsafe_wall_floor_s=args.failsafe_wall_floor)
     ap_link = open_link(args.autopilot, "autopilot", opts.sysid, opts.compid, args.baud, secret)
     ruav_link = None
     try:

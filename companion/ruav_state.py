@@ -76,11 +76,13 @@ class RuavTracker:
         r.left_s = float(value_s)
         return r
 
-    def check_stale(self, now_v: float) -> list[RuavState]:
-        """rUAVs that just became stale (silent > timeout); the caller logs a warning."""
+    def check_stale(self, now_v: float, wall: float = 0.0, wall_floor_s: float = 0.0) -> list[RuavState]:
+        """rUAVs that just became stale (silent > timeout vehicle s and > wall_floor_s wall s)."""
         out = []
         for r in self.ruavs:
             if r.gone or r.stale:
+                continue
+            if wall_floor_s > 0 and r.last_report_v is not None and wall - r.last_report_wall <= wall_floor_s:
                 continue
             if r.last_report_v is None or now_v - r.last_report_v > self.timeout_s:
                 if r.last_report_v is None and now_v < self.timeout_s:

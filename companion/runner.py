@@ -56,6 +56,9 @@ class Options:
     decision_grace_s: float = 0.5  # vehicle: how long a decision waits for the reports at its time
     prestream_s: float = 1.5  # vehicle: PX4 wants > 1 s of setpoints before OFFBOARD
     land_wait_s: float = 20.0  # wall
+    # (D) A vehicle-time timeout that ends in a failsafe also needs this much wall time: at a high
+    # speed-up 1.5 vehicle s are a few ms, less than a process may go unscheduled. No effect at 1x.
+    failsafe_wall_floor_s: float = 0.1
 
 
 @dataclass
@@ -77,6 +80,7 @@ class Vehicle:
     custom_mode: int = 0
     armed: bool = False
     hb_v: float | None = None  # vehicle time of the latest autopilot HEARTBEAT
+    hb_wall: float = 0.0  # perf_counter of its receipt
     hb_count: int = 0
     pos: tuple[float, float, float] | None = None
     vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -114,6 +118,8 @@ class Companion:
         self.stream_sp: tuple[float, float, float] | None = None
         self.next_sp_v = 0.0
         self.sp_sent = 0
+        self.last_sp_v: float | None = None
+        self.max_sp_gap_v = 0.0  # longest pause of the stream during the mission (vehicle s)
         self.sp_first_v: float | None = None
         self.sp_first_wall = 0.0
         self.next_hb_wall = 0.0
@@ -218,6 +224,7 @@ class Companion:
         if not self.clock.valid:
             return  # no vehicle time yet: loss detection starts with the first timestamp
         v.hb_v = self.clock.now()
+        v.hb_wall = time.perf_counter()
         if self.link_lost:
             self.link_lost = False
             self.link_back_v = v.hb_v
@@ -283,6 +290,9 @@ class Companion:
             POSITION_ONLY_MASK, sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, 0, 0)
         self._send_ap(msg)
         self.sp_sent += 1
+        if self.phase == "MISSION" and self.last_sp_v is not None:
+            self.max_sp_gap_v = max(self.max_sp_gap_v, now_v - self.last_sp_v)
+        self.last_sp_v = now_v
         if self.sp_first_v is None:
             self.sp_first_v, self.sp_first_wall = now_v, time.perf_counter()
 
@@ -397,7 +407,7 @@ class Companion:
                 self.event("bad_frames", detail="malformed/unsigned MAVLink input dropped (counted in summary)")
             self._last_bad_frames = bad
         if self.t0_v is not None:
-            for r in self.ruavs.check_stale(now):
+            for r in self.ruavs.check_stale(now, wall, self.opts.failsafe_wall_floor_s):
                 self.event("ruav_telemetry_stale", sysid=r.sysid,
                            silent_s=None if r.last_report_v is None else round(now - r.last_report_v, 3),
                            detail="counts as gone (level 0)")
@@ -426,7 +436,8 @@ class Companion:
         if self.v.hb_v is None or self.link_lost:
             return
         age = now - self.v.hb_v
-        if age > self.m.failsafe.heartbeat_timeout_s:
+        if (age > self.m.failsafe.heartbeat_timeout_s
+                and time.perf_counter() - self.v.hb_wall > self.opts.failsafe_wall_floor_s):
             self.link_lost = True
             self.resume = None
             self.event("failsafe_heartbeat_lost", heartbeat_age_s=round(age, 3),
@@ -755,7 +766,7 @@ class Companion:
             "ruav_system_ids": list(m.deployment.ruav_system_ids),
             "start_cell": self.start_cell, "t0_vehicle_s": self.t0_v, "decisions": self.decisions,
             "decision_latency_us": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] if lat else None, "n": len(lat)},
-            "setpoints_sent": self.sp_sent, "setpoint_rate_hz_vehicle": sp_rate_v, "setpoint_rate_hz_wall": sp_rate_wall,
+            "setpoints_sent": self.sp_sent, "max_setpoint_gap_vehicle_s": round(self.max_sp_gap_v, 3), "setpoint_rate_hz_vehicle": sp_rate_v, "setpoint_rate_hz_wall": sp_rate_wall,
             "speedup_estimate": round(self.clock.speedup, 3),
             "ignored": dict(self.ignored), "links": links,
             "event_counts": dict(self._event_counts), "events": list(self.log.events),
