@@ -301,3 +301,17 @@ def test_nan_and_garbage_values_do_not_crash():
         s.v.handle(cmd(c, nan, nan, nan, nan, nan, nan, nan), 0.0)
     s.v.handle(sp(nan, 1.0, 2.0), 0.0)
     assert s.v.counters["setpoints_ignored"] == 1
+
+
+def test_offboard_loss_waits_the_wall_clock_floor():
+    wall = [100.0]
+    s = Sim(loss_wall_floor_s=0.2)
+    s.v.wall_clock = lambda: wall[0]
+    _px4_in_air(s)
+    s.run(1.5, setpoint=(0, 0, -3))
+    assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *OFFBOARD_P)) == mavlink.MAV_RESULT_ACCEPTED
+    s.run(3.0)  # 3 vehicle s without setpoints, but no wall time passed (a client paused at speed-up 100)
+    assert s.mode_string() == "OFFBOARD"
+    wall[0] += 0.25
+    s.run(0.1)
+    assert s.mode_string() == "POSCTL"

@@ -10,6 +10,7 @@ from companion.errors import UserError
 from companion.signing import add_signing_argument, load_signing_key
 
 DEFAULT_LINK = "udpout:127.0.0.1:14540"  # PX4 SITL's onboard (offboard API) link
+DEFAULT_LOSS_WALL_FLOOR_S = 0.2
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,6 +31,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--events", default=None, metavar="FILE",
                    help="append JSON-lines events (mode changes, faults, bad input) here instead of stderr")
     p.add_argument("--max-vehicle-s", type=float, default=None, help="stop after this much vehicle time")
+    p.add_argument("--loss-wall-floor-s", type=float, default=DEFAULT_LOSS_WALL_FLOOR_S, metavar="S",
+                   help="PX4 offboard loss (COM_OF_LOSS_T, vehicle time) also waits this many wall seconds since the "
+                        f"last setpoint, so scheduling hiccups at high speed-ups are no loss (default "
+                        f"{DEFAULT_LOSS_WALL_FLOOR_S}; 0: pure vehicle time; no effect at speed-up 1)")
     add_signing_argument(p)
 
 
@@ -59,6 +64,8 @@ def build_config(args: argparse.Namespace):
         raise UserError(f"--sysid: expected 1..255, got {args.sysid}")
     if args.max_vehicle_s is not None and not args.max_vehicle_s > 0:
         raise UserError(f"--max-vehicle-s: expected a positive number, got {args.max_vehicle_s}")
+    if not (math.isfinite(args.loss_wall_floor_s) and 0 <= args.loss_wall_floor_s <= 10):
+        raise UserError(f"--loss-wall-floor-s: expected 0..10 seconds, got {args.loss_wall_floor_s}")
     links = args.link or [DEFAULT_LINK]
     for url in links:
         check_url(url)
@@ -67,7 +74,7 @@ def build_config(args: argparse.Namespace):
         dep = load_mission(args.mission).deployment
         speed, accel = dep.max_speed_m_s, dep.max_accel_m_s2
     vehicle = VehicleConfig(flavour=FLAVOURS[args.flavour], sysid=args.sysid, home_ned_m=parse_home(args.home_ned),
-                            max_speed_m_s=speed, max_accel_m_s2=accel)
+                            max_speed_m_s=speed, max_accel_m_s2=accel, loss_wall_floor_s=args.loss_wall_floor_s)
     return ServerConfig(links=links, vehicle=vehicle, speedup=args.speedup, faults=parse_faults(args.faults),
                         seed=args.seed, signing_key=load_signing_key(args.signing_key_file))
 

@@ -70,6 +70,7 @@ class MockVehicleServer:
         vcfg.faults = Faults(nak_commands=frozenset(spec.nak_commands), refuse_modes=frozenset(spec.refuse_modes))
         self.vehicle = MockVehicle(vcfg, self.events)
         self.vehicle.boot_unix_s = time.time()
+        self.vehicle.wall_clock = time.monotonic
         self.links: list[Link] = []
         self._capture = _Capture()
         self.encoder = mavlink.MAVLink(self._capture, vcfg.sysid, vcfg.compid)

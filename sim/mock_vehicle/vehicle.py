@@ -84,6 +84,9 @@ class VehicleConfig:
     max_speed_m_s: float | None = None   # None: the flavour's parameter default
     max_accel_m_s2: float | None = None
     faults: Faults = field(default_factory=Faults)
+    # (D) COM_OF_LOSS_T also waits this much wall time since the last setpoint (with a wall
+    # clock set): at high speed-ups a client not scheduled for a few ms must not look lost.
+    loss_wall_floor_s: float = 0.0
 
 
 class MockVehicle:
@@ -116,6 +119,8 @@ class MockVehicle:
         self.counters: dict[str, int] = {"commands": 0, "unsupported_commands": 0, "setpoints": 0,
                                          "setpoints_ignored": 0, "naks_withheld": 0}
         self.boot_unix_s: float = 0.0  # set by the server: SYSTEM_TIME = boot_unix_s + now_s
+        self.wall_clock: Callable[[], float] | None = None  # set by the server (time.monotonic)
+        self.last_setpoint_wall_s: float | None = None
 
     # ----------------------------------------------------------------- parameters -> limits
     def _apply_mission_limits(self, speed: float | None, accel: float | None) -> None:
@@ -286,6 +291,9 @@ class MockVehicle:
             return
         last = self.last_setpoint_s
         if last is None or now_s - last > self.params.get("COM_OF_LOSS_T"):
+            if (self.wall_clock is not None and self.last_setpoint_wall_s is not None
+                    and self.wall_clock() - self.last_setpoint_wall_s < self.cfg.loss_wall_floor_s):
+                return
             self.events("offboard_lost", now_s, last_setpoint_s=None if last is None else round(last, 3))
             self._set_mode(self.fl.fallback_mode, now_s, reason="offboard setpoints lost")
 
@@ -507,6 +515,7 @@ class MockVehicle:
         if self.last_setpoint_s is None or now_s - self.last_setpoint_s > STREAM_MAX_GAP_S:
             self.stream_start_s = now_s
         self.last_setpoint_s = now_s
+        self.last_setpoint_wall_s = self.wall_clock() if self.wall_clock is not None else None
         sp = Setpoint(now_s, pos, vel, yaw)
         if self.fl.is_px4 or self.mode == self.fl.external_mode:
             self.setpoint = sp
