@@ -34,14 +34,14 @@ def test_env_checker(env):
 def test_env_checker_many_action_seeds():
     # The checker draws an action before a seeded reset: it must pass whatever the action space's RNG.
     for seed in range(10):
-        e = sim.gym_env.ChargingGridEnv(SCEN1)
+        e = gym.make("tuav/ChargingGrid-v0", mission=SCEN1).unwrapped
         e.action_space.seed(seed)
         check_env(e)
 
 
 def test_env_checker_other_scenarios():
     for k in (2, 3):
-        check_env(sim.gym_env.ChargingGridEnv(str(ROOT / "mission_configs" / f"scenario-{k}.yaml")))
+        check_env(gym.make("tuav/ChargingGrid-v0", mission=str(ROOT / "mission_configs" / f"scenario-{k}.yaml")).unwrapped)
 
 
 def test_make_with_module_prefix():
@@ -147,7 +147,7 @@ def test_5x5_grid_four_ruavs():
     d["grid"].update(rows=5, cols=5)
     d["ruavs"] = [{"cell": c} for c in ([0, 0], [4, 4], [2, 3], [4, 0])]
     d["deployment"]["ruav_system_ids"] = [11, 12, 13, 14]
-    e = sim.gym_env.ChargingGridEnv(mission_from_dict(d, "5x5"))
+    e = gym.make("tuav/ChargingGrid-v0", mission=mission_from_dict(d, "5x5")).unwrapped
     assert e.observation_space.n == 25 * 5**4
     check_env(e)
     obs, info = e.reset(seed=5, options={"start_cell": (4, 4), "battery_wh": [100, 100, 100, 100]})
