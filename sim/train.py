@@ -129,6 +129,8 @@ def train(mission, protocol: str | Protocol = "paper", seed: int = 0, episodes: 
 
         bar = tqdm(total=proto.episodes, file=sys.stderr, unit="ep", desc=f"train {mission.name} ({proto.name})",
                    dynamic_ncols=True, mininterval=0.25)
+    # Compile (or load from numba's on-disk cache) before the clock starts: zero episodes.
+    engine.run_training(ea, q, visits, eps[:0], alpha, proto.gamma, rng, flying[:0])
     steps = 0
     seconds = 0.0
     try:
