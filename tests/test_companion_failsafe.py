@@ -1,0 +1,271 @@
+"""Companion failsafes, driven in-process with fake links and a fake vehicle clock (deterministic):
+pilot takeover, heartbeat loss and return, resume after link loss (on/off), second autopilot,
+unknown systems, command retries, refused mode change, geofence clamp, stale rUAV telemetry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion import autopilot as ap
+from companion.flight_log import FlightLog
+from companion.link import LinkCounters
+from companion.mavlink import mavlink
+from companion.mission import load_mission
+from companion.policy_file import Policy
+from companion.ruav_telemetry import battery_status_fields
+from companion.runner import Companion, Options
+
+MISSION = "mission_configs/scenario-1.yaml"
+SPEEDUP = 20.0
+
+
+class FakeLink:
+    def __init__(self, name="autopilot"):
+        self.name, self.url = name, f"fake:{name}"
+        self.inbox: list = []
+        self.sent: list = []
+        self.counters = LinkCounters()
+        self.tlog = None
+
+    def poll(self, max_messages=200):
+        out, self.inbox = self.inbox, []
+        return out
+
+    def send(self, msg):
+        self.sent.append(msg)
+        return True
+
+    def fileno(self):
+        return None
+
+    def signing(self):
+        return {"rejected": 0}
+
+    def close(self):
+        pass
+
+    def types(self):
+        return [m.get_type() for m in self.sent]
+
+    def clear(self):
+        self.sent.clear()
+
+
+def wire(msg, sysid=1, compid=1):
+    """A message as it comes off the wire (with its header)."""
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    return mavlink.MAVLink(None).decode(bytearray(msg.pack(mav)))
+
+
+def heartbeat(mode: ap.ModeSpec, armed=True, sysid=1, autopilot=mavlink.MAV_AUTOPILOT_PX4):
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return wire(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, autopilot, base, mode.custom_mode, 4, 3),
+                sysid)
+
+
+def position(t_ms, x=5.0, y=5.0, z=-11.0):
+    return wire(mavlink.MAVLink_local_position_ned_message(t_ms, x, y, z, 0, 0, 0))
+
+
+def battery(sysid, wh, gone=False):
+    return wire(mavlink.MAVLink_battery_status_message(**battery_status_fields(wh, 100.0, 50.0, gone)), sysid)
+
+
+class Rig:
+    """A Companion in the MISSION phase, in OFFBOARD, with a scripted vehicle clock."""
+
+    def __init__(self, tmp_path, **failsafe):
+        m = load_mission(MISSION)
+        if failsafe:
+            m = m.replace("failsafe", **failsafe)
+        self.m = m
+        q = np.zeros((m.n_states, 9))
+        self.ap, self.ru = FakeLink(), FakeLink("ruav")
+        self.log = FlightLog(tmp_path / "log")
+        self.wall = 1000.0
+        self.c = Companion(m, Policy(q, {}, "fake.npz"), self.ap, self.ru, self.log,
+                           Options(speedup_hint=SPEEDUP, failsafe_wall_floor_s=0.0))
+        self.c.clock._wall = lambda: self.wall
+        self.t_ms = 10_000
+        self.mode = ap.guided_mode(ap.PX4)
+        self.feed(heartbeat(self.mode), position(self.t_ms), heartbeat(self.mode))  # lock, clock, hb time
+        c = self.c
+        c.phase, c.controlled, c.cell, c.start_cell = "MISSION", True, 4, 4
+        c.t0_ms, c.t0_v = self.t_ms, self.t_ms / 1000.0
+        c.stream_sp = c.table.setpoints[4]
+        for s in m.deployment.ruav_system_ids:
+            self.feed_ruav(battery(s, 80.0))
+
+    def feed(self, *msgs):
+        for msg in msgs:
+            self.c._handle_ap(msg, self.wall)
+        self.c._tick(self.wall)
+
+    def feed_ruav(self, *msgs):
+        for msg in msgs:
+            self.c._handle_ruav(msg, self.wall)
+        self.c._tick(self.wall)
+
+    def advance(self, vehicle_s, step_s=0.05, hb=True, pos=True, mode=None, armed=True, ruavs=True):
+        """Let vehicle time pass; the vehicle sends 20 Hz positions and 1 Hz heartbeats, the rUAVs
+        1 Hz batteries (80 Wh), unless told not to."""
+        n = round(vehicle_s / step_s)
+        for _ in range(n):
+            self.wall += step_s / SPEEDUP
+            self.t_ms += int(step_s * 1000)
+            msgs = [position(self.t_ms)] if pos else []
+            if hb and self.t_ms % 1000 == 0:
+                msgs.append(heartbeat(mode or self.mode, armed))
+            self.feed(*msgs)
+            if ruavs and self.t_ms % 1000 == 0:
+                self.feed_ruav(*[battery(s, 80.0) for s in self.m.deployment.ruav_system_ids])
+
+    def events(self):
+        return [e["event"] for e in self.log.events]
+
+
+def setpoints(link):
+    return [m for m in link.sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+
+def test_streams_position_setpoints_at_the_rate(tmp_path):
+    r = Rig(tmp_path)
+    r.ap.clear()
+    r.advance(2.0)
+    sps = setpoints(r.ap)
+    assert 20 <= len(sps) <= 40  # 15 Hz of vehicle time over 2 s, on the 20 Hz position ticks
+    sp = sps[-1]
+    assert sp.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and sp.type_mask == 3576
+    assert (sp.x, sp.y, sp.z) == pytest.approx(r.c.table.setpoints[4])
+
+
+def test_pilot_override_stops_streaming_and_never_switches_back(tmp_path):
+    r = Rig(tmp_path)
+    r.advance(1.0)
+    r.ap.clear()
+    posctl = ap.px4_mode("POSCTL")
+    r.feed(heartbeat(posctl))
+    r.advance(10.0, mode=posctl)
+    assert "pilot_override" in r.events()
+    assert r.c.passive and r.c.override and not r.c.controlled
+    assert setpoints(r.ap) == []
+    assert "COMMAND_LONG" not in r.ap.types()  # no attempt to take the mode back
+    r.advance(5.0, mode=r.mode)  # even if the vehicle comes back to OFFBOARD by itself
+    assert setpoints(r.ap) == []
+
+
+def test_disarm_is_a_takeover(tmp_path):
+    r = Rig(tmp_path)
+    r.ap.clear()
+    r.feed(heartbeat(r.mode, armed=False))
+    r.advance(2.0, armed=False)
+    assert r.c.passive and setpoints(r.ap) == [] and "pilot_override" in r.events()
+
+
+def test_heartbeat_loss_stops_commanding_then_goes_on_if_still_offboard(tmp_path):
+    r = Rig(tmp_path)
+    r.advance(1.0)
+    r.ap.clear()
+    r.advance(1.4, hb=False, pos=False)  # blackout, shorter than the timeout: nothing happens
+    assert not r.c.link_lost
+    r.advance(0.6, hb=False, pos=False)  # now 2 s without a heartbeat
+    assert r.c.link_lost and "failsafe_heartbeat_lost" in r.events()
+    ev = next(e for e in r.log.events if e["event"] == "failsafe_heartbeat_lost")
+    assert 1.5 <= ev["heartbeat_age_s"] < 1.6  # fired within the timeout's resolution
+    r.ap.clear()
+    r.advance(1.0, hb=False, pos=False)
+    assert setpoints(r.ap) == []  # stopped commanding
+    r.feed(heartbeat(r.mode), position(r.t_ms))
+    assert not r.c.link_lost and r.c.controlled and "failsafe_cleared" in r.events()
+    r.advance(1.0)
+    assert len(setpoints(r.ap)) >= 10
+
+
+def test_resume_after_link_loss_reenters_offboard_after_link_stable(tmp_path):
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(3.0, hb=False, pos=False)
+    assert r.c.link_lost
+    r.ap.clear()
+    r.feed(heartbeat(posctl), position(r.t_ms))  # PX4 fell back during the loss
+    assert "failsafe_resume_wait" in r.events() and not r.c.passive
+    r.advance(1.9, mode=posctl)
+    assert "COMMAND_LONG" not in r.ap.types()  # waits for link_stable_s = 2 s
+    assert len(setpoints(r.ap)) > 10  # pre-streams meanwhile (PX4 needs > 1 s before OFFBOARD)
+    r.advance(0.2, mode=posctl)
+    cmds = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
+    assert len(cmds) == 1 and cmds[0].command == mavlink.MAV_CMD_DO_SET_MODE and cmds[0].param2 == 6
+    r.feed(wire(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED)))
+    r.feed(heartbeat(r.mode))
+    assert r.c.controlled and not r.c.passive
+    assert r.events().count("failsafe_cleared") == 1
+
+
+def test_no_resume_when_not_configured(tmp_path):
+    r = Rig(tmp_path, resume_after_link_loss=False)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(3.0, hb=False, pos=False)
+    r.ap.clear()
+    r.feed(heartbeat(posctl), position(r.t_ms))
+    r.advance(5.0, mode=posctl)
+    assert r.c.passive and "failsafe_passive" in r.events()
+    assert r.ap.sent == [] or set(r.ap.types()) <= {"HEARTBEAT"}
+
+
+def test_second_autopilot_and_unknown_systems_are_ignored(tmp_path):
+    r = Rig(tmp_path)
+    r.feed(heartbeat(ap.px4_mode("POSCTL"), sysid=7), heartbeat(ap.px4_mode("POSCTL"), armed=False, sysid=7))
+    assert not r.c.passive and r.c.controlled
+    assert r.events().count("second_autopilot_ignored") == 1 and r.c.ignored["second_autopilot"] == 2
+    before = [x.battery_wh for x in r.c.ruavs.ruavs]
+    r.feed_ruav(battery(99, 30.0), battery(99, 10.0, gone=True))
+    assert [x.battery_wh for x in r.c.ruavs.ruavs] == before and r.c.ignored["unknown_system"] == 2
+    # impossible battery values from a known rUAV: ignored, counted, logged
+    bad = battery(11, 50.0)
+    bad.energy_consumed = -7
+    r.feed_ruav(bad)
+    assert r.c.ignored["invalid_battery"] == 1 and r.c.ruavs.ruavs[0].battery_wh == pytest.approx(80.0, abs=0.03)
+
+
+def test_stale_ruav_counts_as_level_zero(tmp_path):
+    r = Rig(tmp_path)
+    # rUAV 12 keeps reporting, 11 and 13 fall silent for > 5 s
+    for _ in range(7):
+        r.advance(1.0, ruavs=False)
+        r.feed_ruav(battery(12, 79.0))
+    assert "ruav_telemetry_stale" in r.events()
+    levels = [r.c.table.level(x.battery_wh, r.c.ruavs.live(x)) for x in r.c.ruavs.ruavs]
+    assert levels == [0, 3, 0]
+
+
+def test_geofence_clamp_is_logged_and_never_sent_outside(tmp_path):
+    r = Rig(tmp_path)
+    r.ap.clear()
+    r.c._send_setpoint((500.0, -3.0, -200.0), r.c.clock.now())
+    sp = setpoints(r.ap)[-1]
+    assert r.c.fence.contains(sp.x, sp.y, sp.z)
+    assert "geofence_clamp" in r.events()
+
+
+def test_command_without_ack_is_retried_then_fails_clearly(tmp_path):
+    r = Rig(tmp_path, command_timeout_s=0.02, command_retries=2)
+    r.c.controlled = False
+    r.ap.clear()
+    with pytest.raises(ap.CommandTimeout, match="no COMMAND_ACK.*3 attempts"):
+        r.c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
+    cmds = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
+    assert [m.confirmation for m in cmds] == [0, 1, 2]
+
+
+def test_refused_mode_change_is_reported_not_looped(tmp_path):
+    r = Rig(tmp_path)
+    r.c.controlled = False
+    r.ap.clear()
+    p = r.c.start_command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    r.feed(wire(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_DENIED)))
+    assert p.done and p.result == mavlink.MAV_RESULT_DENIED
+    with pytest.raises(ap.CommandRefused, match="DENIED"):
+        r.c._check_result(p, "mode change to OFFBOARD")
+    r.advance(5.0)
+    assert [m.get_type() for m in r.ap.sent].count("COMMAND_LONG") == 1
