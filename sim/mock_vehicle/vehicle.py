@@ -121,6 +121,7 @@ class MockVehicle:
         self.boot_unix_s: float = 0.0  # set by the server: SYSTEM_TIME = boot_unix_s + now_s
         self.wall_clock: Callable[[], float] | None = None  # set by the server (time.monotonic)
         self.last_setpoint_wall_s: float | None = None
+        self.stream_count = 0  # setpoints in the current unbroken stream
 
     # ----------------------------------------------------------------- parameters -> limits
     def _apply_mission_limits(self, speed: float | None, accel: float | None) -> None:
@@ -283,8 +284,21 @@ class MockVehicle:
         """Setpoints have streamed for more than 1 s at more than 2 Hz (vehicle time) and still do."""
         if self.last_setpoint_s is None or self.stream_start_s is None:
             return False
-        return (now_s - self.last_setpoint_s <= STREAM_MAX_GAP_S
+        return (not self._stream_gap(now_s)
                 and self.last_setpoint_s - self.stream_start_s > STREAM_MIN_LENGTH_S)
+
+    def _stream_gap(self, now_s: float) -> bool:
+        """Has the setpoint stream broken off (more than STREAM_MAX_GAP_S since the last one)?
+
+        (D) With a wall clock and a wall floor, the gap must also be half the floor in wall time,
+        as for COM_OF_LOSS_T: at speed-up 100, 0.5 vehicle s is 5 ms, one scheduling hiccup."""
+        if self.last_setpoint_s is None:
+            return True
+        if now_s - self.last_setpoint_s <= STREAM_MAX_GAP_S:
+            return False
+        if self.wall_clock is not None and self.last_setpoint_wall_s is not None:
+            return self.wall_clock() - self.last_setpoint_wall_s >= self.cfg.loss_wall_floor_s / 2.0
+        return True
 
     def _check_offboard_loss(self, now_s: float) -> None:
         if not self.fl.is_px4 or self.mode != self.fl.external_mode:
@@ -408,7 +422,9 @@ class MockVehicle:
             self.events("fault_refuse_mode", now_s, mode=mode)
             return mavlink.MAV_RESULT_DENIED
         if self.fl.is_px4 and mode == "OFFBOARD" and not self.offboard_stream_ok(now_s):
-            self.events("offboard_refused", now_s, reason="no setpoint stream (>2 Hz for >1 s)")
+            self.events("offboard_refused", now_s, reason="no setpoint stream (>2 Hz for >1 s)",
+                        stream_start_s=_r(self.stream_start_s), last_setpoint_s=_r(self.last_setpoint_s),
+                        stream_setpoints=self.stream_count)
             return mavlink.MAV_RESULT_DENIED
         if mode == self.mode:
             return mavlink.MAV_RESULT_ACCEPTED
@@ -512,8 +528,10 @@ class MockVehicle:
         yaw = None if mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE or not math.isfinite(msg.yaw) else msg.yaw
         self.counters["setpoints"] += 1
         # the stream (for the PX4 rule) counts every valid setpoint, in any mode
-        if self.last_setpoint_s is None or now_s - self.last_setpoint_s > STREAM_MAX_GAP_S:
+        if self._stream_gap(now_s):
             self.stream_start_s = now_s
+            self.stream_count = 0
+        self.stream_count += 1
         self.last_setpoint_s = now_s
         self.last_setpoint_wall_s = self.wall_clock() if self.wall_clock is not None else None
         sp = Setpoint(now_s, pos, vel, yaw)
@@ -678,6 +696,10 @@ class MockVehicle:
         mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
         mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
     }
+
+
+def _r(t: float | None) -> float | None:
+    return None if t is None else round(t, 3)
 
 
 def _int_param(x: float, default: int = 0) -> int:
