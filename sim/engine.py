@@ -1,4 +1,4 @@
-"""The compiled episode engine: numba kernels for training and batch evaluation (MODEL.md).
+"""The compiled episode engine: numba kernels for training, batch evaluation and replay (MODEL.md).
 
 The dynamics are those of ``sim.model.step`` (the plain-Python twin), line for line: the tests step
 both with the same actions and compare batteries, rewards and flying times. Nothing here assumes a
