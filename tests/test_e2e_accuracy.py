@@ -1,0 +1,64 @@
+"""End to end over MAVLink vs the offline simulation, 5 seeds x both flavours (``tuav demo --json``).
+
+Each run flies scenario-1's shipped policy through the mock vehicle, the rUAV emulator and the
+companion, and compares with ``simulate_episode`` from the same initial batteries and start cell:
+every rUAV's flying time within 0.25 min, the total harvested energy within 10 %.
+
+To keep the suite's wall time modest the mission is scenario-1 with a narrower initial battery
+range ([22, 32] Wh: episodes of 2-12 min instead of 50-80 min). Everything the policy depends on
+(the fingerprint: grid, rUAV cells, levels, capacity, reserve, step) is unchanged, so the shipped
+policy flies it. The full-length comparison is in ``make faults`` (results/faults.md).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEEDUP = 25.0
+SEEDS = range(5)
+
+
+def short_mission(tmp_path: Path) -> Path:
+    data = yaml.safe_load((ROOT / "mission_configs" / "scenario-1.yaml").read_text())
+    data["battery"]["init_range_wh"] = [22.0, 32.0]
+    p = tmp_path / "scenario-1-short.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def run_demo_json(tmp_path: Path, *extra: str, timeout_s: float = 150.0) -> dict:
+    cmd = [sys.executable, "-m", "sim.cli", "demo", "--json", "--log-dir", str(tmp_path / "logs"), *extra]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s, check=False)
+    assert r.stdout.strip(), f"no JSON on stdout; stderr:\n{r.stderr[-3000:]}"
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    out["_rc"] = r.returncode
+    out["_stderr"] = r.stderr
+    return out
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+@pytest.mark.parametrize("seed", SEEDS)
+def test_end_to_end_matches_the_simulation(tmp_path, flavour, seed):
+    mission = short_mission(tmp_path)
+    out = run_demo_json(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
+                        "--speedup", f"{SPEEDUP:g}")
+    e2e, sim = out["e2e"], out["sim"]
+    assert set(out) >= {"e2e", "sim"}
+    assert set(e2e) >= {"flying_time_min", "harvested_wh", "completed", "events"}
+    assert set(sim) >= {"flying_time_min", "harvested_wh"}
+    assert e2e["completed"], f"mission did not complete; events: {e2e['events']}\n{out['_stderr'][-2000:]}"
+    assert out["_rc"] == 0
+    assert len(e2e["flying_time_min"]) == len(sim["flying_time_min"]) == 3
+    for i, (a, b) in enumerate(zip(e2e["flying_time_min"], sim["flying_time_min"])):
+        assert abs(a - b) <= 0.25, f"rUAV {i}: e2e {a:.3f} min vs sim {b:.3f} min"
+    assert e2e["harvested_wh"] == pytest.approx(sim["harvested_wh"], rel=0.10)
+    # The companion's flying times (from LEFT_S) agree with what the emulator integrated.
+    for a, b in zip(e2e["flying_time_min"], e2e["emulator_flying_time_min"]):
+        assert abs(a - b) < 0.02
