@@ -1,0 +1,78 @@
+"""``tuav demo`` leaves no process behind when interrupted (Ctrl-C / SIGTERM), and rejects bad input."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        # pid (comm) state ppid ...; comm may hold spaces, so split after the last ')'
+        fields = stat[stat.rindex(")") + 2:].split()
+        if int(fields[1]) == pid:
+            out.append(int(d.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2:].split()[0] != "Z"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_demo_leaves_no_process_behind(tmp_path, sig):
+    proc = subprocess.Popen([sys.executable, "-m", "sim.cli", "demo", "--speedup", "10", "--log-dir", str(tmp_path)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    kids: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(kids) < 3:
+            kids = children_of(proc.pid)
+            time.sleep(0.2)
+        assert len(kids) == 3, "the demo should run three child processes"
+        time.sleep(2.0)  # let them get going (links open, takeoff)
+        os.kill(proc.pid, sig)  # only the demo: the children are in their own process groups
+        proc.wait(20)
+        assert proc.returncode != 0
+        time.sleep(0.2)
+        assert [k for k in kids if alive(k)] == []
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+        for k in kids:
+            if alive(k):
+                os.killpg(k, signal.SIGKILL)
+
+
+def test_bad_fault_spec_is_a_user_error(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "sim.cli", "demo", "--faults", "loss=2", "--log-dir", str(tmp_path)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == 2 and "loss" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_policy_for_another_mission_is_refused_before_anything_starts(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "sim.cli", "demo", "--policy", str(ROOT / "policies" / "scenario-2.npz"),
+                        "--log-dir", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == 2 and "another mission" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "companion").exists()
