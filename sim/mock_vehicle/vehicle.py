@@ -35,6 +35,9 @@ FULL_ATTITUDE_Q = (1.0, 0.0, 0.0, 0.0)
 BATTERY_DRAIN_PCT_PER_MIN = 0.5  # (D) armed; ~3 h of flight, longer than any mission here
 
 EventSink = Callable[..., None]  # sink(kind, t_s, **fields)
+# Accepted commands not worth an event line each (a client may send them often).
+QUIET_COMMANDS = frozenset({mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                            mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
 
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -351,6 +354,9 @@ class MockVehicle:
             result, extra = mavlink.MAV_RESULT_UNSUPPORTED, []
         else:
             result, extra = handler(self, p, now_s, frame)
+        if command not in QUIET_COMMANDS or result != mavlink.MAV_RESULT_ACCEPTED:
+            self.events("command", now_s, command=_cmd_name(command), result=_result_name(result),
+                        src=[msg.get_srcSystem(), msg.get_srcComponent()])
         return [self._ack(command, result, msg)] + extra
 
     # --- commands: each returns (MAV_RESULT, extra messages)
@@ -711,6 +717,11 @@ def _param_name(raw) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", errors="replace")
     return str(raw).rstrip("\x00")[:16]
+
+
+def _result_name(result: int) -> str:
+    e = mavlink.enums["MAV_RESULT"].get(result)
+    return e.name.removeprefix("MAV_RESULT_") if e else str(result)
 
 
 def _cmd_name(command: int) -> str:
