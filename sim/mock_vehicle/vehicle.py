@@ -356,7 +356,7 @@ class MockVehicle:
             result, extra = handler(self, p, now_s, frame)
         if command not in QUIET_COMMANDS or result != mavlink.MAV_RESULT_ACCEPTED:
             self.events("command", now_s, command=_cmd_name(command), result=_result_name(result),
-                        src=[msg.get_srcSystem(), msg.get_srcComponent()])
+                        sender=[msg.get_srcSystem(), msg.get_srcComponent()])
         return [self._ack(command, result, msg)] + extra
 
     # --- commands: each returns (MAV_RESULT, extra messages)
