@@ -25,7 +25,8 @@ class EventLog:
         self.records: list[dict] = []  # kept in memory too, for tests and summaries
 
     def __call__(self, kind: str, t_s: float, /, **fields) -> None:
-        rec = {"t": round(float(t_s), 4), "src": "mock_vehicle", "event": kind, **fields}
+        rec = {"t": round(float(t_s), 4), "src": "mock_vehicle", "event": kind}
+        rec.update((k, v) for k, v in fields.items() if k not in rec)  # the three keys above always win
         line = json.dumps(rec, separators=(",", ":"), default=str)
         with self._lock:
             if self.keep:
