@@ -1,0 +1,83 @@
+"""``make bench`` (e2e): one ``tuav demo`` per flavour at the demo's default speed-up.
+
+Figures: the companion's decision latency (latest battery report received -> setpoint sent, from
+the ``latency_us`` of every decision in its flight log; p50 / p99), the setpoint rate the mock
+vehicle received while the companion was in control (Hz of vehicle time, from the mock's
+counter over the in-control window), the demo's wall time and how close it came to the
+offline simulation.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from sim.demo import DEFAULT_MISSION, DemoOptions, run_demo
+
+SPEEDUP = 100.0
+SEED = 0
+
+
+def _decision_latencies_us(log_dir: Path) -> list[float]:
+    out = []
+    path = log_dir / "companion" / "flight_log.jsonl"
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if rec.get("type") == "decision" and rec.get("latency_us") is not None:
+            out.append(float(rec["latency_us"]))
+    return out
+
+
+def _setpoint_rate_hz(out: dict) -> float | None:
+    """Setpoints the mock counted / vehicle seconds from OFFBOARD/GUIDED entry to the landing command."""
+    ev = out["e2e"]["events"]
+    t_in = next((e["t_vehicle_s"] for e in ev if e.get("event") == "in_control"), None)
+    t_end = next((e["t_vehicle_s"] for e in ev if e.get("event") in ("mission_over",)), None)
+    log = Path(out["run"]["log_dir"]) / "mock-events.jsonl"
+    stop = None
+    for line in log.read_text(encoding="utf-8").splitlines():
+        rec = json.loads(line)
+        if rec.get("event") == "stop":
+            stop = rec
+    if stop is None or t_in is None or t_end is None or t_end <= t_in:
+        return None
+    # Setpoints before OFFBOARD (the PX4 pre-stream) and during the landing are a few seconds' worth;
+    # counting them over the in-control window overstates the rate by well under 1 %.
+    return stop["vehicle"]["setpoints"] / (t_end - t_in)
+
+
+def one(flavour: str) -> dict:
+    with tempfile.TemporaryDirectory(prefix="tuav-bench-e2e-") as tmp:
+        opt = DemoOptions(mission_path=DEFAULT_MISSION, flavour=flavour, seed=SEED, speedup=SPEEDUP,
+                          log_dir=Path(tmp) / "run", timeout_s=180.0)
+        out = run_demo(opt)
+        lat = _decision_latencies_us(Path(opt.log_dir))
+        rate = _setpoint_rate_hz(out)
+    e2e, sim = out["e2e"], out["sim"]
+    ft_diff = [None if a is None else round(a - b, 4) for a, b in zip(e2e["flying_time_min"], sim["flying_time_min"])]
+    return {
+        "completed": e2e["completed"],
+        "wall_s": out["run"]["wall_s"],
+        "speedup": SPEEDUP,
+        "decision_latency_us_p50": round(float(np.percentile(lat, 50)), 1) if lat else None,
+        "decision_latency_us_p99": round(float(np.percentile(lat, 99)), 1) if lat else None,
+        "decisions": len(lat),
+        "setpoint_rate_hz_vehicle": None if rate is None else round(rate, 2),
+        "flying_time_diff_min": ft_diff,
+        "harvested_wh_e2e": e2e["harvested_wh"],
+        "harvested_wh_sim": sim["harvested_wh"],
+    }
+
+
+def run() -> dict:
+    return {"mission": DEFAULT_MISSION.stem, "seed": SEED, "px4": one("px4"), "ardupilot": one("ardupilot")}
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(), indent=2))
