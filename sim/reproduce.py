@@ -88,11 +88,13 @@ def _conditions(mission, n_episodes: int, seed: int):
 def train_job(job: dict) -> dict:
     """Train one (setting, protocol, seed), evaluate the greedy policy on the run's conditions."""
     from sim.evaluate import evaluate
-    from sim.train import train
+    from sim.train import Protocol, train
 
     mission = mission_from_dict(job["mission"], job["key"])
     t0 = time.perf_counter()
-    res = train(mission, job["protocol"], seed=job["seed"], episodes=job["episodes"])
+    # The protocol's parameters as recorded in the config (not looked up by name), so that a rerun
+    # from an old config.json trains exactly as that run did.
+    res = train(mission, Protocol(**job["protocol_params"]), seed=job["seed"])
     cond = _conditions(mission, job["eval_episodes"], job["run_seed"])
     ev = evaluate(mission, res.q, cond, seed=job["run_seed"])
     curve = res.episode_flying_time_min
@@ -244,8 +246,8 @@ def _jobs(config: dict) -> list[dict]:
         jobs.append({"kind": "baseline", **common})
         for p in config["protocols"]:
             for s in config["training_seeds"]:
-                jobs.append({"kind": "train", **common, "protocol": p, "seed": s,
-                             "episodes": config["training_episodes"]})
+                jobs.append({"kind": "train", **common, "protocol": p, "protocol_params": st["protocols"][p],
+                             "seed": s})
     # Longest first (training), so the pool's two workers finish together.
     return sorted(jobs, key=lambda j: j["kind"] != "train")
 
