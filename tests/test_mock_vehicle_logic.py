@@ -228,7 +228,9 @@ def test_px4_lands_and_auto_disarms():
     _px4_in_air(s)
     assert s.ack(cmd(mavlink.MAV_CMD_NAV_LAND)) == mavlink.MAV_RESULT_ACCEPTED
     assert s.v.landed_state() == mavlink.MAV_LANDED_STATE_LANDING
-    s.run(8.0)
+    s.run(1.5)
+    assert s.v.kin.vel[2] == pytest.approx(0.7, abs=0.01)  # MPC_LAND_SPEED
+    s.run(6.5)
     assert s.v.kin.pos[2] == 0.0 and not s.v.armed
     assert s.v.landed_state() == mavlink.MAV_LANDED_STATE_ON_GROUND
 

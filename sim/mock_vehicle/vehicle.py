@@ -103,7 +103,7 @@ class MockVehicle:
             self.params.set("MAV_SYS_ID", cfg.sysid)
         if "SYSID_THISMAV" in self.params:
             self.params.set("SYSID_THISMAV", cfg.sysid)
-        self.kin = Kinematics(limits=self._limits())
+        self.kin = Kinematics(limits=self._param_limits())
         self.kin.pos = [cfg.home_ned_m[0], cfg.home_ned_m[1], 0.0]
         self.home = (cfg.home_ned_m[0], cfg.home_ned_m[1], 0.0)
         self.mode = self.fl.boot_mode
@@ -141,6 +141,13 @@ class MockVehicle:
                 p.set("WPNAV_ACCEL", accel * 100.0)
 
     def _limits(self) -> Limits:
+        lim = self._param_limits()
+        if self.mode == self.fl.land_mode:  # the final descent's own speed
+            land = self.params.get("MPC_LAND_SPEED") if self.fl.is_px4 else self.params.get("LAND_SPEED") / 100.0
+            lim.max_speed_down_m_s = max(0.1, land)
+        return lim
+
+    def _param_limits(self) -> Limits:
         p = self.params
         if self.fl.is_px4:
             return Limits(max_speed_xy_m_s=p.get("MPC_XY_VEL_MAX"), max_accel_xy_m_s2=p.get("MPC_ACC_HOR_MAX"),
