@@ -20,7 +20,9 @@ from __future__ import annotations
 import atexit
 import json
 import os
+import select
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -32,6 +34,7 @@ from typing import Any
 
 from companion import grid
 from companion.errors import UserError
+from companion.mavlink import mavlink
 from companion.mission import load_mission
 from sim.netutil import free_udp_ports
 
@@ -156,6 +159,7 @@ class DemoOptions:
     timeout_s: float = 120.0  # wall
     verbose: bool = False
     injector: str | None = None  # "unsigned": an unsigned intruder on the companion's autopilot link
+    attack_from_s: float = 60.0  # vehicle time the intruder starts
 
 
 def _tuav(*args: str) -> list[str]:
@@ -211,6 +215,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     emu_summary = log_dir / "ruavs-summary.json"
     mock_events = log_dir / "mock-events.jsonl"
     p_comp, p_emu, p_ruav = free_udp_ports(3)
+    tap = LinkTap(p_comp, opt.attack_from_s, opt.flavour) if opt.injector == "unsigned" else None
+    p_mock_to_comp = tap.mock_port if tap is not None else p_comp
     sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
     say(f"mission {mission.name}, {opt.flavour}, seed {opt.seed}: batteries "
         f"{[round(float(b), 2) for b in batteries]} Wh, start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
@@ -232,13 +238,12 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
             "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
             "--speedup", f"{opt.speedup:g}", "--summary-json", str(emu_summary), *sign), log_dir)
-        mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
+        mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
                      "--flavour", opt.flavour, "--speedup", f"{opt.speedup:g}", "--home-ned", f"{home_n},{home_e}",
                      "--mission", str(opt.mission_path), "--events", str(mock_events), *sign]
         if opt.faults:
             mock_args += ["--faults", opt.faults]
         mock = children.start("mock", _tuav(*mock_args), log_dir)
-        injector = None
         say("mock vehicle, rUAV emulator and companion started")
         deadline = wall0 + opt.timeout_s
         while companion.proc.poll() is None:
@@ -252,8 +257,6 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
                     say(f"{c.name} exited with code {c.proc.returncode}; see {c.stderr_path}")
             if "died" in status and status["died"] == "mock":
                 break
-            if injector is not None:
-                injector.tick()
             time.sleep(0.05)
         status["companion_rc"] = companion.proc.poll()
         # Let the emulator finish its last reports and write its summary, then stop everyone.
@@ -264,6 +267,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     finally:
         children.stop_all()
         restore()
+        if tap is not None:
+            tap.close()
     for c in children.children:
         if c.thread is not None:
             c.thread.join(2.0)
@@ -276,9 +281,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
             emu = json.loads((emulator.proc.stdout.read() or "{}").strip().splitlines()[-1])
         except (OSError, ValueError, IndexError):
             emu = {}
-    if injector is not None:
-        status["injector"] = injector.result()
-        injector.close()
+    if tap is not None:
+        status["injector"] = tap.result()
 
     sim = simulate_episode(mission, str(policy), batteries, start_cell, seed=opt.seed)
     e2e = _e2e_figures(mission, comp_summary, emu, status)
@@ -293,7 +297,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
             "battery_wh": [float(b) for b in batteries],
             "start_cell": list(grid.cell_rowcol(start_cell, mission.grid.cols)),
             "wall_s": round(wall_s, 2), "log_dir": str(log_dir),
-            "exit_codes": {c.name: c.proc.returncode for c in children.children}, **status,
+            "exit_codes": {c.name: c.proc.returncode for c in children.children},
+            "mock_stats": _mock_stop(mock_events), **status,
         },
     }
     return out
@@ -325,11 +330,43 @@ def _e2e_figures(mission, comp: dict, emu: dict, status: dict) -> dict[str, Any]
         "emulator_flying_time_min": emu_ft,
         "emulator_harvested_wh": [r.get("harvested_wh") for r in emu.get("ruavs", [])],
         "companion_exit_code": status.get("companion_rc"),
+        "pilot_override": bool(comp.get("pilot_override", False)),
+        "charger_track": emu.get("charger_track"),
     }
 
 
 # Mock vehicle log lines that are bookkeeping, not failsafe or fault events.
 _MOCK_ROUTINE = ("message_interval", "peer", "param_set", "start", "stop")
+
+
+def _mock_stop(mock_events: Path) -> dict | None:
+    """The mock's closing statistics (messages, bad frames, signing rejections), if it wrote them."""
+    stop = None
+    for rec in _read_jsonl(mock_events):
+        if rec.get("event") == "stop":
+            stop = rec
+    return stop
+
+
+def setpoint_times_vehicle_s(log_dir: Path) -> list[float]:
+    """time_boot_ms (as s) of every SET_POSITION_TARGET_LOCAL_NED the companion sent, from its .tlog."""
+    from companion.mavlink import mavutil
+
+    path = Path(log_dir) / "companion" / "flight.tlog"
+    out: list[float] = []
+    if not path.exists():
+        return out
+    mlog = mavutil.mavlink_connection(str(path))
+    try:
+        while True:
+            m = mlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")
+            if m is None:
+                break
+            if m.get_srcSystem() != 1:
+                out.append(m.time_boot_ms / 1000.0)
+    finally:
+        mlog.close()
+    return out
 
 
 def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict) -> list[dict]:
@@ -340,7 +377,11 @@ def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict) -> list[di
             events.append({"source": "companion", **{k: v for k, v in rec.items() if k != "type"}})
     if not events and isinstance(comp.get("events"), list):
         events += [{"source": "companion", **e} for e in comp["events"] if isinstance(e, dict)]
-    for rec in _read_jsonl(mock_events):
+    mock_recs = _read_jsonl(mock_events)
+    last_summary = max((i for i, r in enumerate(mock_recs) if r.get("event") == "bad_input_summary"), default=None)
+    for i, rec in enumerate(mock_recs):
+        if rec.get("event") == "bad_input_summary" and i != last_summary:
+            continue  # running totals every 10 s: the last one says it all
         rec = dict(rec)
         if "t_vehicle_s" not in rec and isinstance(rec.get("t"), (int, float)):
             rec["t_vehicle_s"] = rec.pop("t")
@@ -358,3 +399,116 @@ def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict) -> list[di
     return sorted(events, key=key)
 
 
+# ---------------------------------------------------------------- signing fault run: an unsigned intruder
+
+
+class LinkTap:
+    """A UDP relay on the companion's autopilot link with an unsigned intruder on it.
+
+    The mock sends to the tap (``mock_port``), the tap forwards to the companion's port and the
+    companion's replies back to the mock, so the link behaves as before. From vehicle time
+    ``attack_from_s`` on, the intruder also writes, from the very same socket, unsigned MAVLink 2
+    frames that try to move the vehicle (a position setpoint 200 m away, mode changes, a forced
+    disarm, a land command) and, towards the companion, a forged autopilot HEARTBEAT showing a
+    manual mode (a false pilot override). With signing on, every one of them must be dropped.
+    """
+
+    def __init__(self, companion_port: int, attack_from_s: float, flavour: str, rate_hz_wall: float = 20.0):
+        self.companion = ("127.0.0.1", companion_port)
+        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.a.bind(("127.0.0.1", 0))
+        self.mock_port = int(self.a.getsockname()[1])
+        self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.b.bind(("127.0.0.1", 0))
+        self.mock_addr = None
+        self.attack_from_s = attack_from_s
+        self.flavour = flavour
+        self.period_s = 1.0 / rate_hz_wall
+        self.vehicle_s = 0.0
+        self.sent_to_vehicle = 0
+        self.sent_to_companion = 0
+        self.first_attack_s: float | None = None
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._spoof_gcs = mavlink.MAVLink(_Sink(), srcSystem=191, srcComponent=191)  # pretends to be the companion
+        self._spoof_ap = mavlink.MAVLink(_Sink(), srcSystem=1, srcComponent=1)  # pretends to be the autopilot
+        self._stop = threading.Event()
+        self._next_attack_wall = 0.0
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            r, _, _ = select.select([self.a, self.b], [], [], 0.01)
+            if self.a in r:
+                try:
+                    data, addr = self.a.recvfrom(65536)
+                except OSError:
+                    data = b""
+                if data:
+                    self.mock_addr = addr
+                    self.b.sendto(data, self.companion)
+                    self._track_time(data)
+            if self.b in r:
+                try:
+                    data, _ = self.b.recvfrom(65536)
+                except OSError:
+                    data = b""
+                if data and self.mock_addr is not None:
+                    self.a.sendto(data, self.mock_addr)
+            now = time.monotonic()
+            if self.mock_addr is not None and self.vehicle_s >= self.attack_from_s and now >= self._next_attack_wall:
+                self._next_attack_wall = now + self.period_s
+                self._attack()
+
+    def _track_time(self, data: bytes) -> None:
+        try:
+            msgs = self._parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - the tap only peeks; a frame it cannot read is not its business
+            return
+        for m in msgs:
+            t = getattr(m, "time_boot_ms", None)
+            if isinstance(t, int) and m.get_srcSystem() == 1:
+                self.vehicle_s = max(self.vehicle_s, t / 1000.0)
+
+    def _attack(self) -> None:
+        if self.first_attack_s is None:
+            self.first_attack_s = self.vehicle_s
+        g = self._spoof_gcs
+        frames = [
+            g.set_position_target_local_ned_encode(int(self.vehicle_s * 1000), 1, 1, mavlink.MAV_FRAME_LOCAL_NED,
+                                                   0b110111111000, 200.0, 200.0, -40.0, 0, 0, 0, 0, 0, 0, 0, 0),
+            g.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0),
+            g.command_long_encode(1, 1, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0),
+            g.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, _manual_mode(self.flavour), 0, 0, 0, 0, 0),
+        ]
+        for f in frames:
+            self.a.sendto(f.pack(g), self.mock_addr)
+            self.sent_to_vehicle += 1
+        ap = self._spoof_ap
+        hb = ap.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR,
+                                 mavlink.MAV_AUTOPILOT_PX4 if self.flavour == "px4" else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                 mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+                                 _manual_mode(self.flavour), mavlink.MAV_STATE_ACTIVE)
+        self.b.sendto(hb.pack(ap), self.companion)
+        self.sent_to_companion += 1
+
+    def result(self) -> dict:
+        return {"sent_to_vehicle": self.sent_to_vehicle, "sent_to_companion": self.sent_to_companion,
+                "first_attack_vehicle_s": self.first_attack_s}
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(2.0)
+        self.a.close()
+        self.b.close()
+
+
+class _Sink:
+    def write(self, _buf) -> None:
+        return
+
+
+def _manual_mode(flavour: str) -> int:
+    """custom_mode of a manual mode: PX4 POSCTL (main mode 3 << 16), ArduPilot LOITER (5)."""
+    return (3 << 16) if flavour == "px4" else 5

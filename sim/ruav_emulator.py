@@ -256,6 +256,7 @@ class RuavEmulator:
         self._rate_ok = False
         self._first_sample_wall: float | None = None
         self.events: list[dict] = []
+        self.track = {"max_outside_grid_m": 0.0, "min_altitude_m": math.inf, "max_altitude_m": -math.inf}
         self._log = cfg.log if cfg.log is not None else sys.stderr
 
         self.vehicle = mavutil.mavlink_connection(cfg.vehicle_url, source_system=EMULATOR_SYSID,
@@ -316,6 +317,8 @@ class RuavEmulator:
             if self._first_sample_wall is None:
                 self._first_sample_wall = time.monotonic()
             self.integrator.add_sample(t_s, pos)
+            if self.integrator.started and t_s >= self.integrator.t0_s and not self.integrator.all_gone:
+                self._track(pos)
             self._advance_clock(t_s)
         elif (mtype == "COMMAND_ACK" and msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
               and msg.result == mavlink.MAV_RESULT_ACCEPTED and not self._rate_ok):
@@ -339,6 +342,17 @@ class RuavEmulator:
             self._last_own_heartbeat_wall = now_wall
             self.vehicle.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
                                             0, 0, mavlink.MAV_STATE_ACTIVE)
+
+    def _track(self, pos) -> None:
+        """How far the charger strayed from the grid (horizontally) and its altitude band, during the episode."""
+        g, d = self.mission.grid, self.mission.deployment
+        n0, e0 = d.origin_ned_m
+        dn = max(n0 - pos[0], 0.0, pos[0] - (n0 + g.rows * g.cell_size_m))
+        de = max(e0 - pos[1], 0.0, pos[1] - (e0 + g.cols * g.cell_size_m))
+        t = self.track
+        t["max_outside_grid_m"] = max(t["max_outside_grid_m"], math.hypot(dn, de))
+        t["min_altitude_m"] = min(t["min_altitude_m"], -pos[2])
+        t["max_altitude_m"] = max(t["max_altitude_m"], -pos[2])
 
     # -- rUAV link
 
@@ -433,6 +447,7 @@ class RuavEmulator:
         out["counters"] = self.counters.as_dict()
         out["vehicle_s"] = self.vehicle_s
         out["events"] = self.events
+        out["charger_track"] = {k: (None if math.isinf(v) else round(v, 3)) for k, v in self.track.items()}
         if self.cfg.signing_key is not None:
             from companion.signing import signing_counts
 

@@ -26,6 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=150.0, help="wall seconds before the run is abandoned")
     p.add_argument("--json", action="store_true", help="print one JSON object {e2e, sim, run} on stdout")
     p.add_argument("-v", "--verbose", action="store_true", help="show every line the three processes log")
+    p.add_argument("--intruder", action="store_true",
+                   help="fault run: an unsigned intruder on the companion's autopilot link tries to move the vehicle "
+                        "(use with --signing-key-file: everything it sends must be dropped)")
     add_signing_argument(p)
 
 
@@ -62,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
                       faults=args.faults, signing_key_file=args.signing_key_file,
                       policy_path=Path(args.policy) if args.policy else None,
                       log_dir=Path(args.log_dir) if args.log_dir else None, timeout_s=args.timeout,
-                      verbose=args.verbose)
+                      verbose=args.verbose, injector="unsigned" if args.intruder else None)
     out = run_demo(opt)
     if args.json:
         print(json.dumps(out, sort_keys=True), flush=True)
