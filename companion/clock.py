@@ -32,11 +32,13 @@ class VehicleClock:
         return self.last_vehicle_s is not None
 
     def update_ms(self, time_boot_ms: int, wall_s: float | None = None) -> bool:
-        """Feed a vehicle timestamp; returns False if it was ignored as stale/reordered."""
+        """Feed a vehicle timestamp; returns False if it is older than the newest (reordered/duplicate)."""
         w = self._wall() if wall_s is None else wall_s
         v = time_boot_ms / 1000.0
         last = self.last_vehicle_s
-        if last is not None and v <= last:
+        if last is not None and v == last:
+            return True  # several messages of the same instant (ATTITUDE, LOCAL_POSITION_NED, ...)
+        if last is not None and v < last:
             if last - v > REBOOT_JUMP_S:
                 self.reboots += 1
                 self._anchor = None

@@ -184,7 +184,7 @@ class Companion:
             if not self.clock.update_ms(msg.time_boot_ms, wall):
                 self.ignored["stale_timestamp"] += 1
                 return
-            if mtype == "LOCAL_POSITION_NED":
+            if mtype == "LOCAL_POSITION_NED" and msg.time_boot_ms >= self.v.pos_ms:
                 vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
                 if all(math.isfinite(x) for x in vals):
                     self.v.pos = (msg.x, msg.y, msg.z)

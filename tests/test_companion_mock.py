@@ -1,0 +1,274 @@
+"""The companion against the MAVLink mock vehicle and the rUAV emulator (processes on loopback):
+both flavours fly a short mission to the end and match the offline simulation; logs, .tlog,
+geofence and setpoint rate; signing with hostile bytes and an unsigned intruder; pilot override,
+blackout, a command without ACK and a refused mode change."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.mavlink import mavlink, mavutil
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = ROOT / "mission_configs/scenario-1.yaml"
+POLICY = ROOT / "policies/paper-protocol/scenario-1.npz"
+BATTERIES = (21.5, 22.5, 23.5)  # Wh: a mission of a few vehicle minutes
+HOME = "5,5"  # over cell (0, 0)
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def free_udp_ports(n: int) -> list[int]:
+    socks = []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def _tuav(*args):
+    return [sys.executable, "-m", "sim.cli", *map(str, args)]
+
+
+class Flight:
+    """Mock vehicle + rUAV emulator + companion; every process in its own group, always killed."""
+
+    def __init__(self, tmp: Path, flavour="px4", speedup=20.0, faults=None, key=None, companion_args=(),
+                 mock_key=True, batteries=BATTERIES):
+        self.tmp = tmp
+        self.p_ap, self.p_veh, self.p_ruav = free_udp_ports(3)
+        self.log = tmp / "log"
+        sign = ["--signing-key-file", key] if key else []
+        mock = _tuav("mock-vehicle", "--link", f"udpout:127.0.0.1:{self.p_ap}", "--link",
+                     f"udpout:127.0.0.1:{self.p_veh}", "--flavour", flavour, "--speedup", speedup,
+                     "--mission", MISSION, "--home-ned", HOME, "--max-vehicle-s", 3600,
+                     *(["--faults", faults] if faults else []), *(sign if mock_key else []))
+        emu = _tuav("ruavs", "--mission", MISSION, "--vehicle", f"udpin:127.0.0.1:{self.p_veh}",
+                    "--link", f"udpout:127.0.0.1:{self.p_ruav}", "--speedup", speedup,
+                    "--batteries", ",".join(map(str, batteries)), "--max-wall-s", 200, *sign)
+        self.companion_cmd = _tuav(
+            "companion", "--policy", POLICY, "--mission", MISSION, "--autopilot", f"udpin:127.0.0.1:{self.p_ap}",
+            "--ruav-link", f"udpin:127.0.0.1:{self.p_ruav}", "--log", self.log, "--json",
+            "--connect-timeout", 20, "--ruav-wait", 20, *sign, *companion_args)
+        self.procs: list[subprocess.Popen] = []
+        self.mock_cmd, self.emu_cmd = mock, emu
+
+    def __enter__(self):
+        kw = {"cwd": ROOT, "start_new_session": True, "env": {**os.environ, "PYTHONUNBUFFERED": "1"}}
+        self.comp = subprocess.Popen(self.companion_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     **kw)
+        self.procs.append(self.comp)
+        for name, cmd in (("mock", self.mock_cmd), ("emu", self.emu_cmd)):
+            with open(self.tmp / f"{name}.err", "w") as err:
+                self.procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, **kw))
+        return self
+
+    def wait(self, timeout=200.0):
+        try:
+            out, err = self.comp.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self._kill()
+            out, err = self.comp.communicate()
+            pytest.fail(f"companion did not finish in {timeout} s; stderr:\n{err[-3000:]}")
+        self.rc, self.stdout, self.stderr = self.comp.returncode, out, err
+        self.summary = json.loads((self.log / "summary.json").read_text())
+        return self
+
+    def _kill(self):
+        for p in self.procs:
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        t_end = time.monotonic() + 5
+        for p in self.procs:
+            try:
+                p.wait(max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+    def __exit__(self, *exc):
+        self._kill()
+
+    def events(self):
+        return [e["event"] for e in self.summary["events"]]
+
+    def decisions(self):
+        recs = [json.loads(x) for x in (self.log / "flight_log.jsonl").read_text().splitlines()]
+        return [r for r in recs if r["type"] == "decision"]
+
+
+def offline(start_cell=(0, 0), batteries=BATTERIES) -> dict:
+    r = subprocess.run(_tuav("simulate", "--mission", MISSION, "--policy", POLICY, "--batteries",
+                             ",".join(map(str, batteries)), "--start-cell", ",".join(map(str, start_cell)), "--json"),
+                       check=True, capture_output=True, text=True, cwd=ROOT, timeout=120)
+    return json.loads(r.stdout)
+
+
+def read_tlog(path: Path):
+    t = mavutil.mavlink_connection(str(path))
+    out = []
+    while True:
+        m = t.recv_match()
+        if m is None:
+            return out
+        out.append(m)
+
+
+def _check_flight(f: Flight, flavour: str):
+    assert f.rc == 0, f.stderr[-3000:]
+    s = f.summary
+    assert s["completed"] is True and s["flavour"] == flavour and s["failure"] is None
+    assert json.loads(f.stdout)["flying_time_min"] == s["flying_time_min"]
+    sim = offline()
+    assert s["flying_time_source"] == ["LEFT_S"] * 3
+    assert np.allclose(s["flying_time_min"], sim["flying_time_min"], atol=0.25), (s["flying_time_min"], sim)
+    assert s["harvested_wh"] == pytest.approx(sim["harvested_wh_total"], rel=0.10, abs=0.05)
+    assert s["initial_batteries_wh"] == pytest.approx(list(BATTERIES), abs=0.03)
+    assert s["setpoint_rate_hz_vehicle"] >= 10.0
+    assert {"armed", "takeoff", "in_control", "episode_start", "mission_over", "landing"} <= set(f.events())
+    dec = f.decisions()
+    assert len(dec) == s["decisions"] >= 3
+    assert [d["k"] for d in dec] == list(range(len(dec)))
+    # one decision every T = 20 s of vehicle time, from t0
+    assert np.allclose([d["t_episode_s"] for d in dec], 20.0 * np.arange(len(dec)), atol=0.6)
+    assert all(d["sent"] for d in dec)
+    # the .tlog holds both directions and every setpoint is inside the geofence
+    msgs = read_tlog(f.log / "flight.tlog")
+    sps = [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcSystem() == 191]
+    assert len(sps) == s["setpoints_sent"] > 100
+    assert all(-2 <= m.x <= 32 and -2 <= m.y <= 32 and -50 <= m.z <= -2 for m in sps)
+    assert all(m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED for m in sps)
+    assert any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 for m in msgs)
+    assert any(m.get_type() == "BATTERY_STATUS" and m.get_srcSystem() == 11 for m in msgs)
+    cmds = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.get_srcSystem() == 191]
+    assert any(m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM for m in cmds)
+
+
+def _inject_hostile(port: int, key_ok: bool):
+    """100,000 random bytes, then an unsigned HEARTBEAT of a second 'autopilot', into the companion's port."""
+    rng = np.random.default_rng(np.random.SeedSequence(99))
+    junk = rng.integers(0, 256, 100_000, dtype=np.uint8).tobytes()
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for i in range(0, len(junk), 1000):
+            s.sendto(junk[i:i + 1000], ("127.0.0.1", port))
+            time.sleep(0.001)
+        mav = mavlink.MAVLink(None, srcSystem=42, srcComponent=1)
+        hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                               mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 3 << 16, 4, 3)
+        sp = mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 3576, 99, 99, -5, 0, 0, 0, 0, 0, 0, 0, 0)
+        for _ in range(5):
+            s.sendto(hb.pack(mav), ("127.0.0.1", port))
+            s.sendto(sp.pack(mav), ("127.0.0.1", port))
+    finally:
+        s.close()
+
+
+def _wait_for_event(f: Flight, kind: str, timeout_s=60.0):
+    t_end = time.monotonic() + timeout_s
+    path = f.log / "flight_log.jsonl"
+    while time.monotonic() < t_end:
+        if path.exists() and f'"event":"{kind}"' in path.read_text():
+            return
+        if f.comp.poll() is not None:
+            return
+        time.sleep(0.05)
+
+
+def test_px4_signed_flight_with_hostile_input(tmp_path):
+    key = tmp_path / "key"
+    key.write_text("a shared secret for this test\n")
+    with Flight(tmp_path, "px4", key=key) as f:
+        _wait_for_event(f, "episode_start")
+        _inject_hostile(f.p_ap, key_ok=False)
+        f.wait()
+    _check_flight(f, "px4")
+    links = f.summary["links"]["autopilot"]
+    assert links["bad_frames"] + links["unknown_frames"] > 50
+    assert links["signing"]["rejected"] >= 5  # the unsigned intruder's frames
+    assert f.summary["ignored"]["second_autopilot"] == 0  # it never got past the signature check
+    assert "a shared secret" not in (f.log / "flight_log.jsonl").read_text() + f.stderr
+
+
+def test_ardupilot_flight_matches_offline(tmp_path):
+    with Flight(tmp_path, "ardupilot") as f:
+        _wait_for_event(f, "episode_start")
+        _inject_hostile(f.p_ap, key_ok=True)  # unsigned run: the second autopilot is seen and ignored
+        f.wait()
+    _check_flight(f, "ardupilot")
+    assert f.summary["ignored"]["second_autopilot"] >= 1
+    assert "second_autopilot_ignored" in f.events()
+
+
+def test_pilot_override_stops_commanding(tmp_path):
+    with Flight(tmp_path, "px4", faults="override=60") as f:
+        f.wait()
+    s = f.summary
+    assert f.rc == 0 and s["completed"] is False and s["pilot_override"] is True, f.stderr[-2500:]
+    ev = next(e for e in s["events"] if e["event"] == "pilot_override")
+    assert ev["t_vehicle_s"] > 59.5  # the override is at 60 s (our clock extrapolates between timestamps)
+    msgs = read_tlog(f.log / "flight.tlog")
+    # after the first HEARTBEAT showing POSCTL once in OFFBOARD, not one setpoint or command went out
+    hb = [(i, (m.custom_mode >> 16) & 0xFF) for i, m in enumerate(msgs)
+          if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1]
+    first_offboard = next(i for i, main in hb if main == 6)
+    i = next(i for i, main in hb if i > first_offboard and main == 3)
+    later = [m.get_type() for m in msgs[i + 1:] if m.get_srcSystem() == 191]
+    assert "SET_POSITION_TARGET_LOCAL_NED" not in later and "COMMAND_LONG" not in later
+    assert all(d["sent"] is False for d in f.decisions() if d["t_vehicle_s"] > ev["t_vehicle_s"])
+
+
+def test_blackout_triggers_failsafe_and_mission_resumes(tmp_path):
+    with Flight(tmp_path, "px4", speedup=10.0, faults="blackout=80:3") as f:
+        f.wait()
+    s = f.summary
+    assert f.rc == 0 and s["completed"] is True, f.stderr[-2000:]
+    ev = {e["event"]: e for e in s["events"]}
+    lost = ev["failsafe_heartbeat_lost"]
+    assert 80.0 < lost["t_vehicle_s"] <= 80.0 + 1.0 + 1.5 + 0.3  # last heartbeat <= 1 s before, then 1.5 s
+    assert "failsafe_cleared" in ev
+    assert lost["t_vehicle_s"] < ev["failsafe_cleared"]["t_vehicle_s"]
+
+
+def test_command_without_ack_fails_clearly(tmp_path):
+    with Flight(tmp_path, "px4", faults="nak=arm", companion_args=("--quiet",)) as f:
+        f.wait(timeout=60)
+    assert f.rc == 1 and "arm: no COMMAND_ACK" in f.stderr and "attempts" in f.stderr
+    assert f.summary["completed"] is False and "arm" in f.summary["failure"]
+    msgs = read_tlog(f.log / "flight.tlog")
+    arms = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert len(arms) == 4  # failsafe.command_retries = 3 resends
+    assert not any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in msgs)
+
+
+def test_refused_mode_change_is_reported(tmp_path):
+    with Flight(tmp_path, "px4", faults="refuse_mode=offboard") as f:
+        f.wait(timeout=90)
+    assert f.rc == 1 and "refused" in f.summary["failure"] and "OFFBOARD" in f.summary["failure"]
+    assert f.events().count("mode_change_refused") == 1
+
+
+def test_signing_mismatch_is_refused_at_connect(tmp_path):
+    key = tmp_path / "key"
+    key.write_text("companion only")
+    with Flight(tmp_path, "px4", key=key, mock_key=False, companion_args=("--connect-timeout", 3)) as f:
+        f.wait(timeout=60)
+    assert f.rc == 2 and "no PX4/ArduPilot HEARTBEAT" in f.stderr
+    assert f.summary["links"]["autopilot"]["signing"]["rejected"] > 0
