@@ -259,6 +259,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
                 break
             time.sleep(0.05)
         status["companion_rc"] = companion.proc.poll()
+        if tap is not None:
+            tap.stop_attack()
         # Let the emulator finish its last reports and write its summary, then stop everyone.
         try:
             emulator.proc.wait(min(3.0, max(0.5, 5.0 * 3 / opt.speedup)))
@@ -492,6 +494,9 @@ class LinkTap:
                                  _manual_mode(self.flavour), mavlink.MAV_STATE_ACTIVE)
         self.b.sendto(hb.pack(ap), self.companion)
         self.sent_to_companion += 1
+
+    def stop_attack(self) -> None:
+        self.attack_from_s = float("inf")
 
     def result(self) -> dict:
         return {"sent_to_vehicle": self.sent_to_vehicle, "sent_to_companion": self.sent_to_companion,
