@@ -22,6 +22,9 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run
 
+faults: $(STAMP)
+	$(BIN)/python -m benchmarks.run faults
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
