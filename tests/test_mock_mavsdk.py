@@ -40,6 +40,7 @@ def test_mavsdk_px4_arm_takeoff_offboard_position(tmp_path):
             assert system is not None, "MAVSDK saw no autopilot"
             action, telemetry, offboard = Action(system), Telemetry(system), Offboard(system)
 
+            assert _wait(telemetry.health_all_ok, 10.0)  # gyro/accel/mag, local/global/home position, armable
             action.set_takeoff_altitude(4.0)  # PX4: PARAM_SET MIS_TAKEOFF_ALT
             assert action.get_takeoff_altitude() == pytest.approx(4.0)
             action.arm()
