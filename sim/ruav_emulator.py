@@ -90,6 +90,7 @@ class BatteryIntegrator:
         self._history: deque[_Sample] = deque()
         self._frontier: _Sample | None = None  # integrated up to here (only once started)
         self._frontier_pr: np.ndarray | None = None
+        self._last_segment: tuple[float, list[float]] | None = None  # (start time, batteries) of the last segment
 
     # -- inputs
 
@@ -144,6 +145,7 @@ class BatteryIntegrator:
         dt = s.t_s - a.t_s
         if dt <= 0:
             return
+        self._last_segment = (a.t_s, [r.battery_wh for r in self.ruavs])
         p0 = self._frontier_pr
         pm = self.power_w(0.5 * (a.pos + s.pos))
         p1 = self.power_w(s.pos)
@@ -169,6 +171,20 @@ class BatteryIntegrator:
         self._frontier_pr = p1
 
     # -- outputs
+
+    def battery_at(self, t_s: float) -> list[float]:
+        """Every rUAV's battery at vehicle time ``t_s`` within the last integrated segment (linear in it),
+        else the latest: so a report stamped with a whole second carries the battery of that second."""
+        now = [r.battery_wh for r in self.ruavs]
+        if self._frontier is None or self._last_segment is None:
+            return now
+        t_a, b_a = self._last_segment
+        t_b = self._frontier.t_s
+        if not (t_a <= t_s < t_b):
+            return now
+        f = (t_s - t_a) / (t_b - t_a)
+        return [max(self.reserve_wh, x + f * (y - x)) if r.live or r.left_vehicle_s is None or t_s < r.left_vehicle_s
+                else self.reserve_wh for x, y, r in zip(b_a, now, self.ruavs)]
 
     @property
     def started(self) -> bool:
@@ -374,16 +390,20 @@ class RuavEmulator:
         self.vehicle_s = t_s if self.vehicle_s is None else max(self.vehicle_s, t_s)
         if self._next_report_s is None:
             self._next_report_s = math.floor(t_s) + 1.0
-            self._send_reports()
+            self._send_reports(t_s)
             return
         if self.vehicle_s >= self._next_report_s:
-            self._next_report_s = math.floor(self.vehicle_s) + 1.0
-            self._send_reports()
+            # Report the battery of the whole second just passed (the companion decides at t0 + k*T,
+            # t0 on a whole second), interpolated within the last position sample interval.
+            report_s = math.floor(self.vehicle_s)
+            self._next_report_s = report_s + 1.0
+            self._send_reports(report_s)
 
-    def _send_reports(self) -> None:
+    def _send_reports(self, report_s: float) -> None:
         b = self.mission.battery
         now_ms = round((self.vehicle_s or 0.0) * 1000.0)
-        for r, rep in zip(self.integrator.ruavs, self.reporters):
+        at = self.integrator.battery_at(report_s)
+        for r, rep, battery_wh in zip(self.integrator.ruavs, self.reporters, at):
             if not r.live:
                 if rep.gone_reports_left <= 0:
                     continue  # fallen silent
@@ -394,7 +414,7 @@ class RuavEmulator:
             state = mavlink.MAV_STATE_EMERGENCY if not r.live else mavlink.MAV_STATE_ACTIVE
             rep.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC,
                                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, state)
-            rep.mav.battery_status_send(**battery_status_fields(r.battery_wh, b.capacity_wh, b.consumption_w,
+            rep.mav.battery_status_send(**battery_status_fields(battery_wh, b.capacity_wh, b.consumption_w,
                                                                 gone=not r.live))
             if not r.live:
                 rep.mav.named_value_float_send(now_ms & 0xFFFFFFFF, b"LEFT_S", float(r.flying_time_s))

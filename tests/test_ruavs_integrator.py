@@ -125,3 +125,15 @@ def test_seed_gives_the_simulators_initial_conditions(mission):
     lo, hi = mission.battery.init_range_wh
     assert all(lo <= x <= hi for x in b)
     assert initial_batteries_from_seed(mission, 4)[0].tolist() != b.tolist()
+
+
+def test_battery_at_a_whole_second_inside_the_last_segment(mission):
+    it = BatteryIntegrator(mission, [90.0, 80.0, 70.0])
+    sp = grid.cell_setpoint_ned(mission, 4)
+    it.start(0.0)
+    for k in range(11):
+        it.add_sample(k * 0.35, sp)  # last segment: 3.15 .. 3.5 s
+    pr = received_power_w(mission, np.linalg.norm(np.array(sp) - ruav_positions_ned(mission), axis=1))
+    want = [b - (50.0 - p) * 3.2 / 3600.0 for b, p in zip([90.0, 80.0, 70.0], pr)]
+    assert it.battery_at(3.2) == pytest.approx(want, rel=1e-12)
+    assert it.battery_at(9.0) == [r.battery_wh for r in it.ruavs]  # outside: the latest
