@@ -11,6 +11,7 @@ TO_START (fly to the start cell) -> MISSION (a decision every T s of vehicle tim
 
 from __future__ import annotations
 
+import gc
 import math
 import select
 import time
@@ -49,7 +50,7 @@ class Options:
     compid: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
     speedup_hint: float | None = None
     setpoint_rate_hz: float = 15.0  # vehicle time; >= 10 Hz
-    position_rate_hz: float = 10.0
+    position_rate_hz: float = 20.0
     connect_timeout_s: float = 30.0  # wall
     ruav_wait_s: float = 30.0  # wall
     arrive_tol_m: float = 0.5
@@ -304,8 +305,12 @@ class Companion:
         if now_v >= self.next_sp_v:
             self._send_setpoint(self.stream_sp, now_v)
             period = 1.0 / self.opts.setpoint_rate_hz
-            # stay on a fixed vehicle-time grid, but never burst to catch up after a stall
-            self.next_sp_v = max(self.next_sp_v + period, now_v + 0.5 * period)
+            # Stay on a fixed vehicle-time grid: a slightly late send is made up by the next one
+            # (so the average rate holds when the process is scheduled late), but a backlog of more
+            # than one period (a stall) is dropped, not burst out.
+            self.next_sp_v += period
+            if self.next_sp_v < now_v - period:
+                self.next_sp_v = now_v
 
     def _send_ep_start(self, now_v: float) -> None:
         if self.t0_ms is None or now_v < self.next_ep_start_v:
@@ -679,6 +684,8 @@ class Companion:
     def fly_mission(self) -> None:
         self.phase = "MISSION"
         self.k = 0  # decision 0 is due at t0 (_decision_tick)
+        gc.collect()
+        gc.freeze()  # everything built so far lives all flight: keep it out of the collector's scans
         while not self.ruavs.all_left():
             self.spin()
         self.completed = not self.passive and not self.override

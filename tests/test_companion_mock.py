@@ -272,3 +272,17 @@ def test_signing_mismatch_is_refused_at_connect(tmp_path):
         f.wait(timeout=60)
     assert f.rc == 2 and "no PX4/ArduPilot HEARTBEAT" in f.stderr
     assert f.summary["links"]["autopilot"]["signing"]["rejected"] > 0
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_signal_stops_streaming_and_exits_cleanly(tmp_path, sig, code):
+    with Flight(tmp_path, "px4") as f:
+        _wait_for_event(f, "episode_start")
+        time.sleep(0.5)
+        f.comp.send_signal(sig)
+        f.wait(timeout=15)
+    assert f.rc == code, f.stderr[-2000:]
+    s = f.summary
+    assert s["completed"] is False and "interrupted" in f.events()
+    assert s["failure"] == f"interrupted by {signal.Signals(sig).name}"
+    assert "Traceback" not in f.stderr
