@@ -317,3 +317,24 @@ def test_offboard_loss_waits_the_wall_clock_floor():
     wall[0] += 0.25
     s.run(0.1)
     assert s.mode_string() == "POSCTL"
+
+
+def test_preflight_auto_disarm_waits_ten_wall_floors():
+    wall = [0.0]
+    s = Sim(loss_wall_floor_s=0.2)
+    s.v.wall_clock = lambda: wall[0]
+    assert s.ack(cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == mavlink.MAV_RESULT_ACCEPTED
+    s.run(20.0)  # 20 vehicle s but no wall time: a client at speed-up 100 waiting to retry
+    assert s.v.armed
+    wall[0] += 2.0
+    s.run(0.1)
+    assert not s.v.armed
+
+
+def test_takeoff_retry_in_air_is_accepted_noop():
+    s = Sim()
+    _px4_in_air(s)
+    z = s.v.kin.pos[2]
+    assert s.ack(cmd(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 20.0)) == mavlink.MAV_RESULT_ACCEPTED
+    s.run(2.0)
+    assert s.v.kin.pos[2] == pytest.approx(z, abs=0.01) and s.mode_string() == "LOITER"

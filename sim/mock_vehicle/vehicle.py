@@ -30,6 +30,9 @@ TAKEOFF_DONE_M = 0.2       # takeoff complete within this of the target altitude
 FORCE_DISARM_MAGIC = 21196
 MAX_TAKEOFF_ALT_M = 1000.0  # (D) a takeoff above this is refused as nonsense
 ARDUPILOT_LAND_DISARM_S = 1.0
+# (D) the preflight auto-disarm also waits this many wall floors (2 s wall by default) since arming,
+# so that a client retrying a lost takeoff after ~1 s of wall time at speed-up 100 still finds it armed
+PREFLIGHT_WALL_FLOOR_FACTOR = 10.0
 
 FULL_ATTITUDE_Q = (1.0, 0.0, 0.0, 0.0)
 BATTERY_DRAIN_PCT_PER_MIN = 0.5  # (D) armed; ~3 h of flight, longer than any mission here
@@ -109,6 +112,7 @@ class MockVehicle:
         self.mode = self.fl.boot_mode
         self.armed = False
         self.armed_at_s = 0.0
+        self.armed_at_wall_s: float | None = None
         self.flown_since_arm = False
         self.on_ground_since_s: float | None = 0.0
         self.yaw_rad = 0.0
@@ -187,6 +191,7 @@ class MockVehicle:
     def _arm(self, now_s: float, reason: str) -> None:
         self.armed = True
         self.armed_at_s = now_s
+        self.armed_at_wall_s = self.wall_clock() if self.wall_clock is not None else None
         self.flown_since_arm = False
         self.events("armed", now_s, reason=reason)
 
@@ -281,8 +286,15 @@ class MockVehicle:
         if self.flown_since_arm and land_s > 0 and ground_s > land_s:
             self._disarm(now_s, reason="auto-disarm after landing")
         elif (not self.flown_since_arm and prflt_s > 0 and now_s - self.armed_at_s > prflt_s
+              and self._wall_since(self.armed_at_wall_s) >= PREFLIGHT_WALL_FLOOR_FACTOR * self.cfg.loss_wall_floor_s
               and not (self.mode == self.fl.external_mode and self.fl.is_px4 and self._offboard_wants_up())):
             self._disarm(now_s, reason="auto-disarm: no takeoff")
+
+    def _wall_since(self, wall_s: float | None) -> float:
+        """Wall seconds since ``wall_s`` (infinite without a wall clock: only vehicle time counts)."""
+        if self.wall_clock is None or wall_s is None:
+            return math.inf
+        return self.wall_clock() - wall_s
 
     def _offboard_wants_up(self) -> bool:
         sp = self.setpoint
@@ -406,7 +418,8 @@ class MockVehicle:
         if not self.armed:
             return mavlink.MAV_RESULT_DENIED, []
         if self.in_air:
-            return (mavlink.MAV_RESULT_DENIED if self.fl.is_px4 else mavlink.MAV_RESULT_ACCEPTED), []
+            # (D) a no-op, accepted: a client whose first ACK was lost retries while (or after) climbing
+            return mavlink.MAV_RESULT_ACCEPTED, []
         if not self.fl.is_px4 and self.mode != "GUIDED":
             return mavlink.MAV_RESULT_DENIED, []  # ArduPilot takes off by command in GUIDED only
         alt = self._takeoff_altitude(p[6], frame)
