@@ -29,6 +29,7 @@ MIN_SLEEP_WALL_S = 0.001   # batch work below this: no busy spinning at high spe
 MAX_SLEEP_WALL_S = 0.02
 CATCH_UP_MAX_STEPS = 200   # physics steps per loop iteration when far behind (e.g. after a pause)
 SUMMARY_EVERY_S = 10.0     # vehicle seconds between bad-input summaries
+LATE_LOOP_MS = 50.0        # a loop iteration this late (wall) is counted: the machine is overloaded
 SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 us units since 2015-01-01
 
 
@@ -85,7 +86,8 @@ class MockVehicleServer:
         self._next_summary_s = SUMMARY_EVERY_S
         self._bad_reported = 0
         self.counters: dict[str, int] = {"messages_in": 0, "messages_out": 0, "own_echo": 0, "unknown_msgid": 0,
-                                         "parser_errors": 0}
+                                         "parser_errors": 0, "late_loops": 0}
+        self.max_loop_gap_ms = 0.0
         self.bad_frames: dict[str, int] = {}
         self.peers: set[tuple[int, int]] = set()
         self.ready = threading.Event()  # set once every link is open
@@ -131,8 +133,15 @@ class MockVehicleServer:
             self.open()
         self._wall0 = time.monotonic()
         self._emit_due(0.0)
+        last_wall = time.monotonic()
         try:
             while not self._stop.is_set():
+                wall = time.monotonic()
+                gap_ms = (wall - last_wall) * 1000.0
+                last_wall = wall
+                self.max_loop_gap_ms = max(self.max_loop_gap_ms, gap_ms)
+                if gap_ms > LATE_LOOP_MS:
+                    self.counters["late_loops"] += 1  # this process was not scheduled for a while
                 now_v = self.vehicle_time_s()
                 if max_vehicle_s is not None and now_v >= max_vehicle_s:
                     break
@@ -294,7 +303,8 @@ class MockVehicleServer:
 
     # ------------------------------------------------------------------ stats
     def stats(self) -> dict:
-        s = {"vehicle_time_s": round(self.sim_t, 3), **self.counters, "bad_frames": dict(self.bad_frames),
+        s = {"vehicle_time_s": round(self.sim_t, 3), **self.counters, "max_loop_gap_wall_ms": round(self.max_loop_gap_ms, 1),
+             "bad_frames": dict(self.bad_frames),
              "vehicle": dict(self.vehicle.counters)}
         if self.cfg.signing_key is not None:
             s["signing"] = [signing_counts(link.conn) for link in self.links]
