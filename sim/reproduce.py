@@ -91,7 +91,7 @@ def train_job(job: dict) -> dict:
     from sim.train import Protocol, train
 
     mission = mission_from_dict(job["mission"], job["key"])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     # The protocol's parameters as recorded in the config (not looked up by name), so that a rerun
     # from an old config.json trains exactly as that run did.
     res = train(mission, Protocol(**job["protocol_params"]), seed=job["seed"])
@@ -114,6 +114,7 @@ def train_job(job: dict) -> dict:
         "episodes": int(res.protocol.episodes),
         "steps": int(res.steps),
         "seconds": time.perf_counter() - t0,
+        "cpu_seconds": time.process_time() - c0,
     }
 
 
@@ -121,10 +122,11 @@ def baseline_job(job: dict) -> dict:
     from sim.evaluate import evaluate
 
     mission = mission_from_dict(job["mission"], job["key"])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     cond = _conditions(mission, job["eval_episodes"], job["run_seed"])
     out = {name: evaluate(mission, name, cond, seed=job["run_seed"]).episode_mean_min for name in BASELINES}
-    return {"kind": "baseline", "key": job["key"], "episode_mean_min": out, "seconds": time.perf_counter() - t0}
+    return {"kind": "baseline", "key": job["key"], "episode_mean_min": out, "seconds": time.perf_counter() - t0,
+            "cpu_seconds": time.process_time() - c0}
 
 
 def _run_job(job: dict) -> dict:
@@ -353,10 +355,15 @@ def run_reproduction(out: str | Path = "results", n_seeds: int = 5, seed: int = 
     summary, curves = aggregate(config, results)
     files = write_outputs(out, config, summary, curves)
     wall = time.perf_counter() - t0
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     timing = {"wall_s": wall, "jobs_s": t_jobs, "workers": workers, "cpu_count": os.cpu_count(),
-              "train_job_cpu_s": sum(r["seconds"] for r in results if r["kind"] == "train"),
-              "baseline_job_cpu_s": sum(r["seconds"] for r in results if r["kind"] == "baseline"),
-              "training_steps": sum(r["steps"] for r in results if r["kind"] == "train")}
+              # per-job wall time (inflated when other processes compete for the cores) and CPU time
+              "train_job_wall_s": sum(r["seconds"] for r in results if r["kind"] == "train"),
+              "train_job_cpu_s": sum(r["cpu_seconds"] for r in results if r["kind"] == "train"),
+              "baseline_job_wall_s": sum(r["seconds"] for r in results if r["kind"] == "baseline"),
+              "baseline_job_cpu_s": sum(r["cpu_seconds"] for r in results if r["kind"] == "baseline"),
+              "training_steps": sum(r["steps"] for r in results if r["kind"] == "train"),
+              "load_average_1min_at_end": load}
     (out / "timing.json").write_text(json.dumps(timing, indent=2, sort_keys=True) + "\n")
     _log(f"done in {wall:.1f} s; wrote {', '.join(p.name for p in files)} and timing.json into {out}", progress)
     return {"summary": summary, "timing": timing, "files": [*files, out / "timing.json"]}
