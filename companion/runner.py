@@ -561,6 +561,8 @@ class Companion:
 
     def connect(self) -> None:
         """Heartbeats only, until the autopilot's HEARTBEAT and every rUAV's first report arrive."""
+        gc.collect()  # the one full collection (~50 ms), while nothing is streaming yet
+        gc.freeze()
         url = self.ap_link.url
         self.say(f"waiting for an autopilot HEARTBEAT on {url} ...")
         w0 = time.monotonic()
@@ -684,8 +686,7 @@ class Companion:
     def fly_mission(self) -> None:
         self.phase = "MISSION"
         self.k = 0  # decision 0 is due at t0 (_decision_tick)
-        gc.collect()
-        gc.freeze()  # everything built so far lives all flight: keep it out of the collector's scans
+        gc.freeze()  # O(1): what exists now lives all flight; keep it out of the collector's scans
         while not self.ruavs.all_left():
             self.spin()
         self.completed = not self.passive and not self.override

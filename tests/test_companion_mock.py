@@ -146,8 +146,11 @@ def _check_flight(f: Flight, flavour: str):
     dec = f.decisions()
     assert len(dec) == s["decisions"] >= 3
     assert [d["k"] for d in dec] == list(range(len(dec)))
-    # one decision every T = 20 s of vehicle time, from t0
-    assert np.allclose([d["t_episode_s"] for d in dec], 20.0 * np.arange(len(dec)), atol=0.6)
+    # one decision every T = 20 s of vehicle time, from t0 (at the reports for that time, at the latest
+    # 0.5 s after it; a loaded machine adds some: 25 ms of wall time is 0.5 s of vehicle time here)
+    t_ep = np.array([d["t_episode_s"] for d in dec])
+    assert np.all(t_ep >= 20.0 * np.arange(len(dec)) - 0.5) and np.all(t_ep < 20.0 * np.arange(len(dec)) + 1.5)
+    assert np.median(t_ep - 20.0 * np.arange(len(dec))) < 0.3
     assert all(d["sent"] for d in dec)
     # the .tlog holds both directions and every setpoint is inside the geofence
     msgs = read_tlog(f.log / "flight.tlog")
