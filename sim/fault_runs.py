@@ -72,10 +72,11 @@ def check_override(out: dict, at_s: float, log_dir: Path) -> tuple[bool, str]:
     last = max(after) if after else None
     delay = None if ev is None else ev["t_vehicle_s"] - at_s
     stop_delay = 0.0 if last is None else last - at_s
+    before = [t for t in sp if t <= at_s]
     ok = (delay is not None and delay <= HEARTBEAT_PERIOD_S and stop_delay <= HEARTBEAT_PERIOD_S
-          and bool(out["e2e"].get("pilot_override")))
+          and bool(out["e2e"].get("pilot_override")) and len(before) > 0)
     return ok, (f"override reported after {'-' if delay is None else f'{delay:.2f}'} s, last setpoint "
-                f"{stop_delay:.2f} s after the override ({len(after)} sent after it), limit one HEARTBEAT "
+                f"{stop_delay:.2f} s after the override ({len(after)} of {len(sp)} in the .tlog sent after it), limit one HEARTBEAT "
                 f"({HEARTBEAT_PERIOD_S} s); demo reports pilot_override={out['e2e'].get('pilot_override')}, "
                 f"completed={out['e2e']['completed']}")
 
@@ -167,7 +168,8 @@ def write_markdown(rows: list[dict], path: Path, header: dict) -> None:
     lines = ["# Fault runs (issue 4)", "", intro, "",
              "| run | faults | outcome | details | speed-up | wall s |", "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['name']} | `{r['spec']}` | {'PASS' if r['ok'] else 'FAIL'} | {r['detail']} | "
+        detail = r["detail"].replace("|", "\\|")  # a pipe would end the table cell
+        lines.append(f"| {r['name']} | `{r['spec']}` | {'PASS' if r['ok'] else 'FAIL'} | {detail} | "
                      f"{r['out']['run']['speedup']:g} | {r['out']['run'].get('bench_wall_s', '-')} |")
     lines += ["", "Flying times (min, per rUAV, config order):", "", "| run | e2e | sim |", "|---|---|---|"]
     for r in rows:

@@ -21,7 +21,7 @@ import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEEDUP = 25.0
+SPEEDUP = 40.0
 SEEDS = range(5)
 
 

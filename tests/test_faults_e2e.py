@@ -1,8 +1,8 @@
 """Issue 4's fault runs through ``tuav demo`` (mock vehicle + emulator + companion), short episodes.
 
 The mission is scenario-1 with initial batteries in [22, 27] Wh (episodes of 2-8 min, same policy
-fingerprint), at speed-up 25 (the blackout run: [22, 24] Wh at speed-up 10); the fault times are scaled down to fit. The checks are those of
-``make faults`` (sim/fault_runs.py), which runs them on the full-length mission.
+fingerprint), at speed-up 40 (the blackout run: [22, 24] Wh at speed-up 10); the fault times are
+scaled down to fit. The checks are those of ``make faults`` (sim/fault_runs.py).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from sim.fault_runs import fault_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED = 1
-SPEEDUP = 25.0
+SPEEDUP = 40.0
 
 
 def _mission(tmp_path: Path, hi_wh: float) -> Path:
