@@ -170,6 +170,8 @@ def open_link(url: str, name: str, sysid: int, compid: int, baud: int | None = N
                                           source_component=compid, autoreconnect=True)
     except (OSError, ValueError) as e:
         raise UserError(f"{name} link {url!r}: cannot open: {e}") from None
+    except ImportError as e:
+        raise UserError(f"{name} link {url!r}: a serial link needs pyserial (pip install 'tuav[serial]'): {e}") from None
     except Exception as e:  # noqa: BLE001 - pymavlink raises assorted types for a bad device
         raise UserError(f"{name} link {url!r}: cannot open: {type(e).__name__}: {e}") from None
     conn.mav.robust_parsing = True

@@ -138,7 +138,8 @@ class Companion:
         self.failure: str | None = None
         self.override = False
         # counters of ignored input
-        self.ignored = {"unknown_system": 0, "second_autopilot": 0, "invalid_battery": 0, "stale_timestamp": 0}
+        self.ignored = {"unknown_system": 0, "second_autopilot": 0, "invalid_battery": 0, "stale_timestamp": 0,
+                        "other_system": 0}
         self._event_counts: dict[str, int] = {}
         self._seen_unknown: set[int] = set()
         self._seen_second_ap: set[int] = set()
@@ -171,6 +172,7 @@ class Companion:
                 self._lock_vehicle(msg)
             return
         if src != self.v.sysid:
+            self.ignored["other_system"] += 1  # e.g. a ground station on the same link
             if mtype == "HEARTBEAT" and ap.flavour_of(msg) is not None:
                 self.ignored["second_autopilot"] += 1
                 if src not in self._seen_second_ap:

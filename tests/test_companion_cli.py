@@ -148,3 +148,40 @@ def test_tuav_companion_console_script_help():
     assert exe is not None
     r = subprocess.run([exe, "--help"], check=False, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "--signing-key-file" in r.stdout and "--ruav-link" in r.stdout
+
+
+def test_serial_link_form(tmp_path):
+    """DEV,BAUD on a pseudo-terminal: our HEARTBEATs go out, the autopilot's is recognised."""
+    pytest.importorskip("serial")
+    import select
+    import time
+    import tty
+
+    from companion.mavlink import mavlink
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    cmd = [sys.executable, "-m", "sim.cli", "companion", "--policy", str(POLICY), "--mission", str(MISSION),
+           "--autopilot", f"{os.ttyname(slave)},57600", "--log", str(tmp_path / "log"), "--ruav-wait", "1",
+           "--connect-timeout", "10"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4, 3)
+    frame = hb.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
+    got = b""
+    try:
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end and p.poll() is None:
+            os.write(master, frame)
+            if select.select([master], [], [], 0.2)[0]:
+                got += os.read(master, 4096)
+        _, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        os.close(master)
+        os.close(slave)
+    assert "autopilot: px4" in err and "no BATTERY_STATUS" in err and p.returncode == 2
+    sent = mavlink.MAVLink(None).parse_buffer(got) or []
+    assert sent and {m.get_type() for m in sent} == {"HEARTBEAT"}
+    assert all(m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER and m.get_srcSystem() == 191 for m in sent)
