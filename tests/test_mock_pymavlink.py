@@ -153,3 +153,49 @@ def test_several_links_and_tcpin():
             a.close()
             b.close()
         assert srv.vehicle.armed
+
+
+
+def test_tcpin_backpressure_keeps_frames_whole():
+    """A stalled TCP client: what the socket does not take waits; when the buffer limit is hit,
+    whole new frames are dropped, never a part of one (a fake socket, deterministic)."""
+    from sim.mock_vehicle import links as links_mod
+
+    class FakeSock:
+        def __init__(self):
+            self.out = bytearray()
+            self.room = 0
+
+        def send(self, b):
+            if self.room <= 0:
+                raise BlockingIOError
+            n = min(self.room, len(b))
+            self.out += b[:n]
+            self.room -= n
+            return n
+
+    port = free_tcp_port()
+    link = links_mod.Link(f"tcpin:127.0.0.1:{port}", 1, 1)
+    try:
+        fake = FakeSock()
+        link.conn.port = fake
+        frames = [b"\xfd" + i.to_bytes(2, "big") * 49 + b"\x00" for i in range(400)]  # distinct 100-byte "frames"
+        old_limit = links_mod.TCP_TX_LIMIT_BYTES
+        links_mod.TCP_TX_LIMIT_BYTES = 10_000
+        try:
+            for i, f in enumerate(frames):
+                fake.room += 37 if i % 3 else 0  # the client reads slowly, in odd amounts
+                link.write(f)
+            fake.room = 10**9
+            link.write(b"")  # flush
+        finally:
+            links_mod.TCP_TX_LIMIT_BYTES = old_limit
+        out = bytes(fake.out)
+        assert len(out) % 100 == 0 and link.write_errors > 0  # some frames dropped, whole
+        got = [out[i:i + 100] for i in range(0, len(out), 100)]
+        assert all(g in frames for g in got)
+        idx = [frames.index(g) for g in got]
+        assert idx == sorted(idx)  # in order
+        link.conn.port = None
+    finally:
+        link.close()

@@ -7,7 +7,6 @@ port goes back to listening, so a reconnecting client (e.g. a second MAVProxy) i
 
 from __future__ import annotations
 
-import errno
 import re
 import socket
 
@@ -16,6 +15,7 @@ from companion.mavlink import mavlink, mavutil
 
 MAX_READS_PER_POLL = 256   # bounded work per poll, whatever arrives
 TCP_READ_BYTES = 65536
+TCP_TX_LIMIT_BYTES = 1 << 20  # a tcpin client that reads nothing for ~1 MB loses frames
 
 _HOSTPORT = re.compile(r"^(?P<host>[^:]+):(?P<port>\d+)$")
 _NET_PREFIXES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcpin:", "tcp:")
@@ -63,6 +63,8 @@ class Link:
         self.is_tcpin = isinstance(self.conn, mavutil.mavtcpin)
         self.is_udp = isinstance(self.conn, mavutil.mavudp)
         self.write_errors = 0
+        self._tx = bytearray()  # tcpin: bytes the socket has not taken yet
+        self.tx_backlog_max = 0
         self.bytes_in = 0
         self.bytes_out = 0
 
@@ -110,6 +112,7 @@ class Link:
         return data
 
     def _drop_tcp_client(self) -> None:
+        self._tx = bytearray()
         c = self.conn
         try:
             c.port.close()
@@ -119,21 +122,37 @@ class Link:
         c.fd = c.listen.fileno()
 
     def write(self, buf: bytes) -> None:
+        if self.is_tcpin:
+            self._write_tcp(buf)
+            return
         try:
-            if self.is_tcpin:
-                c = self.conn
-                if c.port is None:
-                    return
-                c.port.sendall(buf)  # non-blocking: a stalled client raises, and is dropped
-            else:
-                self.conn.write(buf)
+            self.conn.write(buf)
             self.bytes_out += len(buf)
+        except OSError:
+            self.write_errors += 1
+
+    def _write_tcp(self, buf: bytes) -> None:
+        """Whole frames only on a stream: what the socket does not take now waits in a bounded
+        buffer (a stalled client loses whole frames, never half of one)."""
+        c = self.conn
+        if c.port is None:
+            return
+        if len(self._tx) + len(buf) > TCP_TX_LIMIT_BYTES:
+            self.write_errors += 1  # drop this frame: the client is not reading
+        else:
+            self._tx += buf
+        try:
+            while self._tx:
+                n = c.port.send(self._tx)
+                if n <= 0:
+                    break
+                self.bytes_out += n
+                del self._tx[:n]
         except (BlockingIOError, InterruptedError):
+            self.tx_backlog_max = max(self.tx_backlog_max, len(self._tx))
+        except OSError:
             self.write_errors += 1
-        except OSError as e:
-            self.write_errors += 1
-            if self.is_tcpin and e.errno in (errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN):
-                self._drop_tcp_client()
+            self._drop_tcp_client()
 
     def close(self) -> None:
         try:
