@@ -36,6 +36,7 @@ POSITION_ONLY_MASK = (
 TIMESTAMPED = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME")
 FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision time counts as "at" it
 MAX_EVENTS_PER_KIND = 50
+MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
 
 
 class Interrupted(Exception):
@@ -69,6 +70,7 @@ class Pending:
     attempts: int = 0
     sent_wall: float = 0.0
     result: int | None = None
+    first_wall: float = 0.0
     done: bool = False
     timed_out: bool = False
 
@@ -184,6 +186,8 @@ class Companion:
                 return  # e.g. a camera/gimbal of the same system
             self._heartbeat(msg)
         elif mtype in TIMESTAMPED:
+            if msg.get_srcComponent() != self.v.compid:
+                return  # another component's clock (a camera, a gimbal) is not the autopilot's
             if not self.clock.update_ms(msg.time_boot_ms, wall):
                 self.ignored["stale_timestamp"] += 1
                 return
@@ -200,7 +204,8 @@ class Companion:
             if p is None or p.done:
                 return
             if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
-                p.sent_wall = wall  # keep waiting
+                if time.monotonic() - p.first_wall < MAX_IN_PROGRESS_S:
+                    p.sent_wall = time.monotonic()  # keep waiting (bounded)
                 return
             p.result = msg.result
             p.done = True
@@ -325,7 +330,7 @@ class Companion:
 
     def start_command(self, cmd: int, *params: float) -> Pending:
         p7 = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
-        p = Pending(cmd, p7)
+        p = Pending(cmd, p7, first_wall=time.monotonic())
         self.pending[cmd] = p
         self._send_command(p, time.monotonic())
         return p
