@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a MAVLink port, any pymavlink URL (udpout:/udpin:/tcpin:/tcp:HOST:PORT, /dev/ttyX,BAUD); "
                         f"repeat for several ports; every message goes out on all. Default {DEFAULT_LINK}")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="which autopilot to imitate")
-    p.add_argument("--speedup", type=float, default=1.0, help="vehicle time / wall time, as in SITL (up to ~50)")
+    p.add_argument("--speedup", type=float, default=1.0, help="vehicle time / wall time, as in SITL (tested up to 100)")
     p.add_argument("--mission", default=None, metavar="YAML",
                    help="take the speed/acceleration limits from this mission's deployment section")
     p.add_argument("--home-ned", default=None, metavar="N,E",
@@ -32,9 +32,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="append JSON-lines events (mode changes, faults, bad input) here instead of stderr")
     p.add_argument("--max-vehicle-s", type=float, default=None, help="stop after this much vehicle time")
     p.add_argument("--loss-wall-floor-s", type=float, default=DEFAULT_LOSS_WALL_FLOOR_S, metavar="S",
-                   help="PX4 offboard loss (COM_OF_LOSS_T, vehicle time) also waits this many wall seconds since the "
-                        f"last setpoint, so scheduling hiccups at high speed-ups are no loss (default "
-                        f"{DEFAULT_LOSS_WALL_FLOOR_S}; 0: pure vehicle time; no effect at speed-up 1)")
+                   help="wall-clock floor of the vehicle-time rules: PX4 offboard loss (COM_OF_LOSS_T) also waits S "
+                        "wall seconds since the last setpoint, a pre-stream gap S/2, the preflight auto-disarm 10 S, "
+                        "so scheduling hiccups at high speed-ups are no loss (default "
+                        f"{DEFAULT_LOSS_WALL_FLOOR_S}; 0: pure vehicle time; no effect at speed-up <= 5)")
     add_signing_argument(p)
 
 
