@@ -338,3 +338,25 @@ def test_takeoff_retry_in_air_is_accepted_noop():
     assert s.ack(cmd(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 20.0)) == mavlink.MAV_RESULT_ACCEPTED
     s.run(2.0)
     assert s.v.kin.pos[2] == pytest.approx(z, abs=0.01) and s.mode_string() == "LOITER"
+
+
+def test_velocity_setpoint_in_offboard():
+    s = Sim()
+    _px4_in_air(s)
+    vel_mask = 0b110111000111  # velocity only
+    msg = sp(0, 0, 0, mask=vel_mask)
+    msg.vx, msg.vy, msg.vz = 2.0, -1.0, 0.0
+
+    def run_vel(seconds):
+        end = s.t + seconds
+        while s.t < end:
+            s.v.handle(msg, s.t)
+            for _ in range(5):
+                s.t += DT
+                s.v.step(DT, s.t)
+    run_vel(1.5)
+    assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *OFFBOARD_P)) == mavlink.MAV_RESULT_ACCEPTED
+    x0 = s.v.kin.pos[0]
+    run_vel(3.0)
+    assert s.v.kin.vel[:2] == pytest.approx([2.0, -1.0], abs=0.01)
+    assert s.v.kin.pos[0] - x0 == pytest.approx(2.0 * 3.0, abs=0.6)  # accelerates, then 2 m/s
