@@ -71,7 +71,7 @@ def _one(speedup: float) -> dict:
 
 
 def run() -> dict:
-    rows = [_one(s) for s in (1.0, 20.0, 50.0)]
+    rows = [_one(s) for s in (1.0, 20.0, 50.0, 100.0)]
     return {"runs": rows, "note": "mock_cpu_pct is of one core; client streams 10 Hz vehicle-time setpoints"}
 
 
