@@ -264,6 +264,8 @@ class Companion:
                            t_episode_s=None if self.t0_v is None else round(now - self.t0_v, 3))
             elif ev == "ruav_telemetry_restored":
                 self.event(ev, sysid=src)
+            if self.phase == "MISSION" and ev is None:
+                self._decision_tick(now, wall)  # this may be the report a due decision waits for
         elif mtype == "NAMED_VALUE_FLOAT" and msg.name == "LEFT_S":
             r = self.ruavs.left_time(src, msg.value)
             if r is not None and r.left_s is not None and self._event_counts.get(f"left_s_{src}") is None:
