@@ -48,7 +48,7 @@ class Flight:
     """Mock vehicle + rUAV emulator + companion; every process in its own group, always killed."""
 
     def __init__(self, tmp: Path, flavour="px4", speedup=20.0, faults=None, key=None, companion_args=(),
-                 mock_key=True, batteries=BATTERIES):
+                 mock_key=True, batteries=BATTERIES, one_link=False):
         self.tmp = tmp
         self.p_ap, self.p_veh, self.p_ruav = free_udp_ports(3)
         self.log = tmp / "log"
@@ -58,11 +58,11 @@ class Flight:
                      "--mission", MISSION, "--home-ned", HOME, "--max-vehicle-s", 3600,
                      *(["--faults", faults] if faults else []), *(sign if mock_key else []))
         emu = _tuav("ruavs", "--mission", MISSION, "--vehicle", f"udpin:127.0.0.1:{self.p_veh}",
-                    "--link", f"udpout:127.0.0.1:{self.p_ruav}", "--speedup", speedup,
+                    "--link", f"udpout:127.0.0.1:{self.p_ap if one_link else self.p_ruav}", "--speedup", speedup,
                     "--batteries", ",".join(map(str, batteries)), "--max-wall-s", 200, *sign)
         self.companion_cmd = _tuav(
             "companion", "--policy", POLICY, "--mission", MISSION, "--autopilot", f"udpin:127.0.0.1:{self.p_ap}",
-            "--ruav-link", f"udpin:127.0.0.1:{self.p_ruav}", "--log", self.log, "--json",
+            *([] if one_link else ["--ruav-link", f"udpin:127.0.0.1:{self.p_ruav}"]), "--log", self.log, "--json",
             "--connect-timeout", 20, "--ruav-wait", 20, *sign, *companion_args)
         self.procs: list[subprocess.Popen] = []
         self.mock_cmd, self.emu_cmd = mock, emu
@@ -219,6 +219,14 @@ def test_ardupilot_flight_matches_offline(tmp_path):
     _check_flight(f, "ardupilot")
     assert f.summary["ignored"]["second_autopilot"] >= 1
     assert "second_autopilot_ignored" in f.events()
+
+
+def test_ruavs_on_the_autopilot_link(tmp_path):
+    """Without --ruav-link the rUAVs' reports come in (and EP_START goes out) on the autopilot link."""
+    with Flight(tmp_path, "px4", one_link=True) as f:
+        f.wait()
+    _check_flight(f, "px4")
+    assert "ruav" not in f.summary["links"]
 
 
 def test_pilot_override_stops_commanding(tmp_path):

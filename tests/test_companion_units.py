@@ -232,10 +232,10 @@ def test_ruav_tracker_rules(mission):
     assert ev is None and r.battery_wh == pytest.approx(70.0, abs=0.03) and tr.live(r)
     # impossible reports are ignored and counted
     for bad in (_batt(50.0, energy_consumed=-5), _batt(50.0, battery_remaining=150),
-                _batt(50.0, energy_consumed=100 * 36 + 50)):
+                _batt(50.0, energy_consumed=100 * 36 + 50), _batt(50.0, energy_consumed=float("nan"))):
         _, ev = tr.battery_status(11, bad, now_v=2.0, wall=0.0)
         assert ev == "ruav_invalid_battery"
-    assert tr.ruavs[0].invalid_reports == 3 and tr.ruavs[0].battery_wh == pytest.approx(70.0, abs=0.03)
+    assert tr.ruavs[0].invalid_reports == 4 and tr.ruavs[0].battery_wh == pytest.approx(70.0, abs=0.03)
     assert tr.battery_status(99, _batt(50.0), 2.0, 0.0) == (None, None)  # unknown system id
     # silence -> stale (level 0), then back
     tr.battery_status(12, _batt(60.0), now_v=1.0, wall=0.0)
