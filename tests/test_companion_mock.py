@@ -48,20 +48,20 @@ class Flight:
     """Mock vehicle + rUAV emulator + companion; every process in its own group, always killed."""
 
     def __init__(self, tmp: Path, flavour="px4", speedup=20.0, faults=None, key=None, companion_args=(),
-                 mock_key=True, batteries=BATTERIES, one_link=False):
+                 mock_key=True, batteries=BATTERIES, one_link=False, mission=MISSION):
         self.tmp = tmp
         self.p_ap, self.p_veh, self.p_ruav = free_udp_ports(3)
         self.log = tmp / "log"
         sign = ["--signing-key-file", key] if key else []
         mock = _tuav("mock-vehicle", "--link", f"udpout:127.0.0.1:{self.p_ap}", "--link",
                      f"udpout:127.0.0.1:{self.p_veh}", "--flavour", flavour, "--speedup", speedup,
-                     "--mission", MISSION, "--home-ned", HOME, "--max-vehicle-s", 3600,
+                     "--mission", mission, "--home-ned", HOME, "--max-vehicle-s", 3600,
                      *(["--faults", faults] if faults else []), *(sign if mock_key else []))
-        emu = _tuav("ruavs", "--mission", MISSION, "--vehicle", f"udpin:127.0.0.1:{self.p_veh}",
+        emu = _tuav("ruavs", "--mission", mission, "--vehicle", f"udpin:127.0.0.1:{self.p_veh}",
                     "--link", f"udpout:127.0.0.1:{self.p_ap if one_link else self.p_ruav}", "--speedup", speedup,
                     "--batteries", ",".join(map(str, batteries)), "--max-wall-s", 200, *sign)
         self.companion_cmd = _tuav(
-            "companion", "--policy", POLICY, "--mission", MISSION, "--autopilot", f"udpin:127.0.0.1:{self.p_ap}",
+            "companion", "--policy", POLICY, "--mission", mission, "--autopilot", f"udpin:127.0.0.1:{self.p_ap}",
             *([] if one_link else ["--ruav-link", f"udpin:127.0.0.1:{self.p_ruav}"]), "--log", self.log, "--json",
             "--connect-timeout", 20, "--ruav-wait", 20, *sign, *companion_args)
         self.procs: list[subprocess.Popen] = []
@@ -227,6 +227,21 @@ def test_ruavs_on_the_autopilot_link(tmp_path):
         f.wait()
     _check_flight(f, "px4")
     assert "ruav" not in f.summary["links"]
+
+
+def test_on_end_hold(tmp_path):
+    """deployment.on_end: hold -> PX4 AUTO.LOITER at the end, no landing command."""
+    mission = tmp_path / "hold.yaml"
+    mission.write_text(MISSION.read_text().replace("on_end: land", "on_end: hold"))
+    with Flight(tmp_path, "px4", mission=mission) as f:
+        f.wait()
+    assert f.rc == 0 and f.summary["completed"] is True, f.stderr[-2000:]
+    assert "holding" in f.events() and "landing" not in f.events()
+    msgs = read_tlog(f.log / "flight.tlog")
+    cmds = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.get_srcSystem() == 191]
+    assert not any(m.command == mavlink.MAV_CMD_NAV_LAND for m in cmds)
+    last = [m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1][-1]
+    assert mavutil.mode_string_v10(last) == "LOITER" and last.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def test_pilot_override_stops_commanding(tmp_path):
