@@ -415,7 +415,8 @@ class Companion:
         now = self.clock.now()
         self._check_link(now)
         self._retry_commands(mono)
-        bad = self.ap_link.counters.bad_frames + (self.ruav_link.counters.bad_frames if self.ruav_link else 0)
+        bad = sum(x.counters.bad_frames + x.counters.unknown_frames + x.counters.parser_errors
+                  for x in (self.ap_link, self.ruav_link) if x is not None)
         if bad != self._last_bad_frames:
             if self._last_bad_frames == 0:
                 self.event("bad_frames", detail="malformed/unsigned MAVLink input dropped (counted in summary)")
