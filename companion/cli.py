@@ -86,7 +86,7 @@ def _print_summary(s: dict, out) -> None:
 
 def run(args) -> int:
     from companion.autopilot import FlightError
-    from companion.flight_log import TLOG_NAME, FlightLog, check_log_dir
+    from companion.flight_log import TLOG_NAME, FlightLog, check_log_dir, json_safe
     from companion.link import TlogWriter, open_link
     from companion.mission import load_mission
     from companion.policy_file import load_policy
@@ -158,7 +158,7 @@ def run(args) -> int:
     if user_error is not None:
         raise user_error
     if args.json:
-        print(json.dumps(summary, default=str))
+        print(json.dumps(json_safe(summary), default=str))
     else:
         _print_summary(summary, sys.stdout)
     if not args.quiet:

@@ -44,14 +44,14 @@ def check_log_dir(path: str | os.PathLike | None) -> Path:
     return p
 
 
-def _clean(x):
+def json_safe(x):
     """JSON-safe: NaN/inf become null (strict JSON readers refuse NaN)."""
     if isinstance(x, float):
         return x if math.isfinite(x) else None
     if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
+        return [json_safe(v) for v in x]
     return x
 
 
@@ -68,7 +68,7 @@ class FlightLog:
     def _write(self, rec: dict[str, Any], flush: bool) -> None:
         if self._f is None:
             return
-        self._f.write(json.dumps(_clean(rec), separators=(",", ":")) + "\n")
+        self._f.write(json.dumps(json_safe(rec), separators=(",", ":")) + "\n")
         if flush:
             self._f.flush()
 
@@ -87,7 +87,7 @@ class FlightLog:
     def write_summary(self, summary: dict[str, Any]) -> Path:
         p = self.dir / SUMMARY_NAME
         tmp = p.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_clean(summary), indent=2) + "\n", encoding="utf-8")
+        tmp.write_text(json.dumps(json_safe(summary), indent=2) + "\n", encoding="utf-8")
         os.replace(tmp, p)
         return p
 
