@@ -74,9 +74,11 @@ class Children:
 
     def start(self, name: str, argv: list[str], log_dir: Path) -> Child:
         path = log_dir / f"{name}.stderr.log"
-        proc = subprocess.Popen(argv, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, bufsize=1, start_new_session=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        # stdout to a file: a pipe nobody reads would block a chatty child once it is full.
+        with open(log_dir / f"{name}.stdout.log", "w", encoding="utf-8") as out:
+            proc = subprocess.Popen(argv, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=out,
+                                    stderr=subprocess.PIPE, text=True, bufsize=1, start_new_session=True,
+                                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
         child = Child(name, proc, path)
         child.thread = threading.Thread(target=self._pump, args=(child,), daemon=True)
         child.thread.start()
@@ -278,9 +280,9 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
 
     comp_summary = _read_json(comp_log / "summary.json") or {}
     emu = _read_json(emu_summary) or {}
-    if not emu and emulator.proc.stdout is not None:
+    if not emu:  # no summary file (killed?): the JSON line it prints on stdout, if any
         try:
-            emu = json.loads((emulator.proc.stdout.read() or "{}").strip().splitlines()[-1])
+            emu = json.loads((log_dir / "ruavs.stdout.log").read_text(encoding="utf-8").strip().splitlines()[-1])
         except (OSError, ValueError, IndexError):
             emu = {}
     if tap is not None:

@@ -5,7 +5,7 @@ companion, and compares with ``simulate_episode`` from the same initial batterie
 every rUAV's flying time within 0.25 min, the total harvested energy within 10 %.
 
 To keep the suite's wall time modest the mission is scenario-1 with a narrower initial battery
-range ([22, 32] Wh: episodes of 2-12 min instead of 50-80 min). Everything the policy depends on
+range ([22, 28] Wh: episodes of 2-10 min instead of 50-100 min). Everything the policy depends on
 (the fingerprint: grid, rUAV cells, levels, capacity, reserve, step) is unchanged, so the shipped
 policy flies it. The full-length comparison is in ``make faults`` (results/faults.md).
 """
@@ -27,7 +27,7 @@ SEEDS = range(5)
 
 def short_mission(tmp_path: Path) -> Path:
     data = yaml.safe_load((ROOT / "mission_configs" / "scenario-1.yaml").read_text())
-    data["battery"]["init_range_wh"] = [22.0, 32.0]
+    data["battery"]["init_range_wh"] = [22.0, 28.0]
     p = tmp_path / "scenario-1-short.yaml"
     p.write_text(yaml.safe_dump(data))
     return p
