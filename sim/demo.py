@@ -41,6 +41,9 @@ from sim.netutil import free_udp_ports
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MISSION = ROOT / "mission_configs" / "scenario-1.yaml"
 TERM_WAIT_S = 3.0
+# A safety net should the demo itself be SIGKILLed (no handler runs): the emulator and the mock
+# stop by themselves this long after the demo's own timeout.
+ORPHAN_GRACE_S = 30.0
 
 
 def default_policy_path(mission) -> Path:
@@ -239,10 +242,12 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         emulator = children.start("ruavs", _tuav(
             "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
-            "--speedup", f"{opt.speedup:g}", "--summary-json", str(emu_summary), *sign), log_dir)
+            "--speedup", f"{opt.speedup:g}", "--summary-json", str(emu_summary),
+            "--max-wall-s", f"{opt.timeout_s + ORPHAN_GRACE_S:g}", *sign), log_dir)
         mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
                      "--flavour", opt.flavour, "--speedup", f"{opt.speedup:g}", "--home-ned", f"{home_n},{home_e}",
-                     "--mission", str(opt.mission_path), "--events", str(mock_events), *sign]
+                     "--mission", str(opt.mission_path), "--events", str(mock_events),
+                     "--max-vehicle-s", f"{(opt.timeout_s + ORPHAN_GRACE_S) * opt.speedup:g}", *sign]
         if opt.faults:
             mock_args += ["--faults", opt.faults]
         mock = children.start("mock", _tuav(*mock_args), log_dir)
