@@ -55,7 +55,7 @@ def _setpoint_rate_hz(out: dict) -> float | None:
 def one(flavour: str) -> dict:
     with tempfile.TemporaryDirectory(prefix="tuav-bench-e2e-") as tmp:
         opt = DemoOptions(mission_path=DEFAULT_MISSION, flavour=flavour, seed=SEED, speedup=SPEEDUP,
-                          log_dir=Path(tmp) / "run", timeout_s=180.0)
+                          log_dir=Path(tmp) / "run")
         out = run_demo(opt)
         lat = _decision_latencies_us(Path(opt.log_dir))
         rate = _setpoint_rate_hz(out)

@@ -161,10 +161,21 @@ class DemoOptions:
     signing_key_file: str | None = None
     policy_path: Path | None = None
     log_dir: Path | None = None
-    timeout_s: float = 120.0  # wall
+    timeout_s: float | None = None  # wall; None: the longest possible episode at this speed-up, plus margin
     verbose: bool = False
     injector: str | None = None  # "unsigned": an unsigned intruder on the companion's autopilot link
     attack_from_s: float = 60.0  # vehicle time the intruder starts
+
+
+def default_timeout_s(mission, speedup: float) -> float:
+    """Wall seconds the slowest possible episode needs (full batteries, the charger over an rUAV all
+    along), plus takeoff, landing and start-up margin."""
+    from companion.power import received_power_w
+
+    b = mission.battery
+    slowest_w = b.consumption_w - float(received_power_w(mission, mission.radio.separation_m))
+    episode_s = (b.capacity_wh - b.reserve_wh) / slowest_w * 3600.0
+    return 30.0 + 1.2 * (episode_s + 120.0) / speedup
 
 
 def _tuav(*args: str) -> list[str]:
@@ -213,6 +224,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
 
         load_signing_key(opt.signing_key_file)  # a missing/empty key file is a user error now, not in a child
     batteries, start_cell = initial_batteries_from_seed(mission, opt.seed)
+    timeout_s = opt.timeout_s if opt.timeout_s is not None else default_timeout_s(mission, opt.speedup)
     home_n, home_e, _ = grid.cell_setpoint_ned(mission, start_cell)
     log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -243,20 +255,20 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
             "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
             "--speedup", f"{opt.speedup:g}", "--summary-json", str(emu_summary),
-            "--max-wall-s", f"{opt.timeout_s + ORPHAN_GRACE_S:g}", *sign), log_dir)
+            "--max-wall-s", f"{timeout_s + ORPHAN_GRACE_S:g}", *sign), log_dir)
         mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
                      "--flavour", opt.flavour, "--speedup", f"{opt.speedup:g}", "--home-ned", f"{home_n},{home_e}",
                      "--mission", str(opt.mission_path), "--events", str(mock_events),
-                     "--max-vehicle-s", f"{(opt.timeout_s + ORPHAN_GRACE_S) * opt.speedup:g}", *sign]
+                     "--max-vehicle-s", f"{(timeout_s + ORPHAN_GRACE_S) * opt.speedup:g}", *sign]
         if opt.faults:
             mock_args += ["--faults", opt.faults]
         mock = children.start("mock", _tuav(*mock_args), log_dir)
         say("mock vehicle, rUAV emulator and companion started")
-        deadline = wall0 + opt.timeout_s
+        deadline = wall0 + timeout_s
         while companion.proc.poll() is None:
             if time.monotonic() > deadline:
                 status["timed_out"] = True
-                say(f"timeout: the companion did not finish within {opt.timeout_s:g} s wall")
+                say(f"timeout: the companion did not finish within {timeout_s:g} s wall")
                 break
             for c in (mock, emulator):
                 if c.proc.poll() not in (None, 0) and "died" not in status:

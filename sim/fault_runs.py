@@ -123,7 +123,7 @@ def fault_runs(mission_path: Path = DEFAULT_MISSION, seed: int = SEED, speedup: 
             log_dir = tmp_p / name
             opt = DemoOptions(mission_path=Path(mission_path), flavour=flavour, seed=seed,
                               speedup=min(speedup, per_run.get(name, speedup)),
-                              log_dir=log_dir, timeout_s=300.0, **kw)
+                              log_dir=log_dir, **kw)
             t0 = time.monotonic()
             out = run_demo(opt)
             out["run"]["bench_wall_s"] = round(time.monotonic() - t0, 1)

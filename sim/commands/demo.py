@@ -23,7 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--faults", default=None, metavar="SPEC",
                    help="fault injection for the mock vehicle, e.g. loss=0.1,latency_ms=50,blackout=600:3,override=1200")
     p.add_argument("--log-dir", default=None, metavar="DIR", help="where the three processes log (default: a temp dir)")
-    p.add_argument("--timeout", type=float, default=150.0, help="wall seconds before the run is abandoned")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="wall seconds before the run is abandoned (default: the longest possible episode at "
+                        "this speed-up, plus a margin)")
     p.add_argument("--json", action="store_true", help="print one JSON object {e2e, sim, run} on stdout")
     p.add_argument("-v", "--verbose", action="store_true", help="show every line the three processes log")
     p.add_argument("--intruder", action="store_true",
