@@ -76,3 +76,40 @@ def test_policy_for_another_mission_is_refused_before_anything_starts(tmp_path):
                         "--log-dir", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == 2 and "another mission" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "companion").exists()
+
+
+def test_events_are_merged_sorted_and_routine_mock_lines_dropped(tmp_path):
+    import json
+
+    from sim.demo import _events
+
+    comp = tmp_path / "companion"
+    comp.mkdir()
+    (comp / "flight_log.jsonl").write_text("\n".join(json.dumps(r) for r in [
+        {"type": "decision", "k": 0, "t_vehicle_s": 7.0},
+        {"type": "event", "event": "failsafe_heartbeat_lost", "t_vehicle_s": 61.5},
+        {"type": "event", "event": "failsafe_cleared", "t_vehicle_s": 64.0},
+    ]) + "\nnot json\n")
+    mock = tmp_path / "mock.jsonl"
+    mock.write_text("\n".join(json.dumps(r) for r in [
+        {"t": 0.0, "event": "start"}, {"t": 60.0, "event": "fault_blackout_start"},
+        {"t": 8.0, "event": "message_interval", "msg_id": 32},
+        {"t": 30.0, "event": "bad_input_summary", "counts": {"x": 1}},
+        {"t": 40.0, "event": "bad_input_summary", "counts": {"x": 2}},
+    ]) + "\n")
+    emu = {"events": [{"event": "ruav_left", "t_vehicle_s": 300.0}, {"event": "position_rate", "t_vehicle_s": 1.0}]}
+    ev = _events(comp, {}, mock, emu)
+    assert [(e["source"], e["event"]) for e in ev] == [
+        ("mock", "bad_input_summary"), ("mock", "fault_blackout_start"), ("companion", "failsafe_heartbeat_lost"),
+        ("companion", "failsafe_cleared"), ("ruavs", "ruav_left")]
+    assert ev[0]["counts"] == {"x": 2} and ev[1]["t_vehicle_s"] == 60.0
+
+
+def test_default_timeout_covers_the_longest_episode():
+    from companion.mission import load_mission
+    from sim.demo import default_timeout_s
+
+    m = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")
+    longest_s = (100.0 - 20.0) / 50.0 * 3600.0  # full battery, no charging: a lower bound on the longest
+    assert default_timeout_s(m, 100.0) > longest_s / 100.0
+    assert default_timeout_s(m, 10.0) > 9 * default_timeout_s(m, 100.0) - 300
