@@ -343,11 +343,16 @@ def _e2e_figures(mission, comp: dict, emu: dict, status: dict) -> dict[str, Any]
         else:
             ft = [None] * n
     emu_ft = [r.get("flying_time_min") for r in emu.get("ruavs", [])] or [None] * n
-    completed = bool(comp.get("completed", False)) and status.get("companion_rc") == 0 and not status["timed_out"]
+    # Completed: the companion says so, exited 0, and the rUAVs really all left (the emulator saw each
+    # cross the reserve); not, e.g., the companion giving up on rUAVs whose telemetry went silent.
+    all_left = bool(emu.get("ruavs")) and all(not r.get("live", True) for r in emu["ruavs"])
+    completed = (bool(comp.get("completed", False)) and status.get("companion_rc") == 0
+                 and not status["timed_out"] and all_left)
     return {
         "flying_time_min": ft,
         "harvested_wh": emu.get("harvested_wh"),
         "completed": completed,
+        "all_ruavs_left": all_left,
         "emulator_flying_time_min": emu_ft,
         "emulator_harvested_wh": [r.get("harvested_wh") for r in emu.get("ruavs", [])],
         "companion_exit_code": status.get("companion_rc"),

@@ -95,9 +95,14 @@ class BatteryIntegrator:
     # -- inputs
 
     def power_w(self, pos) -> np.ndarray:
-        """Received power of every rUAV [n] with the charger at local-NED ``pos``."""
+        """Received power of every rUAV [n] with the charger at local-NED ``pos``.
+
+        (D) The distance is floored at ``radio.separation_m``: the model's charger is never closer
+        than that (it flies h above the rUAVs), and a charger descending through an rUAV's altitude
+        (landing while rUAVs still fly) would otherwise receive an unbounded Friis power.
+        """
         d = np.sqrt(((self.ruav_pos - np.asarray(pos, dtype=np.float64)) ** 2).sum(axis=1))
-        return received_power_w(self.mission, d)
+        return received_power_w(self.mission, np.maximum(d, self.mission.radio.separation_m))
 
     def add_sample(self, t_s: float, pos) -> None:
         """A charger position at vehicle time ``t_s``; older-than-last samples are ignored."""

@@ -137,3 +137,15 @@ def test_battery_at_a_whole_second_inside_the_last_segment(mission):
     want = [b - (50.0 - p) * 3.2 / 3600.0 for b, p in zip([90.0, 80.0, 70.0], pr)]
     assert it.battery_at(3.2) == pytest.approx(want, rel=1e-12)
     assert it.battery_at(9.0) == [r.battery_wh for r in it.ruavs]  # outside: the latest
+
+
+def test_power_never_exceeds_the_overhead_maximum(mission):
+    """A charger descending through an rUAV's altitude (landing while it still flies) gets no more than overhead."""
+    it = BatteryIntegrator(mission, [90.0, 80.0, 70.0])
+    x, y, _ = grid.cell_setpoint_ned(mission, mission.ruav_cell_indices[0])
+    overhead = it.power_w((x, y, -mission.deployment.ruav_altitude_m - mission.radio.separation_m))[0]
+    assert it.power_w((x, y, -mission.deployment.ruav_altitude_m))[0] == pytest.approx(overhead)
+    it.start(0.0)
+    for k in range(201):  # 20 s descent from 11 m to the ground, right through the rUAV
+        it.add_sample(k * 0.1, (x, y, -11.0 + 11.0 * k / 200))
+    assert it.ruavs[0].harvested_wh <= overhead * 20.0 / 3600.0 + 1e-12
