@@ -224,6 +224,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
 
         load_signing_key(opt.signing_key_file)  # a missing/empty key file is a user error now, not in a child
     batteries, start_cell = initial_batteries_from_seed(mission, opt.seed)
+    if mission.deployment.start_cell is not None:  # the companion flies to a fixed start cell: so does the sim
+        start_cell = grid.cell_index(*mission.deployment.start_cell, mission.grid.cols)
     timeout_s = opt.timeout_s if opt.timeout_s is not None else default_timeout_s(mission, opt.speedup)
     home_n, home_e, _ = grid.cell_setpoint_ned(mission, start_cell)
     log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
