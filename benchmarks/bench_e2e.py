@@ -10,6 +10,7 @@ offline simulation.
 from __future__ import annotations
 
 import json
+import os
 import tempfile
 from pathlib import Path
 
@@ -53,12 +54,14 @@ def _setpoint_rate_hz(out: dict) -> float | None:
 
 
 def one(flavour: str) -> dict:
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="tuav-bench-e2e-") as tmp:
         opt = DemoOptions(mission_path=DEFAULT_MISSION, flavour=flavour, seed=SEED, speedup=SPEEDUP,
                           log_dir=Path(tmp) / "run")
         out = run_demo(opt)
         lat = _decision_latencies_us(Path(opt.log_dir))
         rate = _setpoint_rate_hz(out)
+        comp = json.loads((Path(opt.log_dir) / "companion" / "summary.json").read_text(encoding="utf-8"))
     e2e, sim = out["e2e"], out["sim"]
     ft_diff = [None if a is None else round(a - b, 4) for a, b in zip(e2e["flying_time_min"], sim["flying_time_min"])]
     return {
@@ -69,6 +72,10 @@ def one(flavour: str) -> dict:
         "decision_latency_us_p99": round(float(np.percentile(lat, 99)), 1) if lat else None,
         "decisions": len(lat),
         "setpoint_rate_hz_vehicle": None if rate is None else round(rate, 2),
+        "companion_setpoint_rate_hz_vehicle": comp.get("setpoint_rate_hz_vehicle"),
+        "companion_max_setpoint_gap_vehicle_s": comp.get("max_setpoint_gap_vehicle_s"),
+        # the machine is shared: a busy one explains slow streams and long latency tails
+        "load_avg_1min_before_after": [round(load_before, 2), round(os.getloadavg()[0], 2)],
         "flying_time_diff_min": ft_diff,
         "harvested_wh_e2e": e2e["harvested_wh"],
         "harvested_wh_sim": sim["harvested_wh"],
