@@ -36,6 +36,8 @@ POSITION_ONLY_MASK = (
 TIMESTAMPED = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME")
 FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision time counts as "at" it
 MAX_EVENTS_PER_KIND = 50
+CATCH_UP_PERIODS = 3  # setpoint periods a late stream may make up at once
+RECENT_LINK_LOSS_WALL_S = 0.3  # (D) a mode change this soon after the link returned belongs to the outage
 MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
 
 
@@ -57,6 +59,9 @@ class Options:
     arrive_tol_m: float = 0.5
     decision_grace_s: float = 0.5  # vehicle: how long a decision waits for the reports at its time
     prestream_s: float = 1.5  # vehicle: PX4 wants > 1 s of setpoints before OFFBOARD
+    # (D) ... and at least this much wall time: at speed-up 100, 1.5 vehicle s are 15 ms, about one
+    # scheduling slice of the vehicle's own loop, which then sees a shorter stream (measured: refused).
+    prestream_wall_s: float = 0.3
     land_wait_s: float = 20.0  # wall
     # (D) A vehicle-time timeout that ends in a failsafe also needs this much wall time: at a high
     # speed-up 1.5 vehicle s are a few ms, less than a process may go unscheduled. No effect at 1x.
@@ -116,6 +121,8 @@ class Companion:
         self.passive = False  # pilot took over or we gave up: never command again
         self.link_lost = False
         self.link_back_v: float | None = None
+        self.link_back_wall = 0.0
+        self.flying = False  # in the air under our command (set with the first OFFBOARD/GUIDED)
         self.resume: dict | None = None  # re-entering the mode after a link loss
         self.guided = None  # ModeSpec, once the flavour is known
         self.stream_sp: tuple[float, float, float] | None = None
@@ -125,6 +132,9 @@ class Companion:
         self.max_sp_gap_v = 0.0  # longest pause of the stream during the mission (vehicle s)
         self.sp_first_v: float | None = None
         self.sp_first_wall = 0.0
+        self.sp_last_v = 0.0
+        self.sp_last_wall = 0.0
+        self.mission_sp = 0  # setpoints sent during the mission (the rate's numerator)
         self.next_hb_wall = 0.0
         self.pending: dict[int, Pending] = {}
         # episode
@@ -231,17 +241,34 @@ class Companion:
         v.custom_mode = hb.custom_mode
         if not self.clock.valid:
             return  # no vehicle time yet: loss detection starts with the first timestamp
-        v.hb_v = self.clock.now()
-        v.hb_wall = time.perf_counter()
+        now, wall = self.clock.now(), time.perf_counter()
+        prev_v, prev_wall = v.hb_v, v.hb_wall
+        v.hb_v, v.hb_wall = now, wall
+        f = self.m.failsafe
+        # the link was silent longer than the heartbeat timeout (we may not have ticked meanwhile)
+        gap = (prev_v is not None and now - prev_v > f.heartbeat_timeout_s
+               and wall - prev_wall > self.opts.failsafe_wall_floor_s)
         if self.link_lost:
             self.link_lost = False
-            self.link_back_v = v.hb_v
+            self.link_back_v, self.link_back_wall = now, wall
             self._link_regained()
-        elif self.controlled and not self.passive:
-            if not v.armed:
-                self._pilot_override("disarmed")
-            elif not ap.in_mode(v.flavour, v.custom_mode, self.guided):
-                self._pilot_override(f"mode changed to {ap.mode_name(v.flavour, v.custom_mode)}")
+            return
+        if not self.flying or self.passive:
+            return
+        if not v.armed:
+            self._pilot_override("disarmed")
+        elif self.controlled and not ap.in_mode(v.flavour, v.custom_mode, self.guided):
+            mode = ap.mode_name(v.flavour, v.custom_mode)
+            recently_back = self.link_back_v is not None and (
+                now - self.link_back_v <= f.link_stable_s or wall - self.link_back_wall <= RECENT_LINK_LOSS_WALL_S)
+            if gap or recently_back:
+                # (D) The mode change arrives right after a link outage: the autopilot's own
+                # setpoint-loss failsafe (PX4 COM_OF_LOSS_T), decided while the link was down.
+                self.event("failsafe_mode_lost", mode=mode,
+                           reason="heartbeat gap before it" if gap else "link only just back")
+                self._mode_left_during_link_loss(mode)
+            else:
+                self._pilot_override(f"mode changed to {mode}")
 
     def _handle_ruav(self, msg, wall: float) -> None:
         src = msg.get_srcSystem()
@@ -300,11 +327,15 @@ class Companion:
             POSITION_ONLY_MASK, sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, 0, 0)
         self._send_ap(msg)
         self.sp_sent += 1
-        if self.phase == "MISSION" and self.last_sp_v is not None:
-            self.max_sp_gap_v = max(self.max_sp_gap_v, now_v - self.last_sp_v)
+        if self.phase == "MISSION":
+            # the rate is measured over the mission (from the first decision's setpoint on)
+            if self.sp_first_v is None:
+                self.sp_first_v, self.sp_first_wall = now_v, time.perf_counter()
+            else:
+                self.max_sp_gap_v = max(self.max_sp_gap_v, now_v - self.last_sp_v)
+            self.mission_sp += 1
+            self.sp_last_v, self.sp_last_wall = now_v, time.perf_counter()
         self.last_sp_v = now_v
-        if self.sp_first_v is None:
-            self.sp_first_v, self.sp_first_wall = now_v, time.perf_counter()
 
     def _stream(self, now_v: float) -> None:
         if self.stream_sp is None or not self.may_command():
@@ -314,11 +345,11 @@ class Companion:
         if now_v >= self.next_sp_v:
             self._send_setpoint(self.stream_sp, now_v)
             period = 1.0 / self.opts.setpoint_rate_hz
-            # Stay on a fixed vehicle-time grid: a slightly late send is made up by the next one
-            # (so the average rate holds when the process is scheduled late), but a backlog of more
-            # than one period (a stall) is dropped, not burst out.
+            # Stay on a fixed vehicle-time grid: late sends are made up by the next ones (so the
+            # average rate holds when the process is scheduled late, as on a loaded machine at a
+            # high speed-up), but a backlog of more than CATCH_UP_PERIODS (a stall) is dropped.
             self.next_sp_v += period
-            if self.next_sp_v < now_v - period:
+            if self.next_sp_v < now_v - CATCH_UP_PERIODS * period:
                 self.next_sp_v = now_v
 
     def _send_ep_start(self, now_v: float) -> None:
@@ -461,23 +492,31 @@ class Companion:
     def _link_regained(self) -> None:
         v = self.v
         mode = ap.mode_name(v.flavour, v.custom_mode)
-        if self.passive or not self.controlled:
+        if self.passive or not self.flying:
             self.event("heartbeat_regained", mode=mode, armed=v.armed)
             return
         if v.armed and ap.in_mode(v.flavour, v.custom_mode, self.guided):
+            self.controlled = True
+            self.resume = None
             self.event("failsafe_cleared", mode=mode, detail="still in control; resuming the setpoint stream")
             return
         if not v.armed:
             self.controlled = False
             self.passive = True
+            self.stream_sp = None
             self.event("failsafe_passive", reason="disarmed during the link loss", mode=mode)
             return
+        self._mode_left_during_link_loss(mode)
+
+    def _mode_left_during_link_loss(self, mode: str) -> None:
+        v = self.v
         self.controlled = False
         if self.m.failsafe.resume_after_link_loss:
-            self.resume = {"since_v": v.hb_v, "pending": None}
+            self.resume = {"since_v": v.hb_v, "since_wall": time.monotonic(), "pending": None}
             self.event("failsafe_resume_wait", mode=mode, link_stable_s=self.m.failsafe.link_stable_s)
         else:
             self.passive = True
+            self.stream_sp = None
             self.event("failsafe_passive", reason=f"vehicle left {self.guided.name} during the link loss "
                        f"(now {mode}) and failsafe.resume_after_link_loss is false", mode=mode)
 
@@ -490,7 +529,8 @@ class Companion:
             need = self.m.failsafe.link_stable_s
             if self.v.flavour == ap.PX4:
                 need = max(need, self.opts.prestream_s)  # the stream (sent meanwhile) must precede OFFBOARD
-            if now - r["since_v"] >= need:
+            if now - r["since_v"] >= need and (self.v.flavour != ap.PX4
+                                                or time.monotonic() - r["since_wall"] >= self.opts.prestream_wall_s):
                 r["pending"] = self.start_command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                                   self.guided.param2, self.guided.param3)
                 r["acked_wall"] = None
@@ -518,6 +558,7 @@ class Companion:
 
     def _pilot_override(self, why: str) -> None:
         self.controlled = False
+        self.flying = False
         self.passive = True
         self.override = True
         self.stream_sp = None
@@ -634,10 +675,14 @@ class Companion:
         self.next_sp_v = self.clock.now()
         if fl == ap.PX4:
             v0 = self.clock.now()
-            self.wait_for(lambda: self.clock.now() - v0 >= self.opts.prestream_s, "setpoint pre-stream", wall_s=30.0)
+            w0 = time.monotonic()
+            self.wait_for(lambda: (self.clock.now() - v0 >= self.opts.prestream_s
+                                   and time.monotonic() - w0 >= self.opts.prestream_wall_s),
+                          "setpoint pre-stream", wall_s=30.0)
         if not ap.in_mode(fl, self.v.custom_mode, self.guided):
             self.set_mode(self.guided)
         self.controlled = True
+        self.flying = True
         self.event("in_control", mode=self.guided.name, start_cell=self.start_cell)
 
     def _set_param(self, name: str, value: float) -> None:
@@ -707,6 +752,7 @@ class Companion:
         self.stream_sp = None
         in_control = self.may_command() and self.controlled
         self.controlled = False  # our own mode change below is no pilot override
+        self.flying = False
         self.resume = None
         if not in_control:
             self.event("end_without_control", detail="not commanding the vehicle (passive, link lost or resuming)")
@@ -767,11 +813,11 @@ class Companion:
         def pct(q):
             return None if not lat else round(lat[min(len(lat) - 1, int(q * (len(lat) - 1) + 0.5))], 1)
         sp_rate_v = sp_rate_wall = None
-        if self.sp_first_v is not None and self.sp_sent > 1 and self.clock.valid:
-            dv = self.clock.now() - self.sp_first_v
-            dw = time.perf_counter() - self.sp_first_wall
-            sp_rate_v = round(self.sp_sent / dv, 2) if dv > 0 else None
-            sp_rate_wall = round(self.sp_sent / dw, 2) if dw > 0 else None
+        if self.sp_first_v is not None and self.mission_sp > 1:
+            dv = self.sp_last_v - self.sp_first_v
+            dw = self.sp_last_wall - self.sp_first_wall
+            sp_rate_v = round((self.mission_sp - 1) / dv, 2) if dv > 0 else None
+            sp_rate_wall = round((self.mission_sp - 1) / dw, 2) if dw > 0 else None
         links = {"autopilot": vars(self.ap_link.counters) | {"signing": self.ap_link.signing()}}
         if self.ruav_link is not None:
             links["ruav"] = vars(self.ruav_link.counters) | {"signing": self.ruav_link.signing()}
@@ -784,7 +830,7 @@ class Companion:
             "ruav_system_ids": list(m.deployment.ruav_system_ids),
             "start_cell": self.start_cell, "t0_vehicle_s": self.t0_v, "decisions": self.decisions,
             "decision_latency_us": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] if lat else None, "n": len(lat)},
-            "setpoints_sent": self.sp_sent, "max_setpoint_gap_vehicle_s": round(self.max_sp_gap_v, 3), "setpoint_rate_hz_vehicle": sp_rate_v, "setpoint_rate_hz_wall": sp_rate_wall,
+            "setpoints_sent": self.sp_sent, "setpoints_sent_mission": self.mission_sp, "max_setpoint_gap_vehicle_s": round(self.max_sp_gap_v, 3), "setpoint_rate_hz_vehicle": sp_rate_v, "setpoint_rate_hz_wall": sp_rate_wall,
             "speedup_estimate": round(self.clock.speedup, 3),
             "ignored": dict(self.ignored), "links": links,
             "event_counts": dict(self._event_counts), "events": list(self.log.events),

@@ -85,13 +85,13 @@ class Rig:
         self.log = FlightLog(tmp_path / "log")
         self.wall = 1000.0
         self.c = Companion(m, Policy(q, {}, "fake.npz"), self.ap, self.ru, self.log,
-                           Options(speedup_hint=SPEEDUP, failsafe_wall_floor_s=0.0))
+                           Options(speedup_hint=SPEEDUP, failsafe_wall_floor_s=0.0, prestream_wall_s=0.0))
         self.c.clock._wall = lambda: self.wall
         self.t_ms = 10_000
         self.mode = ap.guided_mode(ap.PX4)
         self.feed(heartbeat(self.mode), position(self.t_ms), heartbeat(self.mode))  # lock, clock, hb time
         c = self.c
-        c.phase, c.controlled, c.cell, c.start_cell = "MISSION", True, 4, 4
+        c.phase, c.controlled, c.flying, c.cell, c.start_cell = "MISSION", True, True, 4, 4
         c.t0_ms, c.t0_v = self.t_ms, self.t_ms / 1000.0
         c.stream_sp = c.table.setpoints[4]
         for s in m.deployment.ruav_system_ids:
@@ -200,6 +200,39 @@ def test_resume_after_link_loss_reenters_offboard_after_link_stable(tmp_path):
     r.feed(heartbeat(r.mode))
     assert r.c.controlled and not r.c.passive
     assert r.events().count("failsafe_cleared") == 1
+
+
+def test_mode_left_right_after_a_silent_gap_is_the_autopilots_failsafe_not_a_pilot(tmp_path):
+    """The companion did not tick during the outage (e.g. descheduled): the first HEARTBEAT after a
+    gap longer than the timeout already shows POSCTL. That is PX4's own setpoint-loss fallback."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(1.0)
+    # 3 s of vehicle time pass in one jump, nothing ticked in between
+    r.wall += 3.0 / SPEEDUP
+    r.t_ms += 3000
+    r.feed(position(r.t_ms), heartbeat(posctl))
+    assert "pilot_override" not in r.events() and not r.c.passive
+    assert "failsafe_mode_lost" in r.events() and r.c.resume is not None
+    r.advance(2.5, mode=posctl)
+    cmds = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
+    assert cmds and cmds[-1].command == mavlink.MAV_CMD_DO_SET_MODE
+
+
+def test_link_lost_again_while_resuming(tmp_path):
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(3.0, hb=False, pos=False)
+    r.feed(heartbeat(posctl), position(r.t_ms))
+    assert r.c.resume is not None
+    r.advance(1.0, mode=posctl)
+    r.advance(3.0, hb=False, pos=False)  # lost again before re-entering
+    assert r.c.link_lost and r.c.resume is None
+    r.ap.clear()
+    r.feed(heartbeat(posctl), position(r.t_ms))
+    assert r.c.resume is not None and not r.c.passive  # waits for a stable link again
+    r.advance(2.2, mode=posctl)
+    assert any(m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE for m in r.ap.sent)
 
 
 def test_no_resume_when_not_configured(tmp_path):
