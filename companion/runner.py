@@ -36,6 +36,7 @@ POSITION_ONLY_MASK = (
 TIMESTAMPED = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME")
 FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision time counts as "at" it
 MAX_EVENTS_PER_KIND = 50
+STREAM_PAUSE_S = 1.0  # vehicle: a setpoint pause this long lets PX4 leave OFFBOARD (COM_OF_LOSS_T default)
 CATCH_UP_PERIODS = 3  # setpoint periods a late stream may make up at once
 RECENT_LINK_LOSS_WALL_S = 0.3  # (D) a mode change this soon after the link returned belongs to the outage
 MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
@@ -129,6 +130,9 @@ class Companion:
         self.next_sp_v = 0.0
         self.sp_sent = 0
         self.last_sp_v: float | None = None
+        self.last_sp_wall = 0.0
+        self.stream_pause_v: float | None = None  # when the stream last resumed after a pause
+        self.stream_pause_wall = 0.0
         self.max_sp_gap_v = 0.0  # longest pause of the stream during the mission (vehicle s)
         self.sp_first_v: float | None = None
         self.sp_first_wall = 0.0
@@ -261,11 +265,16 @@ class Companion:
             mode = ap.mode_name(v.flavour, v.custom_mode)
             recently_back = self.link_back_v is not None and (
                 now - self.link_back_v <= f.link_stable_s or wall - self.link_back_wall <= RECENT_LINK_LOSS_WALL_S)
-            if gap or recently_back:
+            paused_now = (self.last_sp_v is not None and now - self.last_sp_v > STREAM_PAUSE_S
+                          and wall - self.last_sp_wall > self.opts.failsafe_wall_floor_s)
+            paused_recently = self.stream_pause_v is not None and (
+                now - self.stream_pause_v <= f.link_stable_s or wall - self.stream_pause_wall <= RECENT_LINK_LOSS_WALL_S)
+            if gap or recently_back or paused_now or paused_recently:
                 # (D) The mode change arrives right after a link outage: the autopilot's own
                 # setpoint-loss failsafe (PX4 COM_OF_LOSS_T), decided while the link was down.
-                self.event("failsafe_mode_lost", mode=mode,
-                           reason="heartbeat gap before it" if gap else "link only just back")
+                why = ("heartbeat gap before it" if gap else "link only just back" if recently_back
+                       else "our setpoint stream had paused")
+                self.event("failsafe_mode_lost", mode=mode, reason=why)
                 self._mode_left_during_link_loss(mode)
             else:
                 self._pilot_override(f"mode changed to {mode}")
@@ -327,6 +336,14 @@ class Companion:
             POSITION_ONLY_MASK, sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, 0, 0)
         self._send_ap(msg)
         self.sp_sent += 1
+        w = time.perf_counter()
+        if (self.flying and self.last_sp_v is not None and now_v - self.last_sp_v > STREAM_PAUSE_S
+                and w - self.last_sp_wall > self.opts.failsafe_wall_floor_s):
+            # our own stream paused (this process was not scheduled, or we stopped during a link
+            # loss): long enough for PX4's COM_OF_LOSS_T fallback
+            self.stream_pause_v, self.stream_pause_wall = now_v, w
+            self.event("setpoint_stream_paused", pause_s=round(now_v - self.last_sp_v, 3))
+        self.last_sp_wall = w
         if self.phase == "MISSION":
             # the rate is measured over the mission (from the first decision's setpoint on)
             if self.sp_first_v is None:

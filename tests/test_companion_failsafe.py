@@ -219,6 +219,22 @@ def test_mode_left_right_after_a_silent_gap_is_the_autopilots_failsafe_not_a_pil
     assert cmds and cmds[-1].command == mavlink.MAV_CMD_DO_SET_MODE
 
 
+def test_mode_left_after_our_own_stall_is_the_autopilots_failsafe(tmp_path):
+    """This process was not scheduled for 3 vehicle s: the queued messages come in one burst, the
+    heartbeats 1 s apart, the last one in POSCTL (PX4 left OFFBOARD: our stream had stopped)."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(1.0)
+    burst = []
+    for i in (1, 2, 3):
+        burst += [position(r.t_ms + 1000 * i), heartbeat(r.mode if i < 3 else posctl)]
+    r.t_ms += 3000
+    r.wall += 3.0 / SPEEDUP
+    r.feed(*burst)
+    assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
+    assert r.c.resume is not None and not r.c.passive
+
+
 def test_link_lost_again_while_resuming(tmp_path):
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
