@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -86,5 +87,52 @@ def run() -> dict:
     return {"mission": DEFAULT_MISSION.stem, "seed": SEED, "px4": one("px4"), "ardupilot": one("ardupilot")}
 
 
+def accuracy(seeds=range(5), flavours=("px4", "ardupilot"), speedup: float = SPEEDUP) -> list[dict]:
+    """Full-length episodes (the test uses shorter ones): e2e vs offline for each seed and flavour."""
+    rows = []
+    for flavour in flavours:
+        for seed in seeds:
+            with tempfile.TemporaryDirectory(prefix="tuav-e2e-acc-") as tmp:
+                out = run_demo(DemoOptions(mission_path=DEFAULT_MISSION, flavour=flavour, seed=seed, speedup=speedup,
+                                           log_dir=Path(tmp) / "run"))
+            e2e, sim = out["e2e"], out["sim"]
+            d = [None if a is None else a - b for a, b in zip(e2e["flying_time_min"], sim["flying_time_min"])]
+            rel = None if not e2e["harvested_wh"] else e2e["harvested_wh"] / sim["harvested_wh"] - 1.0
+            ok = (e2e["completed"] and all(x is not None and abs(x) <= 0.25 for x in d)
+                  and rel is not None and abs(rel) <= 0.10)
+            rows.append({"flavour": flavour, "seed": seed, "ok": ok, "diff_min": d, "harvest_rel": rel,
+                         "e2e": e2e["flying_time_min"], "sim": sim["flying_time_min"],
+                         "completed": e2e["completed"], "wall_s": out["run"]["wall_s"]})
+    return rows
+
+
+def _signed(x: float | None, nd: int = 3) -> str:
+    return "-" if x is None else f"{x:+.{nd}f}"
+
+
+def write_accuracy(rows: list[dict], path: Path) -> None:
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    intro = (f"`python -m benchmarks.bench_e2e --accuracy` ({when}): `tuav demo` on {DEFAULT_MISSION.stem} "
+             f"(shipped policy) at speed-up {SPEEDUP:g}, each seed's initial batteries and start cell; limits "
+             "0.25 min per rUAV and 10 % of the total harvest.")
+    lines = ["# End to end vs offline, full-length episodes", "", intro, "",
+             "| flavour | seed | outcome | flying time e2e - sim (min) | harvest e2e/sim - 1 | completed | wall s |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        rel = "-" if r["harvest_rel"] is None else f"{100 * r['harvest_rel']:+.2f} %"
+        diffs = ", ".join(_signed(x) for x in r["diff_min"])
+        lines.append(f"| {r['flavour']} | {r['seed']} | {'PASS' if r['ok'] else 'FAIL'} | {diffs} | {rel} | "
+                     f"{r['completed']} | {r['wall_s']:.1f} |")
+    lines.append("")
+    path.write_text("\n".join(lines), encoding="utf-8")
+
+
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    import sys
+
+    if "--accuracy" in sys.argv:
+        rows = accuracy()
+        write_accuracy(rows, Path(__file__).resolve().parents[1] / "results" / "e2e_accuracy.md")
+        print(json.dumps(rows, indent=2))
+    else:
+        print(json.dumps(run(), indent=2))
