@@ -71,18 +71,23 @@ class LinkCounters:
     bad_frames: int = 0  # BAD_DATA from the parser: malformed, truncated, bad CRC, bad signature
     parser_errors: int = 0  # exceptions inside the parser (buffer dropped)
     send_errors: int = 0
-    unknown_frames: int = 0  # frames of message ids we do not know (random junk often parses as these)
+    unknown_frames: int = 0
+    skipped: int = 0  # frames of ids the companion never reads, not decoded (still in the .tlog)  # frames of message ids we do not know (random junk often parses as these)
     bad_bytes: int = 0
     bad_reasons: dict = field(default_factory=dict)
 
 
 class Link:
-    def __init__(self, conn, name: str, url: str, tlog: TlogWriter | None = None):
+    def __init__(self, conn, name: str, url: str, tlog: TlogWriter | None = None,
+                 skip_ids: frozenset[int] = frozenset()):
         self.conn = conn
         self.name = name
         self.url = url
         self.tlog = tlog
         self.counters = LinkCounters()
+        self.skip_ids = skip_ids
+        # read raw and parse ourselves when it is a real pymavlink connection
+        self._raw = isinstance(conn, mavutil.mavfile) and hasattr(conn, "recv")
 
     def fileno(self) -> int | None:
         for obj in (getattr(self.conn, "port", None), self.conn):
@@ -95,13 +100,37 @@ class Link:
         fd = getattr(self.conn, "fd", None)
         return fd if isinstance(fd, int) and fd >= 0 else None
 
+    def _next_messages(self) -> list | None:
+        """The messages of the next read (None: nothing waiting). Bypasses pymavlink's per-message
+        bookkeeping, and frames of message ids in ``skip_ids`` arriving alone in a read are not
+        decoded at all (logged to the .tlog raw, counted): most of a vehicle's telemetry is
+        attitude/GPS the companion never reads, and at a high speed-up decoding it costs the CPU
+        the setpoint stream needs."""
+        if not self._raw:
+            m = self.conn.recv_msg()
+            return None if m is None else [m]
+        mav = self.conn.mav
+        data = self.conn.recv(4096)
+        if not data:
+            msgs = mav.parse_buffer(b"") if mav.buf_len() else None
+            return msgs or None
+        if self.skip_ids and len(data) >= 12 and data[0] == 0xFD and mav.buf_len() == 0:
+            signed = data[2] & 0x01
+            if len(data) == 12 + data[1] + (13 if signed else 0) and \
+                    (data[7] | data[8] << 8 | data[9] << 16) in self.skip_ids:
+                self.counters.skipped += 1
+                if self.tlog is not None:
+                    self.tlog.write(data)
+                return []
+        return mav.parse_buffer(data) or []
+
     def poll(self, max_messages: int = 200) -> list:
-        """Every message waiting now (at most ``max_messages``); never blocks; BAD_DATA not returned."""
+        """Every message waiting now (at most ``max_messages`` reads); never blocks; BAD_DATA not returned."""
         out = []
         c = self.counters
         for _ in range(max_messages):
             try:
-                msg = self.conn.recv_msg()
+                msgs = self._next_messages()
             except (OSError, EOFError) as e:
                 c.parser_errors += 1
                 c.bad_reasons[type(e).__name__] = c.bad_reasons.get(type(e).__name__, 0) + 1
@@ -111,26 +140,27 @@ class Link:
                 c.bad_reasons[type(e).__name__] = c.bad_reasons.get(type(e).__name__, 0) + 1
                 self._reset_parser()
                 continue
-            if msg is None:
+            if msgs is None:
                 break
-            if msg.get_type() == "BAD_DATA":
-                c.bad_frames += 1
-                c.bad_bytes += len(getattr(msg, "data", b"") or b"")
-                reason = str(getattr(msg, "reason", "?")).split(" ")[0:3]
-                key = " ".join(reason)
-                if len(c.bad_reasons) < 50 or key in c.bad_reasons:
-                    c.bad_reasons[key] = c.bad_reasons.get(key, 0) + 1
-                continue
-            if msg.get_type().startswith("UNKNOWN"):
-                c.unknown_frames += 1  # pymavlink does not CRC-check unknown ids: junk, not data
-                continue
-            c.received += 1
-            if self.tlog is not None:
-                try:
-                    self.tlog.write(msg.get_msgbuf())
-                except Exception:  # noqa: BLE001, S110 - an unpackable oddity is not worth a crash
-                    pass
-            out.append(msg)
+            for msg in msgs:
+                mtype = msg.get_type()
+                if mtype == "BAD_DATA":
+                    c.bad_frames += 1
+                    c.bad_bytes += len(getattr(msg, "data", b"") or b"")
+                    key = " ".join(str(getattr(msg, "reason", "?")).split(" ")[0:3])
+                    if len(c.bad_reasons) < 50 or key in c.bad_reasons:
+                        c.bad_reasons[key] = c.bad_reasons.get(key, 0) + 1
+                    continue
+                if mtype.startswith("UNKNOWN"):
+                    c.unknown_frames += 1  # pymavlink does not CRC-check unknown ids: junk, not data
+                    continue
+                c.received += 1
+                if self.tlog is not None:
+                    try:
+                        self.tlog.write(msg.get_msgbuf())
+                    except Exception:  # noqa: BLE001, S110 - an unpackable oddity is not worth a crash
+                        pass
+                out.append(msg)
         return out
 
     def _reset_parser(self) -> None:
@@ -160,8 +190,21 @@ class Link:
             pass
 
 
+# High-rate telemetry the companion never reads (it keeps LOCAL_POSITION_NED, SYSTEM_TIME, HEARTBEAT ...).
+UNUSED_TELEMETRY_IDS = frozenset({
+    mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+    mavlink.MAVLINK_MSG_ID_RAW_IMU, mavlink.MAVLINK_MSG_ID_SCALED_IMU, mavlink.MAVLINK_MSG_ID_SCALED_IMU2,
+    mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_ALTITUDE,
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_RC_CHANNELS, mavlink.MAVLINK_MSG_ID_VIBRATION,
+    mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, mavlink.MAVLINK_MSG_ID_ODOMETRY, mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+})
+
+
 def open_link(url: str, name: str, sysid: int, compid: int, baud: int | None = None,
-              secret: bytes | None = None, tlog: TlogWriter | None = None) -> Link:
+              secret: bytes | None = None, tlog: TlogWriter | None = None,
+              skip_ids: frozenset[int] = UNUSED_TELEMETRY_IDS) -> Link:
     """Open a pymavlink connection as system ``sysid``; errors become UserError naming the URL."""
     check_url(url)
     device, baud_rate = split_device(url, baud)
@@ -177,4 +220,4 @@ def open_link(url: str, name: str, sysid: int, compid: int, baud: int | None = N
     conn.mav.robust_parsing = True
     if secret is not None:
         enable_signing(conn, secret)
-    return Link(conn, name, url, tlog)
+    return Link(conn, name, url, tlog, skip_ids)
