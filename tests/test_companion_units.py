@@ -293,3 +293,27 @@ def test_log_dir_never_overwritten(tmp_path):
     with pytest.raises(UserError, match="not a directory"):
         check_log_dir(f)
     assert (d / "flight_log.jsonl").read_text().count("null") == 1  # NaN written as strict-JSON null
+
+
+def test_unused_telemetry_is_not_decoded_but_logged(tmp_path):
+    from companion.link import TlogWriter
+    port = free_udp_port()
+    tlog = TlogWriter(tmp_path / "t.tlog")
+    rx = open_link(f"udpin:127.0.0.1:{port}", "test", 191, 191, tlog=tlog)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        att = _frame(mavlink.MAVLink_attitude_message(1000, 0.1, 0.2, 0.3, 0, 0, 0))
+        hb = _frame(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
+        for f in (att, hb, att + hb):  # the last: two frames in one datagram, both decoded
+            s.sendto(f, ("127.0.0.1", port))
+        got, t_end = [], time.monotonic() + 2
+        while time.monotonic() < t_end and len(got) < 3:
+            got += [m.get_type() for m in rx.poll()]
+            time.sleep(0.01)
+    finally:
+        s.close()
+        rx.close()
+        tlog.close()
+    assert got == ["HEARTBEAT", "ATTITUDE", "HEARTBEAT"] and rx.counters.skipped == 1
+    logged = [m.get_type() for m in iter(mavutil.mavlink_connection(str(tmp_path / "t.tlog")).recv_match, None)]
+    assert logged == ["ATTITUDE", "HEARTBEAT", "ATTITUDE", "HEARTBEAT"]
