@@ -10,6 +10,7 @@ figure (bench_e2e) adds the OS scheduling of a loaded 2-core machine.
 
 from __future__ import annotations
 
+import os
 import socket
 import tempfile
 import time
@@ -104,6 +105,8 @@ def run() -> dict:
         "decision_latency_us_max": round(float(lat.max()), 1),
         "goal_p99_us": 1000.0,
         "decide_table_lookup_us": round(decide_us, 2),
+        # the tail is the OS scheduler's: read it with the machine's load (2 cores here)
+        "load_average_1min": round(os.getloadavg()[0], 2),
     }
 
 
