@@ -237,6 +237,7 @@ class Counters:
     other_systems: int = 0
     link_messages: int = 0
     reports_sent: int = 0
+    skipped: int = 0  # vehicle frames of ids the emulator does not use, not decoded
     errors: int = 0
 
     def as_dict(self) -> dict:
@@ -447,28 +448,67 @@ class RuavEmulator:
             except (OSError, ValueError):
                 time.sleep(0.01)
             for conn, handler in conns:
+                if conn is self.vehicle and isinstance(conn, mavutil.mavudp):
+                    self._drain_udp_vehicle(handler)
+                    continue
                 for _ in range(2000):  # bounded: a flood cannot starve the other link
                     try:
                         msg = conn.recv_msg()
                     except Exception as e:  # noqa: BLE001 - hostile bytes must never kill the emulator
-                        self.counters.errors += 1
-                        if self.counters.errors <= 5:
-                            self._say(f"receive error ignored: {type(e).__name__}: {e}")
+                        self._error(f"receive error ignored: {type(e).__name__}: {e}")
                         break
                     if msg is None:
                         break
-                    try:
-                        handler(msg)
-                    except Exception as e:  # noqa: BLE001 - nor can a message with odd values
-                        self.counters.errors += 1
-                        if self.counters.errors <= 5:
-                            self._say(f"message ignored ({msg.get_type()}): {type(e).__name__}: {e}")
+                    self._dispatch(handler, msg)
         if self.finished:
             self._event("all_left")
         return self.summary()
 
+    def _error(self, text: str) -> None:
+        self.counters.errors += 1
+        if self.counters.errors <= 5:
+            self._say(text)
+
+    def _dispatch(self, handler, msg) -> None:
+        try:
+            handler(msg)
+        except Exception as e:  # noqa: BLE001 - nor can a message with odd values
+            self._error(f"message ignored ({msg.get_type()}): {type(e).__name__}: {e}")
+
+    def _drain_udp_vehicle(self, handler) -> None:
+        """Read the vehicle's datagrams raw and decode only the frames the emulator uses.
+
+        An autopilot streams ~40 message types; at speed-up 100 that is thousands of frames per wall
+        second, and decoding each costs more than everything else the emulator does. Frames of other
+        ids are skipped by their header (counted); those it uses go through pymavlink's parser
+        whole (CRC and, with a key, signature checked). Junk and truncated frames count as bad data.
+        """
+        for _ in range(2000):
+            try:
+                data = self.vehicle.recv()
+            except OSError as e:
+                self._error(f"receive error ignored: {e}")
+                return
+            if not data:
+                return
+            for msgid, frame in split_frames(data):
+                if msgid is None:
+                    self.counters.bad_data += 1
+                    continue
+                if msgid not in VEHICLE_MSG_IDS:
+                    self.counters.skipped += 1
+                    continue
+                try:
+                    msgs = self.vehicle.mav.parse_buffer(frame) or []
+                except Exception as e:  # noqa: BLE001 - hostile bytes must never kill the emulator
+                    self._error(f"receive error ignored: {type(e).__name__}: {e}")
+                    continue
+                for m in msgs:
+                    self._dispatch(handler, m)
+
     def summary(self) -> dict:
         out = self.integrator.summary()
+        out["cpu_s"] = round(time.process_time(), 3)
         out["counters"] = self.counters.as_dict()
         out["vehicle_s"] = self.vehicle_s
         out["events"] = self.events
@@ -485,6 +525,38 @@ class RuavEmulator:
                 c.close()
             except OSError as e:
                 self._say(f"closing a link: {e}")
+
+
+VEHICLE_MSG_IDS = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                             mavlink.MAVLINK_MSG_ID_COMMAND_ACK})
+
+
+def split_frames(data: bytes):
+    """(msgid, frame) for each whole MAVLink 1/2 frame in a datagram; (None, bytes) for junk or a
+    truncated frame (one such item per run of junk)."""
+    i, n = 0, len(data)
+    while i < n:
+        b = data[i]
+        if b == 0xFD and i + 10 <= n:
+            total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+            if i + total > n:
+                yield None, data[i:]
+                return
+            yield data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16), data[i:i + total]
+            i += total
+        elif b == 0xFE and i + 6 <= n:
+            total = 8 + data[i + 1]
+            if i + total > n:
+                yield None, data[i:]
+                return
+            yield data[i + 5], data[i:i + total]
+            i += total
+        else:
+            j = i + 1
+            while j < n and data[j] not in (0xFD, 0xFE):
+                j += 1
+            yield None, data[i:j]
+            i = j
 
 
 def _name(msg) -> str:

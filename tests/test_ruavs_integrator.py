@@ -149,3 +149,18 @@ def test_power_never_exceeds_the_overhead_maximum(mission):
     for k in range(201):  # 20 s descent from 11 m to the ground, right through the rUAV
         it.add_sample(k * 0.1, (x, y, -11.0 + 11.0 * k / 200))
     assert it.ruavs[0].harvested_wh <= overhead * 20.0 / 3600.0 + 1e-12
+
+
+def test_split_frames_finds_whole_frames_and_flags_junk():
+    from companion.mavlink import mavlink
+    from sim.ruav_emulator import split_frames
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav)
+    lp = mavlink.MAVLink_local_position_ned_message(1000, 1.0, 2.0, -11.0, 0, 0, 0).pack(mav)
+    data = b"\x01\x02junk" + hb + lp + lp[:7]
+    out = list(split_frames(data))
+    assert [m for m, _ in out] == [None, 0, 32, None]
+    assert out[1][1] == hb and out[2][1] == lp
+    parser = mavlink.MAVLink(None)
+    assert parser.parse_buffer(out[2][1])[0].get_type() == "LOCAL_POSITION_NED"

@@ -169,10 +169,13 @@ def test_emulator_reports_drain_harvest_and_leaving(tmp_path, mission):
         assert 1 <= len(gone) <= 3  # EMERGENCY a few times, then silence
         assert reps[-1][1].charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY
         for tv, m in reps:
-            if fake.t0_s + 1.0 < tv < fake.t0_s + fly_s[i] - 1.0:
-                truth = batteries[i] - (50.0 - pr[i]) * (tv - fake.t0_s) / 3600.0
-                # reported at whole vehicle seconds, received up to ~a sample later
-                assert abs(decode_battery_status(m, 100.0).battery_wh - truth) < 0.03
+            if fake.t0_s + 4.0 < tv < fake.t0_s + fly_s[i] - 1.0:
+                # A report carries the battery of the whole vehicle second it was sent at (received a
+                # little later, more so on a busy machine): within the encoding's 0.028 Wh steps.
+                got = decode_battery_status(m, 100.0).battery_wh
+                err = min(abs(got - (batteries[i] - (50.0 - pr[i]) * (w - fake.t0_s) / 3600.0))
+                          for w in (np.floor(tv) - k for k in range(4)))
+                assert err < 0.0145
         assert (sid, mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC) in fake.hb_kinds
     assert summary["t0_s"] == pytest.approx(fake.t0_s)
     assert summary["harvested_wh"] == pytest.approx(sum(r["harvested_wh"] for r in summary["ruavs"]))
