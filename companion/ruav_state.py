@@ -97,6 +97,18 @@ class RuavTracker:
     def all_reported(self) -> bool:
         return all(r.battery_wh is not None for r in self.ruavs)
 
-    def all_left(self) -> bool:
-        """Mission over: every rUAV has left or fell silent."""
-        return all(r.gone or r.stale for r in self.ruavs)
+    def all_left(self, now_v: float | None = None, wall: float | None = None,
+                 end_factor: float = 1.0, end_wall_s: float = 0.0) -> bool:
+        """Mission over: every rUAV has left, or has been silent for ``end_factor`` timeouts of
+        vehicle time and ``end_wall_s`` of wall time (all silent at once is more likely a link or
+        process hiccup than the whole fleet leaving: give it time to come back)."""
+        for r in self.ruavs:
+            if r.gone:
+                continue
+            if not r.stale:
+                return False
+            if now_v is not None and r.last_report_v is not None and (
+                    now_v - r.last_report_v < end_factor * self.timeout_s
+                    or (wall is not None and wall - r.last_report_wall < end_wall_s)):
+                return False
+        return True

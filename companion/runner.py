@@ -37,7 +37,11 @@ TIMESTAMPED = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_
 FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision time counts as "at" it
 MAX_EVENTS_PER_KIND = 50
 STREAM_PAUSE_S = 1.0  # vehicle: a setpoint pause this long lets PX4 leave OFFBOARD (COM_OF_LOSS_T default)
-CATCH_UP_PERIODS = 3  # setpoint periods a late stream may make up at once
+CATCH_UP_PERIODS = 3
+# (D) The mission ends on silence only after 3 telemetry timeouts and 1 s of wall time; a stale rUAV
+# counts as level 0 (MODEL.md) from the first timeout, but a silent fleet may come back.
+END_SILENCE_FACTOR = 3.0
+END_SILENCE_WALL_S = 1.0  # setpoint periods a late stream may make up at once
 RECENT_LINK_LOSS_WALL_S = 0.3  # (D) a mode change this soon after the link returned belongs to the outage
 MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
 
@@ -67,6 +71,7 @@ class Options:
     # (D) A vehicle-time timeout that ends in a failsafe also needs this much wall time: at a high
     # speed-up 1.5 vehicle s are a few ms, less than a process may go unscheduled. No effect at 1x.
     failsafe_wall_floor_s: float = 0.1
+    ruav_stale_wall_floor_s: float = 0.5  # (D) the same for rUAV silence: an emulator stall is not a departure
 
 
 @dataclass
@@ -470,7 +475,7 @@ class Companion:
                 self.event("bad_frames", detail="malformed/unsigned MAVLink input dropped (counted in summary)")
             self._last_bad_frames = bad
         if self.t0_v is not None:
-            for r in self.ruavs.check_stale(now, wall, self.opts.failsafe_wall_floor_s):
+            for r in self.ruavs.check_stale(now, wall, self.opts.ruav_stale_wall_floor_s):
                 self.event("ruav_telemetry_stale", sysid=r.sysid,
                            silent_s=None if r.last_report_v is None else round(now - r.last_report_v, 3),
                            detail="counts as gone (level 0)")
@@ -681,6 +686,7 @@ class Companion:
                          ap.takeoff_altitude_param(fl, alt), what="takeoff")
             self.event("takeoff", altitude_m=alt)
             self._wait_takeoff(alt)
+            self._check_not_taken_over()
         x, y, _ = self.v.pos
         if self.m.deployment.start_cell is not None:
             r, c = self.m.deployment.start_cell
@@ -701,6 +707,21 @@ class Companion:
         self.controlled = True
         self.flying = True
         self.event("in_control", mode=self.guided.name, start_cell=self.start_cell)
+
+    def _check_not_taken_over(self) -> None:
+        """After our takeoff the vehicle is in GUIDED (ArduCopter) or AUTO.TAKEOFF/LOITER (PX4); any
+        other mode or a disarm means someone else took over: never switch back, give up."""
+        fl, mode = self.v.flavour, self.v.custom_mode
+        ok = (ap.in_mode(fl, mode, self.guided) if fl == ap.ARDUPILOT
+              else ap.in_mode(fl, mode, ap.px4_mode("AUTO", "LOITER"))
+              or ap.in_mode(fl, mode, ap.px4_mode("AUTO", "TAKEOFF")) or ap.in_mode(fl, mode, self.guided))
+        if not ok or not self.v.armed:
+            self.override = True
+            self.passive = True
+            self.stream_sp = None
+            name = ap.mode_name(fl, mode) if self.v.armed else "disarmed"
+            self.event("pilot_override", reason=f"{name} during the takeoff", detail="not taking the vehicle back")
+            raise ap.FlightError(f"the vehicle was taken over during the takeoff ({name}); not switching back")
 
     def _set_param(self, name: str, value: float) -> None:
         for _ in range(self.m.failsafe.command_retries + 1):
@@ -759,7 +780,7 @@ class Companion:
         self.phase = "MISSION"
         self.k = 0  # decision 0 is due at t0 (_decision_tick)
         gc.freeze()  # O(1): what exists now lives all flight; keep it out of the collector's scans
-        while not self.ruavs.all_left():
+        while not self.ruavs.all_left(self.clock.now(), time.perf_counter(), END_SILENCE_FACTOR, END_SILENCE_WALL_S):
             self.spin()
         self.completed = not self.passive and not self.override
         self.event("mission_over", completed=self.completed)

@@ -85,7 +85,8 @@ class Rig:
         self.log = FlightLog(tmp_path / "log")
         self.wall = 1000.0
         self.c = Companion(m, Policy(q, {}, "fake.npz"), self.ap, self.ru, self.log,
-                           Options(speedup_hint=SPEEDUP, failsafe_wall_floor_s=0.0, prestream_wall_s=0.0))
+                           Options(speedup_hint=SPEEDUP, failsafe_wall_floor_s=0.0, prestream_wall_s=0.0,
+                                   ruav_stale_wall_floor_s=0.0))
         self.c.clock._wall = lambda: self.wall
         self.t_ms = 10_000
         self.mode = ap.guided_mode(ap.PX4)

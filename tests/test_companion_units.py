@@ -241,6 +241,9 @@ def test_ruav_tracker_rules(mission):
     tr.battery_status(12, _batt(60.0), now_v=1.0, wall=0.0)
     assert [r.sysid for r in tr.check_stale(6.5)] == [11, 12]
     assert not tr.live(tr.ruavs[0]) and tr.all_left()
+    # ... but the mission ends on silence only after 3 timeouts (and the wall-time floor)
+    assert not tr.all_left(6.5, 0.0, end_factor=3.0) and tr.all_left(16.5, 0.0, end_factor=3.0)
+    assert not tr.all_left(16.5, 0.5, end_factor=3.0, end_wall_s=1.0)
     _, ev = tr.battery_status(11, _batt(69.0), now_v=7.0, wall=0.0)
     assert ev == "ruav_telemetry_restored" and tr.live(tr.ruavs[0])
     # below the reserve, or EMERGENCY: gone for good
@@ -270,7 +273,8 @@ def test_flavour_detection_and_mode_numbers_match_pymavlink():
     assert mavutil.mode_string_v10(px4) == "OFFBOARD"
     assert mavutil.mode_string_v10(apm) == "GUIDED"
     assert mavutil.mode_string_v10(_hb(mavlink.MAV_AUTOPILOT_PX4, ap.land_mode(ap.PX4).custom_mode)) == "LAND"
-    assert mavutil.mode_string_v10(_hb(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, ap.land_mode(ap.ARDUPILOT).custom_mode)) == "LAND"
+    apm_land = _hb(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, ap.land_mode(ap.ARDUPILOT).custom_mode)
+    assert mavutil.mode_string_v10(apm_land) == "LAND"
     assert ap.in_mode(ap.PX4, 6 << 16, ap.guided_mode(ap.PX4))
     assert not ap.in_mode(ap.PX4, 3 << 16, ap.guided_mode(ap.PX4))
     assert ap.mode_name(ap.PX4, (4 << 16) | (3 << 24)) == "AUTO.LOITER"
