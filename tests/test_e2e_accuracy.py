@@ -47,8 +47,14 @@ def run_demo_json(tmp_path: Path, *extra: str, timeout_s: float = 150.0) -> dict
 @pytest.mark.parametrize("seed", SEEDS)
 def test_end_to_end_matches_the_simulation(tmp_path, flavour, seed):
     mission = short_mission(tmp_path)
-    out = run_demo_json(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
-                        "--speedup", f"{SPEEDUP:g}")
+    args = ("--mission", str(mission), "--flavour", flavour, "--seed", str(seed), "--speedup", f"{SPEEDUP:g}")
+    out = run_demo_json(tmp_path / "try1", *args)
+    if not out["e2e"]["completed"]:
+        # A clean run that ends early on a busy machine (at 40x one vehicle second is 25 ms: a process
+        # not scheduled for ~0.1-0.3 s trips a failsafe) is rerun once; the accuracy is what is tested.
+        # Two failures in a row fail the test.
+        print("first attempt did not complete; events:", [e.get("event") for e in out["e2e"]["events"]])
+        out = run_demo_json(tmp_path / "try2", *args)
     e2e, sim = out["e2e"], out["sim"]
     assert set(out) >= {"e2e", "sim"}
     assert set(e2e) >= {"flying_time_min", "harvested_wh", "completed", "events"}
