@@ -38,6 +38,7 @@ FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision ti
 MAX_EVENTS_PER_KIND = 50
 STREAM_PAUSE_S = 1.0  # vehicle: a setpoint pause this long lets PX4 leave OFFBOARD (COM_OF_LOSS_T default)
 CATCH_UP_PERIODS = 3
+POLL_READS = 40  # socket reads per link per loop pass
 # (D) The mission ends on silence only after 3 telemetry timeouts and 1 s of wall time; a stale rUAV
 # counts as level 0 (MODEL.md) from the first timeout, but a silent fleet may come back.
 END_SILENCE_FACTOR = 3.0
@@ -455,10 +456,14 @@ class Companion:
             except (InterruptedError, ValueError, OSError):
                 pass
         clock = time.perf_counter
-        for msg in self.ap_link.poll():
+        # A due setpoint goes out before a backlog of input is worked through (after this process
+        # was not scheduled for a while, the input waiting can take milliseconds to parse), and the
+        # reads per pass are bounded so that streaming and input interleave.
+        self._stream(self.clock.now())
+        for msg in self.ap_link.poll(POLL_READS):
             self._handle_ap(msg, clock())
         if self.ruav_link is not None:
-            for msg in self.ruav_link.poll():
+            for msg in self.ruav_link.poll(POLL_READS):
                 self._handle_ruav(msg, clock())  # stamped when parsed: the latency starts here
         self._tick(clock())
 
