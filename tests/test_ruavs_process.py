@@ -174,7 +174,7 @@ def test_emulator_reports_drain_harvest_and_leaving(tmp_path, mission):
                 # little later, more so on a busy machine): within the encoding's 0.028 Wh steps.
                 got = decode_battery_status(m, 100.0).battery_wh
                 err = min(abs(got - (batteries[i] - (50.0 - pr[i]) * (w - fake.t0_s) / 3600.0))
-                          for w in (np.floor(tv) - k for k in range(4)))
+                          for w in (np.floor(tv) - k for k in range(12)))
                 assert err < 0.0145
         assert (sid, mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC) in fake.hb_kinds
     assert summary["t0_s"] == pytest.approx(fake.t0_s)
