@@ -37,12 +37,12 @@ TIMESTAMPED = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_
 FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision time counts as "at" it
 MAX_EVENTS_PER_KIND = 50
 STREAM_PAUSE_S = 1.0  # vehicle: a setpoint pause this long lets PX4 leave OFFBOARD (COM_OF_LOSS_T default)
-CATCH_UP_PERIODS = 3
+CATCH_UP_PERIODS = 3  # setpoint periods a late stream may make up at once
 POLL_READS = 40  # socket reads per link per loop pass
 # (D) The mission ends on silence only after 3 telemetry timeouts and 1 s of wall time; a stale rUAV
 # counts as level 0 (MODEL.md) from the first timeout, but a silent fleet may come back.
 END_SILENCE_FACTOR = 3.0
-END_SILENCE_WALL_S = 1.0  # setpoint periods a late stream may make up at once
+END_SILENCE_WALL_S = 1.0
 RECENT_LINK_LOSS_WALL_S = 0.3  # (D) a mode change this soon after the link returned belongs to the outage
 MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
 
