@@ -11,9 +11,9 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
 
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 mavutil.set_dialect("ardupilotmega")
 mavlink = mavutil.mavlink
 
-__all__ = ["mavutil", "mavlink"]
+__all__ = ["mavlink", "mavutil"]

@@ -129,7 +129,7 @@ class Mission:
             "step_s": self.step_s,
         }
 
-    def replace(self, section: str | None = None, **changes) -> "Mission":
+    def replace(self, section: str | None = None, **changes) -> Mission:
         """A copy with fields changed (``section`` names a sub-dataclass), validated again."""
         if section is None:
             new = dataclasses.replace(self, **changes)

@@ -29,19 +29,19 @@ def battery_status_fields(battery_wh: float, capacity_wh: float, consumption_w: 
     b = min(max(battery_wh, 0.0), capacity_wh)
     volts = NOMINAL_CELL_MV * N_CELLS / 1000.0
     state = (mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY if gone else mavlink.MAV_BATTERY_CHARGE_STATE_OK)
-    return dict(
-        id=0,
-        battery_function=mavlink.MAV_BATTERY_FUNCTION_ALL,
-        type=mavlink.MAV_BATTERY_TYPE_LIPO,
-        temperature=32767,  # INT16_MAX: unknown
-        voltages=[NOMINAL_CELL_MV] * N_CELLS + [65535] * 6,
-        current_battery=-1 if gone else int(round(consumption_w / volts * 100)),  # cA
-        current_consumed=int(round((capacity_wh - b) / volts * 1000)),  # mAh
-        energy_consumed=int(round((capacity_wh - b) * HJ_PER_WH)),
-        battery_remaining=int(round(100.0 * b / capacity_wh)),
-        time_remaining=0,
-        charge_state=state,
-    )
+    return {
+        "id": 0,
+        "battery_function": mavlink.MAV_BATTERY_FUNCTION_ALL,
+        "type": mavlink.MAV_BATTERY_TYPE_LIPO,
+        "temperature": 32767,  # INT16_MAX: unknown
+        "voltages": [NOMINAL_CELL_MV] * N_CELLS + [65535] * 6,
+        "current_battery": -1 if gone else round(consumption_w / volts * 100),  # cA
+        "current_consumed": round((capacity_wh - b) / volts * 1000),  # mAh
+        "energy_consumed": round((capacity_wh - b) * HJ_PER_WH),  # hJ: the exact carrier
+        "battery_remaining": round(100.0 * b / capacity_wh),
+        "time_remaining": 0,
+        "charge_state": state,
+    }
 
 
 def decode_battery_status(msg, capacity_wh: float) -> BatteryReport | None:
