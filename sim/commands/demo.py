@@ -39,20 +39,22 @@ def _fmt(x, nd=2) -> str:
 
 
 def format_summary(out: dict) -> str:
+    """Events first, then the comparison table last, so a terminal shows the result at the bottom."""
     e2e, sim, run = out["e2e"], out["sim"], out["run"]
-    lines = [(f"mission {run['mission']} ({run['flavour']}, seed {run['seed']}, speedup {run['speedup']:g}), "
-             f"batteries {[round(b, 2) for b in run['battery_wh']]} Wh, start cell {run['start_cell']}"),
-             f"{'rUAV':>5} {'e2e min':>9} {'sim min':>9} {'diff':>7}"]
+    lines = ["events (vehicle time):"]
+    for ev in e2e["events"]:
+        if ev.get("source") != "ruavs":
+            t = ev.get("t_vehicle_s")
+            lines.append(f"  t={_fmt(t, 1)} s {ev.get('source')}: "
+                         + ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("source", "t_vehicle_s")))
+    lines += [(f"mission {run['mission']} ({run['flavour']}, seed {run['seed']}, speedup {run['speedup']:g}), "
+               f"batteries {[round(b, 2) for b in run['battery_wh']]} Wh, start cell {run['start_cell']}"),
+              f"{'rUAV':>5} {'e2e min':>9} {'sim min':>9} {'diff':>7}"]
     for i, (a, b) in enumerate(zip(e2e["flying_time_min"], sim["flying_time_min"])):
         d = None if a is None else a - b
         lines.append(f"{i:>5} {_fmt(a):>9} {_fmt(b):>9} {_fmt(d):>7}")
     lines.append(f"harvested: e2e {_fmt(e2e['harvested_wh'], 3)} Wh, sim {_fmt(sim['harvested_wh'], 3)} Wh")
     lines.append(f"completed: {e2e['completed']}, wall {run['wall_s']:.1f} s, logs {run['log_dir']}")
-    for ev in e2e["events"]:
-        if ev.get("source") != "ruavs":
-            t = ev.get("t_vehicle_s")
-            lines.append(f"  event t={_fmt(t, 1)} s {ev.get('source')}: "
-                         + ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("source", "t_vehicle_s")))
     return "\n".join(lines)
 
 
