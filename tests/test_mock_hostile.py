@@ -36,6 +36,17 @@ def _still_answers(c: Client) -> bool:
     return False
 
 
+def _assert_still_serving(port: int) -> None:
+    """A fresh client on the flooded UDP port still gets HEARTBEATs and answers."""
+    c = Client(f"udpout:127.0.0.1:{port}")
+    try:
+        c.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert c.wait_heartbeat(5) is not None
+        assert _still_answers(c)
+    finally:
+        c.close()
+
+
 def test_100k_random_bytes_over_udp():
     port = free_udp_port()
     rng = np.random.default_rng(np.random.SeedSequence(SEED))
@@ -52,13 +63,7 @@ def test_100k_random_bytes_over_udp():
         finally:
             attacker.close()
         time.sleep(0.3)
-        c = Client(f"udpout:127.0.0.1:{port}")
-        try:
-            c.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            assert c.wait_heartbeat(5) is not None
-            assert _still_answers(c)
-        finally:
-            c.close()
+        _assert_still_serving(port)
         assert not srv.vehicle.armed  # random bytes never made a command
     bad = srv.bad_frames
     assert sum(bad.values()) > 100 and bad.get("bad_prefix", 0) > 0
@@ -88,13 +93,7 @@ def test_malformed_and_truncated_frames_over_udp():
             time.sleep(0.3)
         finally:
             s.close()
-        c = Client(f"udpout:127.0.0.1:{port}")
-        try:
-            c.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            assert c.wait_heartbeat(5) is not None
-            assert _still_answers(c)
-        finally:
-            c.close()
+        _assert_still_serving(port)
         assert not srv.vehicle.armed  # no broken arm frame got through
     bad = srv.bad_frames
     assert bad.get("truncated_frame", 0) >= 100
