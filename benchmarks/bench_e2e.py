@@ -1,4 +1,5 @@
-"""``make bench`` (e2e): one ``tuav demo`` per flavour at the demo's default speed-up.
+"""``make bench`` (e2e): one ``tuav demo`` per flavour at the demo's default (automatic) speed-up,
+and one more on the longest episode among the first 40 seeds (the demo's worst wall time).
 
 Figures: the companion's decision latency (latest battery report received -> setpoint sent, from
 the ``latency_us`` of every decision in its flight log; p50 / p99), the setpoint rate the mock
@@ -19,8 +20,9 @@ import numpy as np
 
 from sim.demo import DEFAULT_MISSION, DemoOptions, run_demo
 
-SPEEDUP = 100.0
+SPEEDUP = None  # the demo's own choice (sim.demo.auto_speedup): 100 for seed 0
 SEED = 0
+LONGEST_SEED = 6  # scenario-1's longest episode among seeds 0-39 (102.5 min): the demo picks 140x
 
 
 def _decision_latencies_us(log_dir: Path) -> list[float]:
@@ -54,10 +56,10 @@ def _setpoint_rate_hz(out: dict) -> float | None:
     return stop["vehicle"]["setpoints"] / (t_end - t_in)
 
 
-def one(flavour: str) -> dict:
+def one(flavour: str, seed: int = SEED) -> dict:
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="tuav-bench-e2e-") as tmp:
-        opt = DemoOptions(mission_path=DEFAULT_MISSION, flavour=flavour, seed=SEED, speedup=SPEEDUP,
+        opt = DemoOptions(mission_path=DEFAULT_MISSION, flavour=flavour, seed=seed, speedup=SPEEDUP,
                           log_dir=Path(tmp) / "run")
         out = run_demo(opt)
         lat = _decision_latencies_us(Path(opt.log_dir))
@@ -67,8 +69,9 @@ def one(flavour: str) -> dict:
     ft_diff = [None if a is None else round(a - b, 4) for a, b in zip(e2e["flying_time_min"], sim["flying_time_min"])]
     return {
         "completed": e2e["completed"],
+        "seed": seed,
         "wall_s": out["run"]["wall_s"],
-        "speedup": SPEEDUP,
+        "speedup": out["run"]["speedup"],
         "decision_latency_us_p50": round(float(np.percentile(lat, 50)), 1) if lat else None,
         "decision_latency_us_p99": round(float(np.percentile(lat, 99)), 1) if lat else None,
         "decisions": len(lat),
@@ -84,10 +87,11 @@ def one(flavour: str) -> dict:
 
 
 def run() -> dict:
-    return {"mission": DEFAULT_MISSION.stem, "seed": SEED, "px4": one("px4"), "ardupilot": one("ardupilot")}
+    return {"mission": DEFAULT_MISSION.stem, "seed": SEED, "px4": one("px4"), "ardupilot": one("ardupilot"),
+            "px4_longest_seed": one("px4", LONGEST_SEED)}
 
 
-def accuracy(seeds=range(5), flavours=("px4", "ardupilot"), speedup: float = SPEEDUP) -> list[dict]:
+def accuracy(seeds=range(5), flavours=("px4", "ardupilot"), speedup: float | None = SPEEDUP) -> list[dict]:
     """Full-length episodes (the test uses shorter ones): e2e vs offline for each seed and flavour."""
     rows = []
     for flavour in flavours:
@@ -102,7 +106,8 @@ def accuracy(seeds=range(5), flavours=("px4", "ardupilot"), speedup: float = SPE
                   and rel is not None and abs(rel) <= 0.10)
             rows.append({"flavour": flavour, "seed": seed, "ok": ok, "diff_min": d, "harvest_rel": rel,
                          "e2e": e2e["flying_time_min"], "sim": sim["flying_time_min"],
-                         "completed": e2e["completed"], "wall_s": out["run"]["wall_s"]})
+                         "completed": e2e["completed"], "wall_s": out["run"]["wall_s"],
+                         "speedup": out["run"]["speedup"]})
     return rows
 
 
@@ -113,16 +118,16 @@ def _signed(x: float | None, nd: int = 3) -> str:
 def write_accuracy(rows: list[dict], path: Path) -> None:
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     intro = (f"`python -m benchmarks.bench_e2e --accuracy` ({when}): `tuav demo` on {DEFAULT_MISSION.stem} "
-             f"(shipped policy) at speed-up {SPEEDUP:g}, each seed's initial batteries and start cell; limits "
+             "(shipped policy) at the demo's automatic speed-up, each seed's initial batteries and start cell; limits "
              "0.25 min per rUAV and 10 % of the total harvest.")
     lines = ["# End to end vs offline, full-length episodes", "", intro, "",
-             "| flavour | seed | outcome | flying time e2e - sim (min) | harvest e2e/sim - 1 | completed | wall s |",
-             "|---|---|---|---|---|---|---|"]
+             "| flavour | seed | outcome | flying time e2e - sim (min) | harvest e2e/sim - 1 | completed | speed-up | wall s |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         rel = "-" if r["harvest_rel"] is None else f"{100 * r['harvest_rel']:+.2f} %"
         diffs = ", ".join(_signed(x) for x in r["diff_min"])
         lines.append(f"| {r['flavour']} | {r['seed']} | {'PASS' if r['ok'] else 'FAIL'} | {diffs} | {rel} | "
-                     f"{r['completed']} | {r['wall_s']:.1f} |")
+                     f"{r['completed']} | {r['speedup']:g} | {r['wall_s']:.1f} |")
     lines.append("")
     path.write_text("\n".join(lines), encoding="utf-8")
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import atexit
 import json
+import math
 import os
 import select
 import signal
@@ -156,7 +157,7 @@ class DemoOptions:
     mission_path: Path = DEFAULT_MISSION
     flavour: str = "px4"
     seed: int = 0
-    speedup: float = 100.0
+    speedup: float | None = None  # None: auto_speedup() for this seed's episode
     faults: str | None = None
     signing_key_file: str | None = None
     policy_path: Path | None = None
@@ -176,6 +177,22 @@ def default_timeout_s(mission, speedup: float) -> float:
     slowest_w = b.consumption_w - float(received_power_w(mission, mission.radio.separation_m))
     episode_s = (b.capacity_wh - b.reserve_wh) / slowest_w * 3600.0
     return 30.0 + 1.2 * (episode_s + 120.0) / speedup
+
+
+# The demo's own speed-up: 100 (as in SITL's usual -s settings, measured accurate to ~0.005 min),
+# raised for long episodes so the flight itself fits in DEMO_FLIGHT_WALL_S and the whole demo, with
+# start-up and shut-down, stays under a minute for every seed (the shipped missions' longest
+# possible episode, ~105 min, gives 150).
+MIN_AUTO_SPEEDUP = 100.0
+DEMO_FLIGHT_WALL_S = 45.0
+TAKEOFF_AND_LANDING_S = 120.0  # vehicle seconds beyond the episode: takeoff, OFFBOARD entry, transit, landing
+
+
+def auto_speedup(episode_s: float) -> float:
+    """The lowest multiple of 10, at least MIN_AUTO_SPEEDUP, that flies episode_s (vehicle seconds,
+    from the offline simulation) in DEMO_FLIGHT_WALL_S of wall time."""
+    need = (episode_s + TAKEOFF_AND_LANDING_S) / DEMO_FLIGHT_WALL_S
+    return max(MIN_AUTO_SPEEDUP, 10.0 * math.ceil(need / 10.0))
 
 
 def _tuav(*args: str) -> list[str]:
@@ -213,7 +230,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     mission = load_mission(opt.mission_path)
     if opt.flavour not in ("px4", "ardupilot"):
         raise UserError(f"--flavour: expected px4 or ardupilot, got {opt.flavour!r}")
-    if not opt.speedup > 0:
+    if opt.speedup is not None and not opt.speedup > 0:
         raise UserError(f"--speedup: expected a positive number, got {opt.speedup}")
     policy = Path(opt.policy_path) if opt.policy_path else default_policy_path(mission)
     from companion.policy_file import load_policy
@@ -226,7 +243,10 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     batteries, start_cell = initial_batteries_from_seed(mission, opt.seed)
     if mission.deployment.start_cell is not None:  # the companion flies to a fixed start cell: so does the sim
         start_cell = grid.cell_index(*mission.deployment.start_cell, mission.grid.cols)
-    timeout_s = opt.timeout_s if opt.timeout_s is not None else default_timeout_s(mission, opt.speedup)
+    # The offline simulation first: it is the comparison, and its length sets the automatic speed-up.
+    sim = simulate_episode(mission, str(policy), batteries, start_cell, seed=opt.seed)
+    speedup = opt.speedup if opt.speedup is not None else auto_speedup(60.0 * max(sim["flying_time_min"]))
+    timeout_s = opt.timeout_s if opt.timeout_s is not None else default_timeout_s(mission, speedup)
     home_n, home_e, _ = grid.cell_setpoint_ned(mission, start_cell)
     log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -239,7 +259,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
     say(f"mission {mission.name}, {opt.flavour}, seed {opt.seed}: batteries "
         f"{[round(float(b), 2) for b in batteries]} Wh, start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
-        f"speedup {opt.speedup:g}, logs in {log_dir}")
+        f"speedup {speedup:g}, logs in {log_dir}")
 
     def progress(name: str, line: str) -> None:
         if opt.verbose or _interesting(name, line):
@@ -252,16 +272,16 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         companion = children.start("companion", _tuav(
             "companion", "--policy", str(policy), "--mission", str(opt.mission_path),
             "--autopilot", f"udpin:127.0.0.1:{p_comp}", "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
-            "--log", str(comp_log), "--speedup-hint", f"{opt.speedup:g}", *sign), log_dir)
+            "--log", str(comp_log), "--speedup-hint", f"{speedup:g}", *sign), log_dir)
         emulator = children.start("ruavs", _tuav(
             "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
-            "--speedup", f"{opt.speedup:g}", "--summary-json", str(emu_summary),
+            "--speedup", f"{speedup:g}", "--summary-json", str(emu_summary),
             "--max-wall-s", f"{timeout_s + ORPHAN_GRACE_S:g}", *sign), log_dir)
         mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
-                     "--flavour", opt.flavour, "--speedup", f"{opt.speedup:g}", "--home-ned", f"{home_n},{home_e}",
+                     "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
                      "--mission", str(opt.mission_path), "--events", str(mock_events),
-                     "--max-vehicle-s", f"{(timeout_s + ORPHAN_GRACE_S) * opt.speedup:g}", *sign]
+                     "--max-vehicle-s", f"{(timeout_s + ORPHAN_GRACE_S) * speedup:g}", *sign]
         if opt.faults:
             mock_args += ["--faults", opt.faults]
         mock = children.start("mock", _tuav(*mock_args), log_dir)
@@ -284,7 +304,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
             tap.stop_attack()
         # Let the emulator finish its last reports and write its summary, then stop everyone.
         try:
-            emulator.proc.wait(min(3.0, max(0.5, 5.0 * 3 / opt.speedup)))
+            emulator.proc.wait(min(3.0, max(0.5, 5.0 * 3 / speedup)))
         except subprocess.TimeoutExpired:
             pass
     finally:
@@ -307,7 +327,6 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     if tap is not None:
         status["injector"] = tap.result()
 
-    sim = simulate_episode(mission, str(policy), batteries, start_cell, seed=opt.seed)
     e2e = _e2e_figures(mission, comp_summary, emu, status)
     e2e["events"] = _events(comp_log, comp_summary, mock_events, emu)
     out = {
@@ -315,7 +334,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         "sim": {"flying_time_min": sim["flying_time_min"], "harvested_wh": sim["harvested_wh_total"],
                 "n_steps": sim["n_steps"]},
         "run": {
-            "mission": mission.name, "flavour": opt.flavour, "seed": opt.seed, "speedup": opt.speedup,
+            "mission": mission.name, "flavour": opt.flavour, "seed": opt.seed, "speedup": speedup,
             "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(policy),
             "battery_wh": [float(b) for b in batteries],
             "start_cell": list(grid.cell_rowcol(start_cell, mission.grid.cols)),
