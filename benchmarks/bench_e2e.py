@@ -22,7 +22,7 @@ from sim.demo import DEFAULT_MISSION, DemoOptions, run_demo
 
 SPEEDUP = None  # the demo's own choice (sim.demo.auto_speedup): 100 for seed 0
 SEED = 0
-LONGEST_SEED = 6  # scenario-1's longest episode among seeds 0-39 (102.5 min): the demo picks 140x
+LONGEST_SEED = 6  # scenario-1's longest episode among seeds 0-39 (102.5 min): the demo picks 120x
 
 
 def _decision_latencies_us(log_dir: Path) -> list[float]:

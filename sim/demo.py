@@ -182,17 +182,17 @@ def default_timeout_s(mission, speedup: float) -> float:
 # The demo's own speed-up: 100 (as in SITL's usual -s settings, measured accurate to ~0.005 min),
 # raised for long episodes so the flight itself fits in DEMO_FLIGHT_WALL_S and the whole demo, with
 # start-up and shut-down, stays under a minute for every seed (the shipped missions' longest
-# possible episode, ~105 min, gives 150).
+# possible episode, 102.5 min, gives 120).
 MIN_AUTO_SPEEDUP = 100.0
-DEMO_FLIGHT_WALL_S = 45.0
-TAKEOFF_AND_LANDING_S = 120.0  # vehicle seconds beyond the episode: takeoff, OFFBOARD entry, transit, landing
+DEMO_FLIGHT_WALL_S = 52.0
+TAKEOFF_AND_LANDING_S = 60.0  # vehicle seconds beyond the episode: takeoff, OFFBOARD entry, transit, landing
 
 
 def auto_speedup(episode_s: float) -> float:
-    """The lowest multiple of 10, at least MIN_AUTO_SPEEDUP, that flies episode_s (vehicle seconds,
+    """The lowest multiple of 5, at least MIN_AUTO_SPEEDUP, that flies episode_s (vehicle seconds,
     from the offline simulation) in DEMO_FLIGHT_WALL_S of wall time."""
     need = (episode_s + TAKEOFF_AND_LANDING_S) / DEMO_FLIGHT_WALL_S
-    return max(MIN_AUTO_SPEEDUP, 10.0 * math.ceil(need / 10.0))
+    return max(MIN_AUTO_SPEEDUP, 5.0 * math.ceil(need / 5.0))
 
 
 def _tuav(*args: str) -> list[str]:

@@ -121,12 +121,12 @@ def test_auto_speedup_keeps_every_episode_of_the_shipped_missions_under_a_minute
     from sim.demo import DEMO_FLIGHT_WALL_S, MIN_AUTO_SPEEDUP, TAKEOFF_AND_LANDING_S, auto_speedup
 
     assert auto_speedup(60.0 * 82.6) == MIN_AUTO_SPEEDUP  # seed 0: the usual 100x
-    assert auto_speedup(60.0 * 102.5) == 140.0  # seed 6, the longest of the first 40
+    assert auto_speedup(60.0 * 102.5) == 120.0  # seed 6, the longest of the first 40
     for name in ("scenario-1", "scenario-2", "scenario-3"):
         m = load_mission(ROOT / "mission_configs" / f"{name}.yaml")
         b = m.battery
         # The longest episode the model allows: a full battery, charged at the closest distance all along.
         longest_s = (b.capacity_wh - b.reserve_wh) / (b.consumption_w - float(received_power_w(m, m.radio.separation_m))) * 3600
         s = auto_speedup(longest_s)
-        assert s <= 150.0
+        assert s <= 120.0
         assert (longest_s + TAKEOFF_AND_LANDING_S) / s <= DEMO_FLIGHT_WALL_S

@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="mock autopilot flavour")
     p.add_argument("--seed", type=int, default=0, help="initial batteries and start cell (the evaluator's draw)")
     p.add_argument("--speedup", type=float, default=None,
-                   help="vehicle time / wall time (default: 100, raised up to 150 for a long episode so the demo "
+                   help="vehicle time / wall time (default: 100, raised up to 120 for a long episode so the demo "
                         "stays under a minute)")
     p.add_argument("--policy", default=None, metavar="NPZ",
                    help="policy file (default: the mission's shipped policy under policies/)")
