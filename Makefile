@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(BIN)/tuav demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -q
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run

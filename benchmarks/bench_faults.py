@@ -1,15 +1,18 @@
-"""``make faults`` / ``make bench`` (faults): issue 4's fault runs, written as a table to results/faults.md
-(the runs and checks: sim/fault_runs.py). Short episodes of scenario-1 (see ``short_mission``) keep the
-five runs at a few minutes; the blackout run goes at speed-up 10 (see ``BLACKOUT_SPEEDUP``)."""
+"""``make faults`` / ``make bench`` (faults): issue 4's fault runs on the shipped scenario-1 mission,
+full-length episodes, written as a table to results/faults.md (the runs and checks: sim/fault_runs.py).
+
+Every run goes at the demo's automatic speed-up (100x for seed 0, ~50 s each) except the blackout:
+at 20x (~250 s) with the companion's and the mock's wall-clock floors lowered to 0.05 s (1 vehicle
+s), so that the 1.5 s heartbeat failsafe and PX4's 1 s COM_OF_LOSS_T are timed in vehicle time, as
+on a vehicle. (At 50x with 0.01 s floors the same run passed too, but the companion's own ~20 ms
+scheduling pauses then tripped PX4's fallback a dozen times over the mission: measured.)
+"""
 
 from __future__ import annotations
 
 import json
-import tempfile
 import time
 from pathlib import Path
-
-import yaml
 
 from sim.demo import DEFAULT_MISSION
 from sim.fault_runs import SEED, fault_runs, write_markdown
@@ -17,30 +20,19 @@ from sim.fault_runs import SEED, fault_runs, write_markdown
 ROOT = Path(__file__).resolve().parents[1]
 OUT_MD = ROOT / "results" / "faults.md"
 
-
-INIT_RANGE_WH = (22.0, 32.0)  # short episodes (3-14 min), same policy fingerprint as scenario-1
-SPEEDUP_SHORT = 25.0
-
-
-def short_mission(directory: Path) -> Path:
-    """scenario-1 with a narrower initial battery range: the policy applies, the runs take ~30 s each."""
-    data = yaml.safe_load(DEFAULT_MISSION.read_text(encoding="utf-8"))
-    data["battery"]["init_range_wh"] = list(INIT_RANGE_WH)
-    p = directory / "scenario-1-short.yaml"
-    p.write_text(yaml.safe_dump(data), encoding="utf-8")
-    return p
+BLACKOUT = {"speedup": 20.0, "wall_floor_s": 0.05}
+BLACKOUT_AT_S, OVERRIDE_AT_S, ATTACK_FROM_S = 600.0, 1200.0, 300.0  # vehicle seconds into the mission
 
 
 def run() -> dict:
-    with tempfile.TemporaryDirectory(prefix="tuav-faults-mission-") as tmp:
-        mission = short_mission(Path(tmp))
-        rows = fault_runs(mission, seed=SEED, speedup=SPEEDUP_SHORT, blackout_at_s=60.0, override_at_s=120.0,
-                          attack_from_s=40.0)
+    rows = fault_runs(DEFAULT_MISSION, seed=SEED, speedup=None, blackout_at_s=BLACKOUT_AT_S,
+                      override_at_s=OVERRIDE_AT_S, attack_from_s=ATTACK_FROM_S, per_run={"blackout": BLACKOUT})
     header = {"when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-              "mission": f"scenario-1 with init_range_wh {list(INIT_RANGE_WH)}", "flavour": "px4", "seed": SEED,
-              "speedup": SPEEDUP_SHORT}
+              "mission": f"{DEFAULT_MISSION.stem} (shipped, full-length episode)", "flavour": "px4", "seed": SEED,
+              "speedup": "the demo's automatic one; blackout run at 20x with 0.05 s wall floors"}
     write_markdown(rows, OUT_MD, header)
-    return {r["name"]: {"ok": r["ok"], "detail": r["detail"], "wall_s": r["out"]["run"].get("bench_wall_s")}
+    return {r["name"]: {"ok": r["ok"], "detail": r["detail"], "wall_s": r["out"]["run"].get("bench_wall_s"),
+                        "speedup": r["out"]["run"]["speedup"]}
             for r in rows} | {"all_ok": all(r["ok"] for r in rows), "table": str(OUT_MD.relative_to(ROOT))}
 
 

@@ -158,6 +158,9 @@ class DemoOptions:
     flavour: str = "px4"
     seed: int = 0
     speedup: float | None = None  # None: auto_speedup() for this seed's episode
+    # The companion's failsafe and the mock's offboard-loss wall-clock floors (None: their defaults,
+    # 0.1 s and 0.2 s); a fault run at a high speed-up lowers them to time its failsafes in vehicle time.
+    wall_floor_s: float | None = None
     faults: str | None = None
     signing_key_file: str | None = None
     policy_path: Path | None = None
@@ -257,6 +260,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     tap = LinkTap(p_comp, opt.attack_from_s, opt.flavour) if opt.injector == "unsigned" else None
     p_mock_to_comp = tap.mock_port if tap is not None else p_comp
     sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
+    comp_floor = [] if opt.wall_floor_s is None else ["--failsafe-wall-floor", f"{opt.wall_floor_s:g}"]
     say(f"mission {mission.name}, {opt.flavour}, seed {opt.seed}: batteries "
         f"{[round(float(b), 2) for b in batteries]} Wh, start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
         f"speedup {speedup:g}, logs in {log_dir}")
@@ -272,7 +276,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         companion = children.start("companion", _tuav(
             "companion", "--policy", str(policy), "--mission", str(opt.mission_path),
             "--autopilot", f"udpin:127.0.0.1:{p_comp}", "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
-            "--log", str(comp_log), "--speedup-hint", f"{speedup:g}", *sign), log_dir)
+            "--log", str(comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor), log_dir)
         emulator = children.start("ruavs", _tuav(
             "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
@@ -284,6 +288,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
                      "--max-vehicle-s", f"{(timeout_s + ORPHAN_GRACE_S) * speedup:g}", *sign]
         if opt.faults:
             mock_args += ["--faults", opt.faults]
+        if opt.wall_floor_s is not None:
+            mock_args += ["--loss-wall-floor-s", f"{opt.wall_floor_s:g}"]
         mock = children.start("mock", _tuav(*mock_args), log_dir)
         say("mock vehicle, rUAV emulator and companion started")
         deadline = wall0 + timeout_s
@@ -336,6 +342,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         "run": {
             "mission": mission.name, "flavour": opt.flavour, "seed": opt.seed, "speedup": speedup,
             "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(policy),
+            "wall_floor_s": opt.wall_floor_s,
             "battery_wh": [float(b) for b in batteries],
             "start_cell": list(grid.cell_rowcol(start_cell, mission.grid.cols)),
             "wall_s": round(wall_s, 2), "log_dir": str(log_dir),

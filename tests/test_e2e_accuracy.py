@@ -4,10 +4,13 @@ Each run flies scenario-1's shipped policy through the mock vehicle, the rUAV em
 companion, and compares with ``simulate_episode`` from the same initial batteries and start cell:
 every rUAV's flying time within 0.25 min, the total harvested energy within 10 %.
 
-To keep the suite's wall time modest the mission is scenario-1 with a narrower initial battery
-range ([22, 28] Wh: episodes of 2-10 min instead of 50-100 min). Everything the policy depends on
-(the fingerprint: grid, rUAV cells, levels, capacity, reserve, step) is unchanged, so the shipped
-policy flies it. The full-length comparison is in ``make faults`` (results/faults.md).
+The 5 seeds x 2 flavours run scenario-1 with a narrower initial battery range ([22, 28] Wh:
+episodes of 2-10 min instead of 50-100 min) to keep the suite's wall time modest. Everything the
+policy depends on (the fingerprint: grid, rUAV cells, levels, capacity, reserve, step) is
+unchanged, so the shipped policy flies it. Two more runs fly the shipped mission itself, full
+length, at the demo's own speed-up (one per flavour, ~50 s each, one after the other on one
+worker); all 10 full-length runs are in results/e2e_accuracy.md
+(``python -m benchmarks.bench_e2e --accuracy``).
 """
 
 from __future__ import annotations
@@ -43,11 +46,7 @@ def run_demo_json(tmp_path: Path, *extra: str, timeout_s: float = 150.0) -> dict
     return out
 
 
-@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
-@pytest.mark.parametrize("seed", SEEDS)
-def test_end_to_end_matches_the_simulation(tmp_path, flavour, seed):
-    mission = short_mission(tmp_path)
-    args = ("--mission", str(mission), "--flavour", flavour, "--seed", str(seed), "--speedup", f"{SPEEDUP:g}")
+def run_until_complete(tmp_path: Path, *args: str) -> dict:
     out = run_demo_json(tmp_path / "try1", *args)
     if not out["e2e"]["completed"]:
         # A clean run that ends early on a busy machine (at 40x one vehicle second is 25 ms: a process
@@ -55,6 +54,10 @@ def test_end_to_end_matches_the_simulation(tmp_path, flavour, seed):
         # Two failures in a row fail the test.
         print("first attempt did not complete; events:", [e.get("event") for e in out["e2e"]["events"]])
         out = run_demo_json(tmp_path / "try2", *args)
+    return out
+
+
+def assert_matches_the_simulation(out: dict) -> None:
     e2e, sim = out["e2e"], out["sim"]
     assert set(out) >= {"e2e", "sim"}
     assert set(e2e) >= {"flying_time_min", "harvested_wh", "completed", "events"}
@@ -68,3 +71,23 @@ def test_end_to_end_matches_the_simulation(tmp_path, flavour, seed):
     # The companion's flying times (from LEFT_S) agree with what the emulator integrated.
     for a, b in zip(e2e["flying_time_min"], e2e["emulator_flying_time_min"]):
         assert abs(a - b) < 0.02
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+@pytest.mark.parametrize("seed", SEEDS)
+def test_end_to_end_matches_the_simulation(tmp_path, flavour, seed):
+    mission = short_mission(tmp_path)
+    out = run_until_complete(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
+                             "--speedup", f"{SPEEDUP:g}")
+    assert_matches_the_simulation(out)
+
+
+# Both on one xdist worker (make test runs --dist loadgroup): two full-speed demos at once would
+# share the 2 cores with the rest of the suite.
+@pytest.mark.xdist_group("full-length-e2e")
+@pytest.mark.parametrize(("flavour", "seed"), [("px4", 0), ("ardupilot", 1)])
+def test_full_length_shipped_mission_matches_the_simulation(tmp_path, flavour, seed):
+    out = run_until_complete(tmp_path, "--flavour", flavour, "--seed", str(seed))  # scenario-1, auto speed-up
+    assert out["run"]["mission"] == "scenario-1" and out["run"]["speedup"] >= 100
+    assert max(out["sim"]["flying_time_min"]) > 70.0  # a full-length episode
+    assert_matches_the_simulation(out)
