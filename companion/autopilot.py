@@ -84,6 +84,22 @@ def land_mode(flavour: str) -> ModeSpec:
     return px4_mode("AUTO", "LAND") if flavour == PX4 else copter_mode("LAND")
 
 
+# PX4's own reaction to lost offboard setpoints (COM_OBL_RC_ACT) that holds the vehicle where it is:
+# Position (0, the default), Altitude (1), Hold (5). Its other choices (Manual, Return, Land,
+# Terminate, Disarm) and every other mode are not ours to override.
+PX4_SETPOINT_LOSS_FALLBACKS = (px4_mode("POSCTL"), px4_mode("ALTCTL"), px4_mode("AUTO", "LOITER"))
+
+
+def is_setpoint_loss_fallback(flavour: str, custom_mode: int) -> bool:
+    """Whether a mode the vehicle shows after a link loss is the autopilot's own fallback for lost
+    setpoints, which the companion may undo (failsafe.resume_after_link_loss). ArduCopter's GUIDED
+    has no such fallback (it holds the last position target), so a mode it shows after a link loss
+    was chosen by someone else: the pilot, a GCS, or a failsafe such as RTL or LAND."""
+    if flavour == PX4:
+        return any(in_mode(flavour, custom_mode, m) for m in PX4_SETPOINT_LOSS_FALLBACKS)
+    return False
+
+
 def in_mode(flavour: str, custom_mode: int, spec: ModeSpec) -> bool:
     if flavour == PX4:
         main = (custom_mode >> 16) & 0xFF

@@ -538,6 +538,14 @@ class Companion:
     def _mode_left_during_link_loss(self, mode: str) -> None:
         v = self.v
         self.controlled = False
+        if not ap.is_setpoint_loss_fallback(v.flavour, v.custom_mode):
+            # Not the autopilot's own reaction to our silence (PX4: Position/Altitude/Hold): a pilot
+            # or another failsafe (RTL, LAND, a battery failsafe) chose it. Never switch back.
+            self.passive = True
+            self.stream_sp = None
+            self.event("failsafe_passive", reason=f"vehicle left {self.guided.name} during the link loss for {mode}, "
+                       "not the autopilot's setpoint-loss fallback: someone else has the vehicle", mode=mode)
+            return
         if self.m.failsafe.resume_after_link_loss:
             self.resume = {"since_v": v.hb_v, "since_wall": time.monotonic(), "pending": None}
             self.event("failsafe_resume_wait", mode=mode, link_stable_s=self.m.failsafe.link_stable_s)

@@ -75,7 +75,7 @@ def battery(sysid, wh, gone=False):
 class Rig:
     """A Companion in the MISSION phase, in OFFBOARD, with a scripted vehicle clock."""
 
-    def __init__(self, tmp_path, **failsafe):
+    def __init__(self, tmp_path, flavour=ap.PX4, **failsafe):
         m = load_mission(MISSION)
         if failsafe:
             m = m.replace("failsafe", **failsafe)
@@ -89,8 +89,10 @@ class Rig:
                                    ruav_stale_wall_floor_s=0.0))
         self.c.clock._wall = lambda: self.wall
         self.t_ms = 10_000
-        self.mode = ap.guided_mode(ap.PX4)
-        self.feed(heartbeat(self.mode), position(self.t_ms), heartbeat(self.mode))  # lock, clock, hb time
+        self.mode = ap.guided_mode(flavour)
+        self.autopilot = mavlink.MAV_AUTOPILOT_PX4 if flavour == ap.PX4 else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        self.feed(heartbeat(self.mode, autopilot=self.autopilot), position(self.t_ms),
+                  heartbeat(self.mode, autopilot=self.autopilot))  # lock, clock, hb time
         c = self.c
         c.phase, c.controlled, c.flying, c.cell, c.start_cell = "MISSION", True, True, 4, 4
         c.t0_ms, c.t0_v = self.t_ms, self.t_ms / 1000.0
@@ -117,7 +119,7 @@ class Rig:
             self.t_ms += int(step_s * 1000)
             msgs = [position(self.t_ms)] if pos else []
             if hb and self.t_ms % 1000 == 0:
-                msgs.append(heartbeat(mode or self.mode, armed))
+                msgs.append(heartbeat(mode or self.mode, armed, autopilot=self.autopilot))
             self.feed(*msgs)
             if ruavs and self.t_ms % 1000 == 0:
                 self.feed_ruav(*[battery(s, 80.0) for s in self.m.deployment.ruav_system_ids])
@@ -250,6 +252,46 @@ def test_link_lost_again_while_resuming(tmp_path):
     assert r.c.resume is not None and not r.c.passive  # waits for a stable link again
     r.advance(2.2, mode=posctl)
     assert any(m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE for m in r.ap.sent)
+
+
+@pytest.mark.parametrize("mode", [ap.px4_mode("AUTO", "RTL"), ap.px4_mode("AUTO", "LAND"), ap.px4_mode("MANUAL"),
+                                  ap.px4_mode("STABILIZED")], ids=lambda m: m.name)
+def test_no_resume_from_a_mode_that_is_not_the_setpoint_loss_fallback(tmp_path, mode):
+    """During the link loss the vehicle went to RTL/LAND (a failsafe) or a manual mode (a pilot):
+    someone else has it, even with resume_after_link_loss on; the companion never switches back."""
+    r = Rig(tmp_path)
+    r.advance(3.0, hb=False, pos=False)
+    assert r.c.link_lost
+    r.ap.clear()
+    r.feed(heartbeat(mode), position(r.t_ms))
+    r.advance(5.0, mode=mode)
+    assert r.c.passive and r.c.resume is None and "failsafe_passive" in r.events()
+    assert set(r.ap.types()) <= {"HEARTBEAT"}  # no setpoint, no DO_SET_MODE
+
+
+def test_ardupilot_mode_change_during_the_link_loss_is_never_undone(tmp_path):
+    """ArduCopter's GUIDED does not fall back when setpoints stop, so LOITER after a link loss is a
+    pilot's (or a GCS's) choice."""
+    r = Rig(tmp_path, flavour=ap.ARDUPILOT)
+    loiter = ap.copter_mode("LOITER")
+    r.advance(3.0, hb=False, pos=False)
+    assert r.c.link_lost
+    r.ap.clear()
+    r.feed(heartbeat(loiter, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA), position(r.t_ms))
+    r.advance(5.0, mode=loiter)
+    assert r.c.passive and "failsafe_passive" in r.events() and "failsafe_resume_wait" not in r.events()
+    assert set(r.ap.types()) <= {"HEARTBEAT"}
+
+
+def test_ardupilot_still_guided_after_the_link_loss_goes_on(tmp_path):
+    r = Rig(tmp_path, flavour=ap.ARDUPILOT)
+    r.advance(3.0, hb=False, pos=False)
+    assert r.c.link_lost
+    r.ap.clear()
+    r.feed(heartbeat(r.mode, autopilot=r.autopilot), position(r.t_ms))  # still GUIDED, armed
+    assert r.c.controlled and not r.c.passive and "failsafe_cleared" in r.events()
+    r.advance(1.0)
+    assert len(setpoints(r.ap)) >= 10
 
 
 def test_no_resume_when_not_configured(tmp_path):
