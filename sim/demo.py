@@ -447,8 +447,10 @@ def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict) -> list[di
             events.append({"source": "ruavs", **rec})
 
     def key(e):
+        # No vehicle time yet (e.g. the companion's autopilot_found, logged before the first
+        # timestamp arrived): it came first. The sort is stable, so such events keep their order.
         t = e.get("t_vehicle_s")
-        return t if isinstance(t, (int, float)) else float("inf")
+        return t if isinstance(t, (int, float)) else float("-inf")
 
     return sorted(events, key=key)
 
