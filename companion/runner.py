@@ -20,11 +20,13 @@ from dataclasses import dataclass, field
 from companion import autopilot as ap
 from companion import grid
 from companion.clock import VehicleClock
+from companion.commands import CommandsMixin, Pending
 from companion.decision import DecisionTable
 from companion.errors import UserError
 from companion.flight_log import FlightLog
 from companion.geofence import Geofence
 from companion.link import Link
+from companion.link_failsafe import STREAM_PAUSE_S, LinkFailsafeMixin
 from companion.mavlink import mavlink
 from companion.ruav_state import RuavTracker
 
@@ -36,15 +38,12 @@ POSITION_ONLY_MASK = (
 TIMESTAMPED = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME")
 FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision time counts as "at" it
 MAX_EVENTS_PER_KIND = 50
-STREAM_PAUSE_S = 1.0  # vehicle: a setpoint pause this long lets PX4 leave OFFBOARD (COM_OF_LOSS_T default)
 CATCH_UP_PERIODS = 3  # setpoint periods a late stream may make up at once
 POLL_READS = 40  # socket reads per link per loop pass
 # (D) The mission ends on silence only after 3 telemetry timeouts and 1 s of wall time; a stale rUAV
 # counts as level 0 (MODEL.md) from the first timeout, but a silent fleet may come back.
 END_SILENCE_FACTOR = 3.0
 END_SILENCE_WALL_S = 1.0
-RECENT_LINK_LOSS_WALL_S = 0.3  # (D) a mode change this soon after the link returned belongs to the outage
-MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
 
 
 class Interrupted(Exception):
@@ -76,18 +75,6 @@ class Options:
 
 
 @dataclass
-class Pending:
-    cmd: int
-    params: tuple[float, ...]
-    attempts: int = 0
-    sent_wall: float = 0.0
-    result: int | None = None
-    first_wall: float = 0.0
-    done: bool = False
-    timed_out: bool = False
-
-
-@dataclass
 class Vehicle:
     sysid: int | None = None
     compid: int = 1
@@ -104,7 +91,10 @@ class Vehicle:
     params: dict = field(default_factory=dict)
 
 
-class Companion:
+class Companion(CommandsMixin, LinkFailsafeMixin):
+    """The companion process's state and loop; its commands (companion.commands) and link/takeover
+    failsafes (companion.link_failsafe) are mixins on the same state."""
+
     def __init__(self, mission, policy, ap_link: Link, ruav_link: Link | None, log: FlightLog,
                  opts: Options | None = None, say=None):
         self.m = mission
@@ -218,17 +208,7 @@ class Companion:
                     self.v.vel = (msg.vx, msg.vy, msg.vz)
                     self.v.pos_ms = msg.time_boot_ms
         elif mtype == "COMMAND_ACK":
-            if getattr(msg, "target_system", 0) not in (0, self.opts.sysid):
-                return
-            p = self.pending.get(msg.command)
-            if p is None or p.done:
-                return
-            if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
-                if time.monotonic() - p.first_wall < MAX_IN_PROGRESS_S:
-                    p.sent_wall = time.monotonic()  # keep waiting (bounded)
-                return
-            p.result = msg.result
-            p.done = True
+            self._handle_ack(msg)
         elif mtype == "EXTENDED_SYS_STATE":
             self.v.landed_state = msg.landed_state
         elif mtype == "PARAM_VALUE":
@@ -268,22 +248,7 @@ class Companion:
         if not v.armed:
             self._pilot_override("disarmed")
         elif self.controlled and not ap.in_mode(v.flavour, v.custom_mode, self.guided):
-            mode = ap.mode_name(v.flavour, v.custom_mode)
-            recently_back = self.link_back_v is not None and (
-                now - self.link_back_v <= f.link_stable_s or wall - self.link_back_wall <= RECENT_LINK_LOSS_WALL_S)
-            paused_now = (self.last_sp_v is not None and now - self.last_sp_v > STREAM_PAUSE_S
-                          and wall - self.last_sp_wall > self.opts.failsafe_wall_floor_s)
-            paused_recently = self.stream_pause_v is not None and (
-                now - self.stream_pause_v <= f.link_stable_s or wall - self.stream_pause_wall <= RECENT_LINK_LOSS_WALL_S)
-            if gap or recently_back or paused_now or paused_recently:
-                # (D) The mode change arrives right after a link outage: the autopilot's own
-                # setpoint-loss failsafe (PX4 COM_OF_LOSS_T), decided while the link was down.
-                why = ("heartbeat gap before it" if gap else "link only just back" if recently_back
-                       else "our setpoint stream had paused")
-                self.event("failsafe_mode_lost", mode=mode, reason=why)
-                self._mode_left_during_link_loss(mode)
-            else:
-                self._pilot_override(f"mode changed to {mode}")
+            self._mode_changed(now, wall, gap)
 
     def _handle_ruav(self, msg, wall: float) -> None:
         src = msg.get_srcSystem()
@@ -382,61 +347,6 @@ class Companion:
         msg = mavlink.MAVLink_named_value_int_message(self.t0_ms, b"EP_START", 1)
         (self.ruav_link or self.ap_link).send(msg)
 
-    # ------------------------------------------------------------------ commands
-
-    def start_command(self, cmd: int, *params: float) -> Pending:
-        p7 = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
-        p = Pending(cmd, p7, first_wall=time.monotonic())
-        self.pending[cmd] = p
-        self._send_command(p, time.monotonic())
-        return p
-
-    def _send_command(self, p: Pending, wall: float) -> None:
-        msg = mavlink.MAVLink_command_long_message(self.v.sysid, self.v.compid, p.cmd, min(p.attempts, 255), *p.params)
-        p.attempts += 1
-        p.sent_wall = wall
-        self._send_ap(msg)
-
-    def _retry_commands(self, wall: float) -> None:
-        f = self.m.failsafe
-        for p in self.pending.values():
-            if p.done or wall - p.sent_wall < f.command_timeout_s:
-                continue
-            if self.link_lost or self.passive:
-                p.done = p.timed_out = True
-            elif p.attempts <= f.command_retries:
-                self._send_command(p, wall)
-            else:
-                p.done = p.timed_out = True
-
-    def command(self, cmd: int, *params: float, what: str = "") -> int:
-        """Send a COMMAND_LONG, wait for its ACK (bounded retries); raise on refusal or silence."""
-        p = self.start_command(cmd, *params)
-        while not p.done:
-            self.spin()
-        return self._check_result(p, what)
-
-    def _check_result(self, p: Pending, what: str) -> int:
-        name = what or ap.command_name(p.cmd)
-        if p.timed_out:
-            f = self.m.failsafe
-            raise ap.CommandTimeout(f"{name}: no COMMAND_ACK from the autopilot after {p.attempts} attempts "
-                                    f"({f.command_timeout_s} s each; failsafe.command_retries={f.command_retries})")
-        if p.result != mavlink.MAV_RESULT_ACCEPTED:
-            raise ap.CommandRefused(f"{name}: refused by the autopilot ({ap.result_name(p.result)})")
-        return p.result
-
-    def set_mode(self, spec: ap.ModeSpec, confirm_wall_s: float = 5.0) -> None:
-        """DO_SET_MODE, then wait until the HEARTBEAT shows it; a refusal is reported, not retried."""
-        try:
-            self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                         spec.param2, spec.param3, what=f"mode change to {spec.name}")
-        except ap.CommandRefused as e:
-            self.event("mode_change_refused", mode=spec.name, detail=str(e))
-            raise
-        self.wait_for(lambda: ap.in_mode(self.v.flavour, self.v.custom_mode, spec),
-                      f"HEARTBEAT to show mode {spec.name}", wall_s=confirm_wall_s)
-
     # ------------------------------------------------------------------ the loop
 
     def spin(self, max_wall_s: float = 0.01) -> None:
@@ -504,101 +414,6 @@ class Companion:
                 raise ap.FlightError(f"gave up waiting for {what}: the companion is passive")
 
     # ------------------------------------------------------------------ failsafes
-
-    def _check_link(self, now: float) -> None:
-        if self.v.hb_v is None or self.link_lost:
-            return
-        age = now - self.v.hb_v
-        if (age > self.m.failsafe.heartbeat_timeout_s
-                and time.perf_counter() - self.v.hb_wall > self.opts.failsafe_wall_floor_s):
-            self.link_lost = True
-            self.resume = None
-            self.event("failsafe_heartbeat_lost", heartbeat_age_s=round(age, 3),
-                       detail="stopped commanding", speedup_estimate=round(self.clock.speedup, 3))
-
-    def _link_regained(self) -> None:
-        v = self.v
-        mode = ap.mode_name(v.flavour, v.custom_mode)
-        if self.passive or not self.flying:
-            self.event("heartbeat_regained", mode=mode, armed=v.armed)
-            return
-        if v.armed and ap.in_mode(v.flavour, v.custom_mode, self.guided):
-            self.controlled = True
-            self.resume = None
-            self.event("failsafe_cleared", mode=mode, detail="still in control; resuming the setpoint stream")
-            return
-        if not v.armed:
-            self.controlled = False
-            self.passive = True
-            self.stream_sp = None
-            self.event("failsafe_passive", reason="disarmed during the link loss", mode=mode)
-            return
-        self._mode_left_during_link_loss(mode)
-
-    def _mode_left_during_link_loss(self, mode: str) -> None:
-        v = self.v
-        self.controlled = False
-        if not ap.is_setpoint_loss_fallback(v.flavour, v.custom_mode):
-            # Not the autopilot's own reaction to our silence (PX4: Position/Altitude/Hold): a pilot
-            # or another failsafe (RTL, LAND, a battery failsafe) chose it. Never switch back.
-            self.passive = True
-            self.stream_sp = None
-            self.event("failsafe_passive", reason=f"vehicle left {self.guided.name} during the link loss for {mode}, "
-                       "not the autopilot's setpoint-loss fallback: someone else has the vehicle", mode=mode)
-            return
-        if self.m.failsafe.resume_after_link_loss:
-            self.resume = {"since_v": v.hb_v, "since_wall": time.monotonic(), "pending": None}
-            self.event("failsafe_resume_wait", mode=mode, link_stable_s=self.m.failsafe.link_stable_s)
-        else:
-            self.passive = True
-            self.stream_sp = None
-            self.event("failsafe_passive", reason=f"vehicle left {self.guided.name} during the link loss "
-                       f"(now {mode}) and failsafe.resume_after_link_loss is false", mode=mode)
-
-    def _resume_tick(self, now: float) -> None:
-        r = self.resume
-        if self.link_lost or self.passive:
-            self.resume = None
-            return
-        if r["pending"] is None:
-            need = self.m.failsafe.link_stable_s
-            if self.v.flavour == ap.PX4:
-                need = max(need, self.opts.prestream_s)  # the stream (sent meanwhile) must precede OFFBOARD
-            if now - r["since_v"] >= need and (self.v.flavour != ap.PX4
-                                                or time.monotonic() - r["since_wall"] >= self.opts.prestream_wall_s):
-                r["pending"] = self.start_command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                                  self.guided.param2, self.guided.param3)
-                r["acked_wall"] = None
-            return
-        p = r["pending"]
-        if not p.done:
-            return
-        if p.timed_out or p.result != mavlink.MAV_RESULT_ACCEPTED:
-            self.passive = True
-            self.resume = None
-            self.event("failsafe_passive", reason=f"re-entering {self.guided.name} failed: "
-                       f"{'no ACK' if p.timed_out else ap.result_name(p.result)}")
-            return
-        if ap.in_mode(self.v.flavour, self.v.custom_mode, self.guided) and self.v.armed:
-            self.controlled = True
-            self.resume = None
-            self.event("failsafe_cleared", mode=self.guided.name, detail="re-entered after the link loss")
-            return
-        if r["acked_wall"] is None:
-            r["acked_wall"] = time.monotonic()
-        elif time.monotonic() - r["acked_wall"] > 5.0:
-            self.passive = True
-            self.resume = None
-            self.event("failsafe_passive", reason=f"{self.guided.name} acknowledged but not reported by HEARTBEAT")
-
-    def _pilot_override(self, why: str) -> None:
-        self.controlled = False
-        self.flying = False
-        self.passive = True
-        self.override = True
-        self.stream_sp = None
-        self.resume = None
-        self.event("pilot_override", reason=why, detail="stopped streaming; will not switch the mode back")
 
     # ------------------------------------------------------------------ decisions
 

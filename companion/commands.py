@@ -1,0 +1,99 @@
+"""The companion's commands to the autopilot: COMMAND_LONG with bounded retries, COMMAND_ACK, mode changes.
+
+A mixin of :class:`companion.runner.Companion`: it uses the companion's vehicle (``self.v``), mission
+(``self.m``), loop (``self.spin``, ``self.wait_for``) and event log, and keeps the commands awaiting
+an ACK in ``self.pending``. Nothing blocks: a wait is a loop of ``spin``, which calls
+``_retry_commands``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from companion import autopilot as ap
+from companion.mavlink import mavlink
+
+MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
+
+
+@dataclass
+class Pending:
+    """A COMMAND_LONG awaiting its COMMAND_ACK (times are time.monotonic())."""
+
+    cmd: int
+    params: tuple[float, ...]
+    attempts: int = 0
+    sent_wall: float = 0.0
+    result: int | None = None
+    first_wall: float = 0.0
+    done: bool = False
+    timed_out: bool = False
+
+
+class CommandsMixin:
+    def _handle_ack(self, msg) -> None:
+        if getattr(msg, "target_system", 0) not in (0, self.opts.sysid):
+            return
+        p = self.pending.get(msg.command)
+        if p is None or p.done:
+            return
+        if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
+            if time.monotonic() - p.first_wall < MAX_IN_PROGRESS_S:
+                p.sent_wall = time.monotonic()  # keep waiting (bounded)
+            return
+        p.result = msg.result
+        p.done = True
+
+    def start_command(self, cmd: int, *params: float) -> Pending:
+        p7 = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+        p = Pending(cmd, p7, first_wall=time.monotonic())
+        self.pending[cmd] = p
+        self._send_command(p, time.monotonic())
+        return p
+
+    def _send_command(self, p: Pending, wall: float) -> None:
+        msg = mavlink.MAVLink_command_long_message(self.v.sysid, self.v.compid, p.cmd, min(p.attempts, 255), *p.params)
+        p.attempts += 1
+        p.sent_wall = wall
+        self._send_ap(msg)
+
+    def _retry_commands(self, wall: float) -> None:
+        f = self.m.failsafe
+        for p in self.pending.values():
+            if p.done or wall - p.sent_wall < f.command_timeout_s:
+                continue
+            if self.link_lost or self.passive:
+                p.done = p.timed_out = True
+            elif p.attempts <= f.command_retries:
+                self._send_command(p, wall)
+            else:
+                p.done = p.timed_out = True
+
+    def command(self, cmd: int, *params: float, what: str = "") -> int:
+        """Send a COMMAND_LONG, wait for its ACK (bounded retries); raise on refusal or silence."""
+        p = self.start_command(cmd, *params)
+        while not p.done:
+            self.spin()
+        return self._check_result(p, what)
+
+    def _check_result(self, p: Pending, what: str) -> int:
+        name = what or ap.command_name(p.cmd)
+        if p.timed_out:
+            f = self.m.failsafe
+            raise ap.CommandTimeout(f"{name}: no COMMAND_ACK from the autopilot after {p.attempts} attempts "
+                                    f"({f.command_timeout_s} s each; failsafe.command_retries={f.command_retries})")
+        if p.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise ap.CommandRefused(f"{name}: refused by the autopilot ({ap.result_name(p.result)})")
+        return p.result
+
+    def set_mode(self, spec: ap.ModeSpec, confirm_wall_s: float = 5.0) -> None:
+        """DO_SET_MODE, then wait until the HEARTBEAT shows it; a refusal is reported, not retried."""
+        try:
+            self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                         spec.param2, spec.param3, what=f"mode change to {spec.name}")
+        except ap.CommandRefused as e:
+            self.event("mode_change_refused", mode=spec.name, detail=str(e))
+            raise
+        self.wait_for(lambda: ap.in_mode(self.v.flavour, self.v.custom_mode, spec),
+                      f"HEARTBEAT to show mode {spec.name}", wall_s=confirm_wall_s)
