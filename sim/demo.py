@@ -198,6 +198,21 @@ def auto_speedup(episode_s: float) -> float:
     return max(MIN_AUTO_SPEEDUP, 5.0 * math.ceil(need / 5.0))
 
 
+def _warn_if_blackout_hidden(opt: DemoOptions, mission, speedup: float, say) -> None:
+    """A blackout shorter than the companion's wall-clock floor, in vehicle time, passes without a
+    failsafe: say so rather than let a fault demo look as if the failsafe had not worked."""
+    from companion.runner import Options
+    from sim.faults import parse_faults
+
+    spec = parse_faults(opt.faults)
+    floor_s = opt.wall_floor_s if opt.wall_floor_s is not None else Options().failsafe_wall_floor_s
+    timeout_s = mission.failsafe.heartbeat_timeout_s
+    if spec.blackouts and floor_s * speedup > timeout_s:
+        say(f"note: at {speedup:g}x the companion's {floor_s:g} s wall-clock failsafe floor is {floor_s * speedup:g} "
+            f"vehicle s, longer than the {timeout_s:g} s heartbeat timeout: a shorter blackout passes without a "
+            f"failsafe. To see it, use --speedup {math.floor(timeout_s / floor_s):g} or lower.")
+
+
 def _tuav(*args: str) -> list[str]:
     return [sys.executable, "-m", "sim.cli", *args]
 
@@ -250,6 +265,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     sim = simulate_episode(mission, str(policy), batteries, start_cell, seed=opt.seed)
     speedup = opt.speedup if opt.speedup is not None else auto_speedup(60.0 * max(sim["flying_time_min"]))
     timeout_s = opt.timeout_s if opt.timeout_s is not None else default_timeout_s(mission, speedup)
+    if opt.faults:
+        _warn_if_blackout_hidden(opt, mission, speedup, say)
     home_n, home_e, _ = grid.cell_setpoint_ned(mission, start_cell)
     log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
     log_dir.mkdir(parents=True, exist_ok=True)
