@@ -35,8 +35,12 @@ deployment:
   ruav_system_ids: [11, 12, 13]   # MAVLink system id of each rUAV, in the order above
   origin_ned_m: [0.0, 0.0]        # grid's south-west corner in the autopilot's local NED frame
   ruav_altitude_m: 10.0           # charger flies at this + radio.separation_m
-  max_speed_m_s: 8.0
-  max_accel_m_s2: 4.0
+  # The charger's limits (the mock sets PX4 MPC_XY_VEL_MAX / MPC_ACC_HOR_MAX or ArduPilot
+  # WPNAV_SPEED / WPNAV_ACCEL from them; on a real vehicle set those to match). The model moves
+  # between cells at once; a one-cell hop takes ~2.2 s at these limits (3.2 s at 8 m/s, 4 m/s2),
+  # and scenario-2/3's policies move almost every step, so slower chargers lose harvest in transit.
+  max_speed_m_s: 12.0
+  max_accel_m_s2: 8.0
   start_cell: null                # null: the cell nearest the charger after takeoff
   on_end: land                    # land | hold
 failsafe:

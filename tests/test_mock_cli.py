@@ -104,7 +104,8 @@ def test_mission_sets_speed_limits(tmp_path):
     cmd.add_arguments(p)
     mission = tmp_path / "m.yaml"
     text = (REPO / "mission_configs" / "scenario-1.yaml").read_text()
-    mission.write_text(text.replace("max_speed_m_s: 8.0", "max_speed_m_s: 3.5"))
+    assert "max_speed_m_s: 12.0" in text
+    mission.write_text(text.replace("max_speed_m_s: 12.0", "max_speed_m_s: 3.5"))
     cfg = cmd.build_config(p.parse_args(["--mission", str(mission), "--flavour", "ardupilot"]))
     from sim.mock_vehicle import MockVehicle
     v = MockVehicle(cfg.vehicle)
