@@ -91,23 +91,26 @@ def run() -> dict:
             "px4_longest_seed": one("px4", LONGEST_SEED)}
 
 
-def accuracy(seeds=range(5), flavours=("px4", "ardupilot"), speedup: float | None = SPEEDUP) -> list[dict]:
-    """Full-length episodes (the test uses shorter ones): e2e vs offline for each seed and flavour."""
+ACCURACY_RUNS = ([("scenario-1", flavour, seed) for flavour in ("px4", "ardupilot") for seed in range(5)]
+                 + [(name, "px4", seed) for name in ("scenario-2", "scenario-3") for seed in range(5)])
+
+
+def accuracy(runs=ACCURACY_RUNS, speedup: float | None = SPEEDUP) -> list[dict]:
+    """Full-length episodes (the tests use shorter ones): e2e vs offline for each (mission, flavour, seed)."""
     rows = []
-    for flavour in flavours:
-        for seed in seeds:
-            with tempfile.TemporaryDirectory(prefix="tuav-e2e-acc-") as tmp:
-                out = run_demo(DemoOptions(mission_path=DEFAULT_MISSION, flavour=flavour, seed=seed, speedup=speedup,
-                                           log_dir=Path(tmp) / "run"))
-            e2e, sim = out["e2e"], out["sim"]
-            d = [None if a is None else a - b for a, b in zip(e2e["flying_time_min"], sim["flying_time_min"])]
-            rel = None if not e2e["harvested_wh"] else e2e["harvested_wh"] / sim["harvested_wh"] - 1.0
-            ok = (e2e["completed"] and all(x is not None and abs(x) <= 0.25 for x in d)
-                  and rel is not None and abs(rel) <= 0.10)
-            rows.append({"flavour": flavour, "seed": seed, "ok": ok, "diff_min": d, "harvest_rel": rel,
-                         "e2e": e2e["flying_time_min"], "sim": sim["flying_time_min"],
-                         "completed": e2e["completed"], "wall_s": out["run"]["wall_s"],
-                         "speedup": out["run"]["speedup"]})
+    for name, flavour, seed in runs:
+        with tempfile.TemporaryDirectory(prefix="tuav-e2e-acc-") as tmp:
+            out = run_demo(DemoOptions(mission_path=DEFAULT_MISSION.with_name(f"{name}.yaml"), flavour=flavour,
+                                       seed=seed, speedup=speedup, log_dir=Path(tmp) / "run"))
+        e2e, sim = out["e2e"], out["sim"]
+        d = [None if a is None else a - b for a, b in zip(e2e["flying_time_min"], sim["flying_time_min"])]
+        rel = None if not e2e["harvested_wh"] else e2e["harvested_wh"] / sim["harvested_wh"] - 1.0
+        ok = (e2e["completed"] and all(x is not None and abs(x) <= 0.25 for x in d)
+              and rel is not None and abs(rel) <= 0.10)
+        rows.append({"mission": name, "flavour": flavour, "seed": seed, "ok": ok, "diff_min": d, "harvest_rel": rel,
+                     "e2e": e2e["flying_time_min"], "sim": sim["flying_time_min"],
+                     "completed": e2e["completed"], "wall_s": out["run"]["wall_s"],
+                     "speedup": out["run"]["speedup"]})
     return rows
 
 
@@ -117,17 +120,18 @@ def _signed(x: float | None, nd: int = 3) -> str:
 
 def write_accuracy(rows: list[dict], path: Path) -> None:
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    intro = (f"`python -m benchmarks.bench_e2e --accuracy` ({when}): `tuav demo` on {DEFAULT_MISSION.stem} "
-             "(shipped policy) at the demo's automatic speed-up, each seed's initial batteries and start cell; limits "
+    intro = (f"`python -m benchmarks.bench_e2e --accuracy` ({when}): `tuav demo` with each mission's shipped "
+             "policy at the demo's automatic speed-up, each seed's initial batteries and start cell; limits "
              "0.25 min per rUAV and 10 % of the total harvest.")
     lines = ["# End to end vs offline, full-length episodes", "", intro, "",
-             "| flavour | seed | outcome | flying time e2e - sim (min) | harvest e2e/sim - 1 | completed | speed-up | wall s |",
-             "|---|---|---|---|---|---|---|---|"]
+             ("| mission | flavour | seed | outcome | flying time e2e - sim (min) | harvest e2e/sim - 1 | completed "
+              "| speed-up | wall s |"),
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         rel = "-" if r["harvest_rel"] is None else f"{100 * r['harvest_rel']:+.2f} %"
         diffs = ", ".join(_signed(x) for x in r["diff_min"])
-        lines.append(f"| {r['flavour']} | {r['seed']} | {'PASS' if r['ok'] else 'FAIL'} | {diffs} | {rel} | "
-                     f"{r['completed']} | {r['speedup']:g} | {r['wall_s']:.1f} |")
+        lines.append(f"| {r['mission']} | {r['flavour']} | {r['seed']} | {'PASS' if r['ok'] else 'FAIL'} | {diffs} | "
+                     f"{rel} | {r['completed']} | {r['speedup']:g} | {r['wall_s']:.1f} |")
     lines.append("")
     path.write_text("\n".join(lines), encoding="utf-8")
 
