@@ -1,16 +1,16 @@
 """End to end over MAVLink vs the offline simulation, 5 seeds x both flavours (``tuav demo --json``).
 
-Each run flies scenario-1's shipped policy through the mock vehicle, the rUAV emulator and the
+Each run flies a mission's shipped policy through the mock vehicle, the rUAV emulator and the
 companion, and compares with ``simulate_episode`` from the same initial batteries and start cell:
 every rUAV's flying time within 0.25 min, the total harvested energy within 10 %.
 
-The 5 seeds x 2 flavours run scenario-1 with a narrower initial battery range ([22, 28] Wh:
-episodes of 2-10 min instead of 50-100 min) to keep the suite's wall time modest. Everything the
-policy depends on (the fingerprint: grid, rUAV cells, levels, capacity, reserve, step) is
-unchanged, so the shipped policy flies it. Two more runs fly the shipped mission itself, full
-length, at the demo's own speed-up (one per flavour, ~50 s each, one after the other on one
-worker); all 10 full-length runs are in results/e2e_accuracy.md
-(``python -m benchmarks.bench_e2e --accuracy``).
+The 5 seeds x 2 flavours of scenario-1, and 4 runs of scenarios 2 and 3, use a narrower initial
+battery range ([22, 28] Wh: episodes of 2-10 min instead of 50-100 min) to keep the suite's wall
+time modest. Everything the policy depends on (the fingerprint: grid, rUAV cells, levels,
+capacity, reserve, step) is unchanged, so the shipped policy flies it. Two more runs fly the
+shipped scenario-1 itself, full length, at the demo's own speed-up (one per flavour, ~50 s each,
+one after the other on one worker); 20 full-length runs over the three scenarios are in
+results/e2e_accuracy.md (``python -m benchmarks.bench_e2e --accuracy``).
 """
 
 from __future__ import annotations
@@ -28,10 +28,10 @@ SPEEDUP = 40.0
 SEEDS = range(5)
 
 
-def short_mission(tmp_path: Path) -> Path:
-    data = yaml.safe_load((ROOT / "mission_configs" / "scenario-1.yaml").read_text())
+def short_mission(tmp_path: Path, name: str = "scenario-1") -> Path:
+    data = yaml.safe_load((ROOT / "mission_configs" / f"{name}.yaml").read_text())
     data["battery"]["init_range_wh"] = [22.0, 28.0]
-    p = tmp_path / "scenario-1-short.yaml"
+    p = tmp_path / f"{name}-short.yaml"
     p.write_text(yaml.safe_dump(data))
     return p
 
@@ -79,6 +79,18 @@ def test_end_to_end_matches_the_simulation(tmp_path, flavour, seed):
     mission = short_mission(tmp_path)
     out = run_until_complete(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
                              "--speedup", f"{SPEEDUP:g}")
+    assert_matches_the_simulation(out)
+
+
+# Scenarios 2 and 3: their policies move between cells almost every step, so the charger's transit
+# (which the model does not have) weighs most there.
+@pytest.mark.parametrize(("name", "flavour", "seed"), [("scenario-2", "px4", 0), ("scenario-2", "ardupilot", 1),
+                                                       ("scenario-3", "px4", 2), ("scenario-3", "ardupilot", 3)])
+def test_end_to_end_matches_the_simulation_where_the_policy_moves_most(tmp_path, name, flavour, seed):
+    mission = short_mission(tmp_path, name)
+    out = run_until_complete(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
+                             "--speedup", f"{SPEEDUP:g}")
+    assert out["run"]["mission"] == name
     assert_matches_the_simulation(out)
 
 
