@@ -35,6 +35,7 @@ from companion.ruav_telemetry import battery_status_fields
 
 GONE_REPORTS = 3  # EMERGENCY reports (1 Hz) an rUAV sends after leaving, then it falls silent
 HISTORY_S = 120.0  # vehicle seconds of charger samples kept, to start integrating at a past t0
+TRACE_POINTS = 256  # integrated segment ends kept for battery_at (~12 s of 20 Hz position samples)
 EMULATOR_SYSID = 245  # our own id on the vehicle link (to request LOCAL_POSITION_NED's rate)
 EMULATOR_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER2
 
@@ -90,7 +91,9 @@ class BatteryIntegrator:
         self._history: deque[_Sample] = deque()
         self._frontier: _Sample | None = None  # integrated up to here (only once started)
         self._frontier_pr: np.ndarray | None = None
-        self._last_segment: tuple[float, list[float]] | None = None  # (start time, batteries) of the last segment
+        # (vehicle time, batteries) at the ends of the latest integrated segments: a report stamped with
+        # a whole second interpolates in them even when position samples came in a burst after it.
+        self._trace: deque[tuple[float, list[float]]] = deque(maxlen=TRACE_POINTS)
 
     # -- inputs
 
@@ -150,7 +153,8 @@ class BatteryIntegrator:
         dt = s.t_s - a.t_s
         if dt <= 0:
             return
-        self._last_segment = (a.t_s, [r.battery_wh for r in self.ruavs])
+        if not self._trace or self._trace[-1][0] < a.t_s:
+            self._trace.append((a.t_s, [r.battery_wh for r in self.ruavs]))
         p0 = self._frontier_pr
         pm = self.power_w(0.5 * (a.pos + s.pos))
         p1 = self.power_w(s.pos)
@@ -174,22 +178,23 @@ class BatteryIntegrator:
                 r.battery_wh = after
         self._frontier = s
         self._frontier_pr = p1
+        self._trace.append((s.t_s, [r.battery_wh for r in self.ruavs]))
 
     # -- outputs
 
     def battery_at(self, t_s: float) -> list[float]:
-        """Every rUAV's battery at vehicle time ``t_s`` within the last integrated segment (linear in it),
-        else the latest: so a report stamped with a whole second carries the battery of that second."""
+        """Every rUAV's battery at vehicle time ``t_s``, linear within the integrated segment holding it
+        (one of the last TRACE_POINTS), else the latest: so a report stamped with a whole second
+        carries the battery of that second."""
         now = [r.battery_wh for r in self.ruavs]
-        if self._frontier is None or self._last_segment is None:
+        tr = self._trace
+        if len(tr) < 2 or not (tr[0][0] <= t_s < tr[-1][0]):
             return now
-        t_a, b_a = self._last_segment
-        t_b = self._frontier.t_s
-        if not (t_a <= t_s < t_b):
-            return now
+        k = next(i for i in range(len(tr) - 1, 0, -1) if tr[i - 1][0] <= t_s)  # newest first: it is near the end
+        (t_a, b_a), (t_b, b_b) = tr[k - 1], tr[k]
         f = (t_s - t_a) / (t_b - t_a)
         return [max(self.reserve_wh, x + f * (y - x)) if r.live or r.left_vehicle_s is None or t_s < r.left_vehicle_s
-                else self.reserve_wh for x, y, r in zip(b_a, now, self.ruavs)]
+                else self.reserve_wh for x, y, r in zip(b_a, b_b, self.ruavs)]
 
     @property
     def started(self) -> bool:

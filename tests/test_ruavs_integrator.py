@@ -164,3 +164,20 @@ def test_split_frames_finds_whole_frames_and_flags_junk():
     assert out[1][1] == hb and out[2][1] == lp
     parser = mavlink.MAVLink(None)
     assert parser.parse_buffer(out[2][1])[0].get_type() == "LOCAL_POSITION_NED"
+
+
+def test_battery_at_a_past_whole_second_after_a_burst_of_samples(mission):
+    """Position samples that arrive in a burst (a busy machine) integrate several segments past the
+    whole second a report is stamped with: the report still carries that second's battery."""
+    b0 = [90.0, 80.0, 70.0]
+    it = BatteryIntegrator(mission, b0)
+    sp = grid.cell_setpoint_ned(mission, mission.ruav_cell_indices[0])
+    it.add_sample(100.0, sp)
+    it.start(100.0)
+    for k in range(1, 31):  # 1.5 s of 20 Hz samples at once
+        it.add_sample(100.0 + k / 20.0, sp)
+    pr = received_power_w(mission, np.array([mission.radio.separation_m]))[0]
+    pc = mission.battery.consumption_w
+    assert it.battery_at(101.0)[0] == pytest.approx(b0[0] - (pc - pr) * 1.0 / 3600.0, rel=1e-12)
+    assert it.battery_at(101.0)[0] > it.ruavs[0].battery_wh  # not the latest (0.5 s later)
+    assert it.battery_at(99.0) == [r.battery_wh for r in it.ruavs]  # outside what is kept: the latest
