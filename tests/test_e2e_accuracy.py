@@ -8,9 +8,9 @@ The 5 seeds x 2 flavours of scenario-1, and 4 runs of scenarios 2 and 3, use a n
 battery range ([22, 28] Wh: episodes of 2-10 min instead of 50-100 min) to keep the suite's wall
 time modest. Everything the policy depends on (the fingerprint: grid, rUAV cells, levels,
 capacity, reserve, step) is unchanged, so the shipped policy flies it. Two more runs fly the
-shipped scenario-1 itself, full length, at the demo's own speed-up (one per flavour, ~50 s each,
-one after the other on one worker); 20 full-length runs over the three scenarios are in
-results/e2e_accuracy.md (``python -m benchmarks.bench_e2e --accuracy``).
+shipped scenario-1 itself, full length, at the demo's own speed-up (one per flavour, ~50 s each).
+All run one after the other on one xdist worker. 20 full-length runs over the three scenarios are
+in results/e2e_accuracy.md (``python -m benchmarks.bench_e2e --accuracy``).
 """
 
 from __future__ import annotations
@@ -22,6 +22,11 @@ from pathlib import Path
 
 import pytest
 import yaml
+
+# Every demo of this module on one xdist worker, one at a time (make test runs --dist loadgroup): two
+# demos at once, one of them at 100x, beside the rest of the suite on 2 cores stalled the other
+# worker's 20x flights long enough to trip their timing (measured in a CI run).
+pytestmark = pytest.mark.xdist_group("e2e-accuracy")
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEEDUP = 40.0
@@ -94,9 +99,6 @@ def test_end_to_end_matches_the_simulation_where_the_policy_moves_most(tmp_path,
     assert_matches_the_simulation(out)
 
 
-# Both on one xdist worker (make test runs --dist loadgroup): two full-speed demos at once would
-# share the 2 cores with the rest of the suite.
-@pytest.mark.xdist_group("full-length-e2e")
 @pytest.mark.parametrize(("flavour", "seed"), [("px4", 0), ("ardupilot", 1)])
 def test_full_length_shipped_mission_matches_the_simulation(tmp_path, flavour, seed):
     out = run_until_complete(tmp_path, "--flavour", flavour, "--seed", str(seed))  # scenario-1, auto speed-up
