@@ -171,15 +171,19 @@ class DemoOptions:
     attack_from_s: float = 60.0  # vehicle time the intruder starts
 
 
-def default_timeout_s(mission, speedup: float) -> float:
-    """Wall seconds the slowest possible episode needs (full batteries, the charger over an rUAV all
-    along), plus takeoff, landing and start-up margin."""
+def longest_episode_s(mission) -> float:
+    """Vehicle seconds of the longest episode the model allows: a full battery, the charger over
+    that rUAV all along."""
     from companion.power import received_power_w
 
     b = mission.battery
     slowest_w = b.consumption_w - float(received_power_w(mission, mission.radio.separation_m))
-    episode_s = (b.capacity_wh - b.reserve_wh) / slowest_w * 3600.0
-    return 30.0 + 1.2 * (episode_s + 120.0) / speedup
+    return (b.capacity_wh - b.reserve_wh) / slowest_w * 3600.0
+
+
+def default_timeout_s(mission, speedup: float) -> float:
+    """Wall seconds the longest possible episode needs, plus takeoff, landing and start-up margin."""
+    return 30.0 + 1.2 * (longest_episode_s(mission) + 120.0) / speedup
 
 
 # The demo's own speed-up: 100 (as in SITL's usual -s settings, measured accurate to ~0.005 min),

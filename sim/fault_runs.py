@@ -32,7 +32,7 @@ LOSS_TOLERANCE_MIN = 0.5
 # The companion's heartbeat failsafe also waits a wall-clock floor (0.1 s, against false triggers
 # at high speed-ups), and the mock's offboard-loss rule one of 0.2 s: the 1.5 s detection and the
 # PX4 fallback after COM_OF_LOSS_T can only be shown where the floors are <= ~1 s of vehicle time,
-# so the blackout run goes at 10x unless the caller lowers the floors (make faults: 50x, 0.01 s).
+# so the blackout run goes at 10x unless the caller lowers the floors (make faults: 20x, 0.05 s).
 RUN_SETTINGS: dict[str, dict[str, float]] = {"blackout": {"speedup": 10.0}}
 
 

@@ -117,16 +117,13 @@ def test_default_timeout_covers_the_longest_episode():
 
 def test_auto_speedup_keeps_every_episode_of_the_shipped_missions_under_a_minute():
     from companion.mission import load_mission
-    from companion.power import received_power_w
-    from sim.demo import DEMO_FLIGHT_WALL_S, MIN_AUTO_SPEEDUP, TAKEOFF_AND_LANDING_S, auto_speedup
+    from sim.demo import DEMO_FLIGHT_WALL_S, MIN_AUTO_SPEEDUP, TAKEOFF_AND_LANDING_S, auto_speedup, longest_episode_s
 
     assert auto_speedup(60.0 * 82.6) == MIN_AUTO_SPEEDUP  # seed 0: the usual 100x
     assert auto_speedup(60.0 * 102.5) == 120.0  # seed 6, the longest of the first 40
     for name in ("scenario-1", "scenario-2", "scenario-3"):
-        m = load_mission(ROOT / "mission_configs" / f"{name}.yaml")
-        b = m.battery
-        # The longest episode the model allows: a full battery, charged at the closest distance all along.
-        longest_s = (b.capacity_wh - b.reserve_wh) / (b.consumption_w - float(received_power_w(m, m.radio.separation_m))) * 3600
+        longest_s = longest_episode_s(load_mission(ROOT / "mission_configs" / f"{name}.yaml"))
+        assert longest_s == pytest.approx(80.0 / (50.0 - 3.1872) * 3600.0, abs=0.5)  # 80 Wh at 50 W - 3.187 W received
         s = auto_speedup(longest_s)
         assert s <= 120.0
         assert (longest_s + TAKEOFF_AND_LANDING_S) / s <= DEMO_FLIGHT_WALL_S
