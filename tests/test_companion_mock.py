@@ -267,11 +267,11 @@ def test_blackout_triggers_failsafe_and_mission_resumes(tmp_path):
         f.wait()
     s = f.summary
     assert f.rc == 0 and s["completed"] is True, f.stderr[-2000:]
-    ev = {e["event"]: e for e in s["events"]}
-    lost = ev["failsafe_heartbeat_lost"]
+    # The blackout's own failsafe: the first after 80 s (a dict of events kept the last of each kind,
+    # so a later stall-induced one on a busy machine hid it).
+    lost = next(e for e in s["events"] if e["event"] == "failsafe_heartbeat_lost" and e["t_vehicle_s"] > 80.0)
     assert 80.0 < lost["t_vehicle_s"] <= 80.0 + 1.0 + 1.5 + 0.3  # last heartbeat <= 1 s before, then 1.5 s
-    assert "failsafe_cleared" in ev
-    assert lost["t_vehicle_s"] < ev["failsafe_cleared"]["t_vehicle_s"]
+    assert any(e["event"] == "failsafe_cleared" and e["t_vehicle_s"] > lost["t_vehicle_s"] for e in s["events"])
 
 
 def test_command_without_ack_fails_clearly(tmp_path):
