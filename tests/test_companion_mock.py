@@ -27,6 +27,14 @@ HOME = "5,5"  # over cell (0, 0)
 
 pytestmark = pytest.mark.timeout(240)
 
+# (companion --failsafe-wall-floor, mock --loss-wall-floor-s) in wall seconds. At 20x one vehicle
+# second is 50 ms, so a process not scheduled for 0.2-0.3 s on a busy 2-core machine (CI runs two
+# test workers) tripped the heartbeat failsafe and a PX4 fallback, and a pilot override that came
+# soon after was then (as documented) read as that fallback. Flights that do not test link loss
+# ignore stalls shorter than these; the companion's floor is the lower so that any stall long
+# enough for the mock's fallback is also seen by the companion as a pause of its own stream.
+STALL_PROOF_FLOORS_S = (0.4, 0.5)
+
 
 def free_udp_ports(n: int) -> list[int]:
     socks = []
@@ -48,14 +56,18 @@ class Flight:
     """Mock vehicle + rUAV emulator + companion; every process in its own group, always killed."""
 
     def __init__(self, tmp: Path, flavour="px4", speedup=20.0, faults=None, key=None, companion_args=(),
-                 mock_key=True, batteries=BATTERIES, one_link=False, mission=MISSION):
+                 mock_key=True, batteries=BATTERIES, one_link=False, mission=MISSION,
+                 wall_floors_s: tuple[float, float] | None = STALL_PROOF_FLOORS_S):
         self.tmp = tmp
+        floors = wall_floors_s or ()
+        comp_floor = ["--failsafe-wall-floor", floors[0]] if floors else []
+        mock_floor = ["--loss-wall-floor-s", floors[1]] if floors else []
         self.p_ap, self.p_veh, self.p_ruav = free_udp_ports(3)
         self.log = tmp / "log"
         sign = ["--signing-key-file", key] if key else []
         mock = _tuav("mock-vehicle", "--link", f"udpout:127.0.0.1:{self.p_ap}", "--link",
                      f"udpout:127.0.0.1:{self.p_veh}", "--flavour", flavour, "--speedup", speedup,
-                     "--mission", mission, "--home-ned", HOME, "--max-vehicle-s", 3600,
+                     "--mission", mission, "--home-ned", HOME, "--max-vehicle-s", 3600, *mock_floor,
                      *(["--faults", faults] if faults else []), *(sign if mock_key else []))
         emu = _tuav("ruavs", "--mission", mission, "--vehicle", f"udpin:127.0.0.1:{self.p_veh}",
                     "--link", f"udpout:127.0.0.1:{self.p_ap if one_link else self.p_ruav}", "--speedup", speedup,
@@ -63,7 +75,7 @@ class Flight:
         self.companion_cmd = _tuav(
             "companion", "--policy", POLICY, "--mission", mission, "--autopilot", f"udpin:127.0.0.1:{self.p_ap}",
             *([] if one_link else ["--ruav-link", f"udpin:127.0.0.1:{self.p_ruav}"]), "--log", self.log, "--json",
-            "--connect-timeout", 20, "--ruav-wait", 20, *sign, *companion_args)
+            "--connect-timeout", 20, "--ruav-wait", 20, *comp_floor, *sign, *companion_args)
         self.procs: list[subprocess.Popen] = []
         self.mock_cmd, self.emu_cmd = mock, emu
 
@@ -263,15 +275,18 @@ def test_pilot_override_stops_commanding(tmp_path):
 
 
 def test_blackout_triggers_failsafe_and_mission_resumes(tmp_path):
-    with Flight(tmp_path, "px4", speedup=10.0, faults="blackout=80:3") as f:
+    # the products' default floors (0.1 s, 0.2 s): a 3 s blackout at 10x is 0.3 s of wall time
+    with Flight(tmp_path, "px4", speedup=10.0, faults="blackout=80:3", wall_floors_s=None) as f:
         f.wait()
     s = f.summary
     assert f.rc == 0 and s["completed"] is True, f.stderr[-2000:]
     # The blackout's own failsafe: the first after 80 s (a dict of events kept the last of each kind,
     # so a later stall-induced one on a busy machine hid it).
     lost = next(e for e in s["events"] if e["event"] == "failsafe_heartbeat_lost" and e["t_vehicle_s"] > 80.0)
-    assert 80.0 < lost["t_vehicle_s"] <= 80.0 + 1.0 + 1.5 + 0.3  # last heartbeat <= 1 s before, then 1.5 s
-    assert any(e["event"] == "failsafe_cleared" and e["t_vehicle_s"] > lost["t_vehicle_s"] for e in s["events"])
+    # last heartbeat <= 1 s before, then 1.5 s
+    assert 80.0 < lost["t_vehicle_s"] <= 80.0 + 1.0 + 1.5 + 0.3, (lost, f.stderr[-2500:])
+    assert any(e["event"] == "failsafe_cleared" and e["t_vehicle_s"] > lost["t_vehicle_s"] for e in s["events"]), \
+        f.stderr[-2500:]
 
 
 def test_command_without_ack_fails_clearly(tmp_path):
