@@ -1,7 +1,8 @@
 """Issue 4's fault runs through ``tuav demo`` (mock vehicle + emulator + companion), short episodes.
 
 The mission is scenario-1 with initial batteries in [22, 27] Wh (episodes of 2-8 min, same policy
-fingerprint), at speed-up 40 (the blackout run: [22, 24] Wh at speed-up 10); the fault times are
+fingerprint), at speed-up 40 (the blackout run: [22, 24] Wh at speed-up 10; the override run:
+[22, 22.5] Wh at speed-up 5); the fault times are
 scaled down to fit. The checks are those of ``make faults`` (sim/fault_runs.py).
 """
 
@@ -65,8 +66,12 @@ def test_blackout_fails_safe_then_resumes_and_completes(tmp_path):
     assert any(e.get("event") == "fault_blackout_start" for e in r["out"]["e2e"]["events"])
 
 
-def test_pilot_override_stops_commanding_and_is_reported(mission_path):
-    r = _run(mission_path, ("override",))["pilot override"]
+def test_pilot_override_stops_commanding_and_is_reported(tmp_path):
+    # At speed-up 5: the check allows one HEARTBEAT (1 vehicle s) from the override to the report,
+    # which at 40x is 25 ms of wall time, less than a busy 2-core machine may leave a process
+    # unscheduled (CI saw 2.9 vehicle s). The companion watches on to the episode's end, so the
+    # episodes are short ([22, 22.5] Wh: about 2 min).
+    r = _run(_mission(tmp_path, 22.5), ("override",), per_run={"override": {"speedup": 5.0}})["pilot override"]
     assert r["ok"], r["detail"]
     assert r["out"]["e2e"]["completed"] is False  # the pilot has the vehicle: not a completed mission
 
