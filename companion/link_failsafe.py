@@ -13,30 +13,55 @@ from companion import autopilot as ap
 from companion.mavlink import mavlink
 
 STREAM_PAUSE_S = 1.0  # vehicle: a setpoint pause this long lets PX4 leave OFFBOARD (COM_OF_LOSS_T default)
-RECENT_LINK_LOSS_WALL_S = 0.3  # (D) a mode change this soon after the link returned belongs to the outage
+# (D) After our stream resumes (from a pause or a link loss) PX4 may still report a fallback it
+# decided before our setpoints reached it again. The watch for it ends once this many HEARTBEATs
+# sent after the resume (by the vehicle timestamp received just before them) showed the vehicle
+# still in OFFBOARD/GUIDED, and at least the failsafe wall floor (0.1 s) has passed (for the
+# uplink's latency, large in vehicle seconds at high speed-ups); in any case after
+# FALLBACK_WATCH_MAX_S vehicle seconds (a vehicle that sends no timestamps). Counting HEARTBEATs
+# rather than timing a window keeps it at about 2 vehicle s at any speed-up and under stalls.
+FALLBACK_WATCH_HEARTBEATS = 2
+FALLBACK_WATCH_MAX_S = 5.0
 
 
 class LinkFailsafeMixin:
     def _mode_changed(self, now: float, wall: float, gap: bool) -> None:
         """The HEARTBEAT shows the vehicle out of OFFBOARD/GUIDED while we were in control: right after
         a link outage or a pause of our stream it is the autopilot's failsafe, otherwise a pilot."""
-        v, f = self.v, self.m.failsafe
+        v = self.v
         mode = ap.mode_name(v.flavour, v.custom_mode)
-        recently_back = self.link_back_v is not None and (
-            now - self.link_back_v <= f.link_stable_s or wall - self.link_back_wall <= RECENT_LINK_LOSS_WALL_S)
         paused_now = (self.last_sp_v is not None and now - self.last_sp_v > STREAM_PAUSE_S
                       and wall - self.last_sp_wall > self.opts.failsafe_wall_floor_s)
-        paused_recently = self.stream_pause_v is not None and (
-            now - self.stream_pause_v <= f.link_stable_s or wall - self.stream_pause_wall <= RECENT_LINK_LOSS_WALL_S)
-        if gap or recently_back or paused_now or paused_recently:
-            # (D) The mode change arrives right after a link outage: the autopilot's own
-            # setpoint-loss failsafe (PX4 COM_OF_LOSS_T), decided while the link was down.
-            why = ("heartbeat gap before it" if gap else "link only just back" if recently_back
-                   else "our setpoint stream had paused")
+        watching = self._fallback_watch_active(now, wall)
+        if gap or paused_now or watching:
+            # (D) The mode change arrives right after a link outage or a pause of our stream: the
+            # autopilot's own setpoint-loss failsafe (PX4 COM_OF_LOSS_T), decided meanwhile.
+            why = ("heartbeat gap before it" if gap else "our setpoint stream is paused" if paused_now
+                   else "our setpoint stream only just resumed")
             self.event("failsafe_mode_lost", mode=mode, reason=why)
             self._mode_left_during_link_loss(mode)
         else:
             self._pilot_override(f"mode changed to {mode}")
+
+    def _watch_for_fallback(self, now: float, wall: float) -> None:
+        """Our setpoints flow again (after a pause or a link loss): start (or restart) the watch."""
+        self.fallback_watch = {"from_v": now, "from_wall": wall, "seen": 0}
+
+    def _saw_in_control(self, stamp_v: float) -> None:
+        """A HEARTBEAT showed the vehicle in OFFBOARD/GUIDED, sent at about vehicle time ``stamp_v``."""
+        w = self.fallback_watch
+        if w is not None and stamp_v > w["from_v"]:
+            w["seen"] += 1
+
+    def _fallback_watch_active(self, now: float, wall: float) -> bool:
+        w = self.fallback_watch
+        if w is None:
+            return False
+        if wall - w["from_wall"] >= self.opts.failsafe_wall_floor_s and (
+                w["seen"] >= FALLBACK_WATCH_HEARTBEATS or now - w["from_v"] > FALLBACK_WATCH_MAX_S):
+            self.fallback_watch = None
+            return False
+        return True
 
     def _check_link(self, now: float) -> None:
         if self.v.hb_v is None or self.link_lost:

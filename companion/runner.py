@@ -117,8 +117,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.controlled = False  # the vehicle is in OFFBOARD/GUIDED under our control (HEARTBEAT-confirmed)
         self.passive = False  # pilot took over or we gave up: never command again
         self.link_lost = False
-        self.link_back_v: float | None = None
-        self.link_back_wall = 0.0
+        self.fallback_watch: dict | None = None  # a mode change may still be PX4's fallback (link_failsafe)
         self.flying = False  # in the air under our command (set with the first OFFBOARD/GUIDED)
         self.resume: dict | None = None  # re-entering the mode after a link loss
         self.guided = None  # ModeSpec, once the flavour is known
@@ -127,8 +126,6 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.sp_sent = 0
         self.last_sp_v: float | None = None
         self.last_sp_wall = 0.0
-        self.stream_pause_v: float | None = None  # when the stream last resumed after a pause
-        self.stream_pause_wall = 0.0
         self.max_sp_gap_v = 0.0  # longest pause of the stream during the mission (vehicle s)
         self.sp_first_v: float | None = None
         self.sp_first_wall = 0.0
@@ -240,15 +237,19 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                and wall - prev_wall > self.opts.failsafe_wall_floor_s)
         if self.link_lost:
             self.link_lost = False
-            self.link_back_v, self.link_back_wall = now, wall
+            self._watch_for_fallback(now, wall)
             self._link_regained()
             return
         if not self.flying or self.passive:
             return
         if not v.armed:
             self._pilot_override("disarmed")
-        elif self.controlled and not ap.in_mode(v.flavour, v.custom_mode, self.guided):
-            self._mode_changed(now, wall, gap)
+        elif not ap.in_mode(v.flavour, v.custom_mode, self.guided):
+            if self.controlled:
+                self._mode_changed(now, wall, gap)
+        else:
+            # sent after the newest vehicle timestamp received before it (in-order delivery)
+            self._saw_in_control(self.clock.last_vehicle_s)
 
     def _handle_ruav(self, msg, wall: float) -> None:
         src = msg.get_srcSystem()
@@ -312,7 +313,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                 and w - self.last_sp_wall > self.opts.failsafe_wall_floor_s):
             # our own stream paused (this process was not scheduled, or we stopped during a link
             # loss): long enough for PX4's COM_OF_LOSS_T fallback
-            self.stream_pause_v, self.stream_pause_wall = now_v, w
+            self._watch_for_fallback(now_v, w)
             self.event("setpoint_stream_paused", pause_s=round(now_v - self.last_sp_v, 3))
         self.last_sp_wall = w
         if self.phase == "MISSION":

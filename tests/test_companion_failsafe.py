@@ -238,6 +238,64 @@ def test_mode_left_after_our_own_stall_is_the_autopilots_failsafe(tmp_path):
     assert r.c.resume is not None and not r.c.passive
 
 
+def _stall_then_resume(r, vehicle_s=3.0):
+    """This process is not scheduled for ``vehicle_s``: when it runs again its first setpoint goes
+    out (the stream resumes, stamped by the extrapolated clock) before the queued input is read."""
+    r.wall += vehicle_s / SPEEDUP
+    r.c._stream(r.c.clock.now())  # Companion.spin streams first, then reads, then ticks
+    assert "setpoint_stream_paused" in r.events()
+
+
+def test_fallback_in_the_backlog_read_after_our_stream_resumed_is_the_autopilots(tmp_path):
+    """The queued HEARTBEATs were sent during the stall (stamped before the resume): the POSCTL one
+    among them is PX4's fallback, even though two OFFBOARD ones came before it."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(1.0)
+    t0 = r.t_ms
+    _stall_then_resume(r)
+    burst = []
+    for i in (1, 2, 3):
+        burst += [position(t0 + 1000 * i), heartbeat(r.mode if i < 3 else posctl)]
+    r.t_ms = t0 + 3000
+    r.feed(*burst)
+    assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
+    assert r.c.resume is not None and not r.c.passive
+
+
+def test_pilot_two_heartbeats_after_our_stream_resumed_is_a_pilot(tmp_path):
+    """CI saw this at 20x: a stall, then a pilot's switch to Position 4 vehicle s (0.2 s wall) later.
+    Once two HEARTBEATs sent after the resume showed OFFBOARD, no fallback can still be coming."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(1.0)
+    t0 = r.t_ms
+    _stall_then_resume(r)
+    r.feed(*[m for i in (1, 2, 3) for m in (position(t0 + 1000 * i), heartbeat(r.mode))])  # the backlog
+    r.t_ms = t0 + 3000
+    r.advance(3.0)  # OFFBOARD heartbeats, sent after the resume
+    r.ap.clear()
+    r.feed(heartbeat(posctl))
+    assert "pilot_override" in r.events() and "failsafe_mode_lost" not in r.events()
+    assert r.c.passive and r.c.resume is None
+    r.advance(5.0, mode=posctl)
+    assert setpoints(r.ap) == [] and "COMMAND_LONG" not in r.ap.types()
+
+
+def test_fallback_right_after_the_link_returned_is_the_autopilots(tmp_path):
+    """The first HEARTBEAT after the outage still showed OFFBOARD (sent just before PX4 gave up on
+    our setpoints); the next one shows POSCTL: the fallback, resumed after link_stable_s."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(3.0, hb=False, pos=False)
+    assert r.c.link_lost
+    r.feed(position(r.t_ms), heartbeat(r.mode))
+    assert not r.c.link_lost and r.c.controlled
+    r.advance(1.0, mode=posctl)
+    assert "failsafe_mode_lost" in r.events() and "pilot_override" not in r.events()
+    assert r.c.resume is not None
+
+
 def test_link_lost_again_while_resuming(tmp_path):
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
