@@ -54,6 +54,8 @@ class LinkFailsafeMixin:
             w["seen"] += 1
 
     def _fallback_watch_active(self, now: float, wall: float) -> bool:
+        """Could a mode change now still be a fallback decided before our stream resumed? (A watch
+        that is over is dropped.)"""
         w = self.fallback_watch
         if w is None:
             return False

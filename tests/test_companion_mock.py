@@ -31,9 +31,9 @@ pytestmark = pytest.mark.timeout(240)
 # second is 50 ms, so a process not scheduled for 0.2-0.3 s on a busy 2-core machine (CI runs two
 # test workers) tripped the heartbeat failsafe and a PX4 fallback, and a pilot override that came
 # soon after was read as that fallback (the rule that did so is gone: companion.link_failsafe
-# now counts HEARTBEATs after the resume). Flights that do not test link loss
-# ignore stalls shorter than these; the companion's floor is the lower so that any stall long
-# enough for the mock's fallback is also seen by the companion as a pause of its own stream.
+# now counts HEARTBEATs after the resume). Flights that do not test link loss ignore stalls
+# shorter than these; the companion's floor is the lower so that any stall long enough for the
+# mock's fallback is also seen by the companion as a pause of its own stream.
 STALL_PROOF_FLOORS_S = (0.4, 0.5)
 
 
