@@ -286,9 +286,15 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         f"{[round(float(b), 2) for b in batteries]} Wh, start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
         f"speedup {speedup:g}, logs in {log_dir}")
 
+    print_lock = threading.Lock()
+
     def progress(name: str, line: str) -> None:
+        # called from each child's pump thread: one write per line, under a lock (print() writes
+        # the text and its newline separately, so two children's lines ran together)
         if opt.verbose or _interesting(name, line):
-            print(f"[{name}] {line}", file=sys.stderr, flush=True)
+            with print_lock:
+                sys.stderr.write(f"[{name}] {line}\n")
+                sys.stderr.flush()
 
     children = Children(progress)
     restore = _install_cleanup(children)
