@@ -33,9 +33,10 @@ class LinkFailsafeMixin:
         paused_now = (self.last_sp_v is not None and now - self.last_sp_v > STREAM_PAUSE_S
                       and wall - self.last_sp_wall > self.opts.failsafe_wall_floor_s)
         watching = self._fallback_watch_active(now, wall)
-        if gap or paused_now or watching:
-            # (D) The mode change arrives right after a link outage or a pause of our stream: the
-            # autopilot's own setpoint-loss failsafe (PX4 COM_OF_LOSS_T), decided meanwhile.
+        if gap or ((paused_now or watching) and ap.is_setpoint_loss_fallback(v.flavour, v.custom_mode)):
+            # (D) The mode change arrives right after a link outage, or after a pause of our stream
+            # into PX4's fallback mode: the autopilot's own setpoint-loss failsafe (COM_OF_LOSS_T),
+            # decided meanwhile. (Any other mode, with the link up, was a pilot's or a GCS's choice.)
             why = ("heartbeat gap before it" if gap else "our setpoint stream is paused" if paused_now
                    else "our setpoint stream only just resumed")
             self.event("failsafe_mode_lost", mode=mode, reason=why)

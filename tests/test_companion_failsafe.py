@@ -282,6 +282,22 @@ def test_pilot_two_heartbeats_after_our_stream_resumed_is_a_pilot(tmp_path):
     assert setpoints(r.ap) == [] and "COMMAND_LONG" not in r.ap.types()
 
 
+@pytest.mark.parametrize("flavour, mode", [(ap.PX4, ap.px4_mode("AUTO", "RTL")),
+                                           (ap.ARDUPILOT, ap.copter_mode("LOITER"))], ids=["px4-rtl", "ardupilot-loiter"])
+def test_other_mode_right_after_our_stream_resumed_is_a_takeover(tmp_path, flavour, mode):
+    """Only PX4's fallback modes can be its setpoint-loss failsafe; RTL on PX4, or any mode on
+    ArduPilot (GUIDED has no such fallback), with the link up is a pilot's or GCS's takeover."""
+    r = Rig(tmp_path, flavour=flavour)
+    r.advance(1.0)
+    t0 = r.t_ms
+    _stall_then_resume(r)
+    r.feed(*[m for i in (1, 2) for m in (position(t0 + 1000 * i), heartbeat(r.mode, autopilot=r.autopilot))])
+    r.t_ms = t0 + 3000
+    r.feed(position(r.t_ms), heartbeat(mode, autopilot=r.autopilot))  # still in the backlog, or just after
+    assert "pilot_override" in r.events() and "failsafe_mode_lost" not in r.events()
+    assert r.c.passive and r.c.override
+
+
 def test_fallback_right_after_the_link_returned_is_the_autopilots(tmp_path):
     """The first HEARTBEAT after the outage still showed OFFBOARD (sent just before PX4 gave up on
     our setpoints); the next one shows POSCTL: the fallback, resumed after link_stable_s."""
