@@ -30,8 +30,7 @@ class LinkFailsafeMixin:
         a link outage or a pause of our stream it is the autopilot's failsafe, otherwise a pilot."""
         v = self.v
         mode = ap.mode_name(v.flavour, v.custom_mode)
-        paused_now = (self.last_sp_v is not None and now - self.last_sp_v > STREAM_PAUSE_S
-                      and wall - self.last_sp_wall > self.opts.failsafe_wall_floor_s)
+        paused_now = self._stream_pause_s(now, wall) is not None
         watching = self._fallback_watch_active(now, wall)
         if gap or ((paused_now or watching) and ap.is_setpoint_loss_fallback(v.flavour, v.custom_mode)):
             # (D) The mode change arrives right after a link outage, or after a pause of our stream
@@ -43,6 +42,21 @@ class LinkFailsafeMixin:
             self._mode_left_during_link_loss(mode)
         else:
             self._pilot_override(f"mode changed to {mode}")
+
+    def _stream_pause_s(self, now: float, wall: float) -> float | None:
+        """Vehicle seconds since our last setpoint, if that is long enough for PX4's COM_OF_LOSS_T
+        fallback (and longer than the wall floor); else None.
+
+        (D) The vehicle time between is the larger of our clock's difference and the wall time times
+        the speed-up: after a stall of this process (and of the vehicle's, which then sends the
+        states it skipped in one burst) the queued timestamps hold our clock back. Measured at 100x
+        on a loaded machine: 0.2 s of wall time without a setpoint read as 0.7 vehicle s, PX4 (the
+        mock) fell back, and its POSCTL was taken for a pilot."""
+        if self.last_sp_v is None:
+            return None
+        wall_gap = wall - self.last_sp_wall
+        gap = max(now - self.last_sp_v, wall_gap * self.clock.speedup)
+        return gap if gap > STREAM_PAUSE_S and wall_gap > self.opts.failsafe_wall_floor_s else None
 
     def _watch_for_fallback(self, now: float, wall: float) -> None:
         """Our setpoints flow again (after a pause or a link loss): start (or restart) the watch."""

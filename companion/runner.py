@@ -26,7 +26,7 @@ from companion.errors import UserError
 from companion.flight_log import FlightLog
 from companion.geofence import Geofence
 from companion.link import Link
-from companion.link_failsafe import STREAM_PAUSE_S, LinkFailsafeMixin
+from companion.link_failsafe import LinkFailsafeMixin
 from companion.mavlink import mavlink
 from companion.ruav_state import RuavTracker
 
@@ -309,12 +309,12 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self._send_ap(msg)
         self.sp_sent += 1
         w = time.perf_counter()
-        if (self.flying and self.last_sp_v is not None and now_v - self.last_sp_v > STREAM_PAUSE_S
-                and w - self.last_sp_wall > self.opts.failsafe_wall_floor_s):
+        pause_s = self._stream_pause_s(now_v, w) if self.flying else None
+        if pause_s is not None:
             # our own stream paused (this process was not scheduled, or we stopped during a link
             # loss): long enough for PX4's COM_OF_LOSS_T fallback
             self._watch_for_fallback(now_v, w)
-            self.event("setpoint_stream_paused", pause_s=round(now_v - self.last_sp_v, 3))
+            self.event("setpoint_stream_paused", pause_s=round(pause_s, 3))
         self.last_sp_wall = w
         if self.phase == "MISSION":
             # the rate is measured over the mission (from the first decision's setpoint on)

@@ -4,6 +4,8 @@ unknown systems, command retries, refused mode change, geofence clamp, stale rUA
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -280,6 +282,24 @@ def test_pilot_two_heartbeats_after_our_stream_resumed_is_a_pilot(tmp_path):
     assert r.c.passive and r.c.resume is None
     r.advance(5.0, mode=posctl)
     assert setpoints(r.ap) == [] and "COMMAND_LONG" not in r.ap.types()
+
+
+def test_stall_hidden_from_our_clock_by_queued_timestamps_still_counts_as_a_pause(tmp_path):
+    """Seen at 100x on a loaded machine: this process and the vehicle both stalled; the vehicle's
+    catch-up burst held our clock back (the first setpoint after 0.2 s of wall time was stamped
+    0.7 vehicle s after the last), PX4 fell back, and its POSCTL was taken for a pilot. The wall
+    time times the speed-up shows the pause."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(1.0)
+    time.sleep(0.12)  # real wall time: the stream's wall clock (x20: 2.4 vehicle s)
+    r.t_ms += 300
+    r.feed(position(r.t_ms))  # our clock moves 0.3 vehicle s; then a setpoint goes out
+    assert "setpoint_stream_paused" in r.events()
+    r.t_ms += 700
+    r.feed(position(r.t_ms), heartbeat(posctl))
+    assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
+    assert r.c.resume is not None and not r.c.passive
 
 
 @pytest.mark.parametrize("flavour, mode", [(ap.PX4, ap.px4_mode("AUTO", "RTL")),
