@@ -74,6 +74,13 @@ def battery(sysid, wh, gone=False):
     return wire(mavlink.MAVLink_battery_status_message(**battery_status_fields(wh, 100.0, 50.0, gone)), sysid)
 
 
+def queued(t0_ms, modes, autopilot=mavlink.MAV_AUTOPILOT_PX4):
+    """What queues up while this process is not scheduled: a position and a HEARTBEAT (in each of
+    ``modes``) per vehicle second after ``t0_ms``."""
+    return [m for i, mode in enumerate(modes, 1)
+            for m in (position(t0_ms + 1000 * i), heartbeat(mode, autopilot=autopilot))]
+
+
 class Rig:
     """A Companion in the MISSION phase, in OFFBOARD, with a scripted vehicle clock."""
 
@@ -230,9 +237,7 @@ def test_mode_left_after_our_own_stall_is_the_autopilots_failsafe(tmp_path):
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(1.0)
-    burst = []
-    for i in (1, 2, 3):
-        burst += [position(r.t_ms + 1000 * i), heartbeat(r.mode if i < 3 else posctl)]
+    burst = queued(r.t_ms, (r.mode, r.mode, posctl))
     r.t_ms += 3000
     r.wall += 3.0 / SPEEDUP
     r.feed(*burst)
@@ -256,9 +261,7 @@ def test_fallback_in_the_backlog_read_after_our_stream_resumed_is_the_autopilots
     r.advance(1.0)
     t0 = r.t_ms
     _stall_then_resume(r)
-    burst = []
-    for i in (1, 2, 3):
-        burst += [position(t0 + 1000 * i), heartbeat(r.mode if i < 3 else posctl)]
+    burst = queued(t0, (r.mode, r.mode, posctl))
     r.t_ms = t0 + 3000
     r.feed(*burst)
     assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
@@ -273,7 +276,7 @@ def test_pilot_two_heartbeats_after_our_stream_resumed_is_a_pilot(tmp_path):
     r.advance(1.0)
     t0 = r.t_ms
     _stall_then_resume(r)
-    r.feed(*[m for i in (1, 2, 3) for m in (position(t0 + 1000 * i), heartbeat(r.mode))])  # the backlog
+    r.feed(*queued(t0, (r.mode,) * 3))  # the backlog
     r.t_ms = t0 + 3000
     r.advance(3.0)  # OFFBOARD heartbeats, sent after the resume
     r.ap.clear()
@@ -311,7 +314,7 @@ def test_other_mode_right_after_our_stream_resumed_is_a_takeover(tmp_path, flavo
     r.advance(1.0)
     t0 = r.t_ms
     _stall_then_resume(r)
-    r.feed(*[m for i in (1, 2) for m in (position(t0 + 1000 * i), heartbeat(r.mode, autopilot=r.autopilot))])
+    r.feed(*queued(t0, (r.mode,) * 2, r.autopilot))
     r.t_ms = t0 + 3000
     r.feed(position(r.t_ms), heartbeat(mode, autopilot=r.autopilot))  # still in the backlog, or just after
     assert "pilot_override" in r.events() and "failsafe_mode_lost" not in r.events()
