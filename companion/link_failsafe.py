@@ -33,9 +33,9 @@ class LinkFailsafeMixin:
         paused_now = self._stream_pause_s(now, wall) is not None
         watching = self._fallback_watch_active(now, wall)
         if gap or ((paused_now or watching) and ap.is_setpoint_loss_fallback(v.flavour, v.custom_mode)):
-            # (D) The mode change arrives right after a link outage, or after a pause of our stream
-            # into PX4's fallback mode: the autopilot's own setpoint-loss failsafe (COM_OF_LOSS_T),
-            # decided meanwhile. (Any other mode, with the link up, was a pilot's or a GCS's choice.)
+            # (D) Right after a link outage, or into PX4's fallback mode during or just after a pause
+            # of our stream: the autopilot's own setpoint-loss failsafe (COM_OF_LOSS_T), decided
+            # meanwhile. (Any other mode, with the link up, was a pilot's or a GCS's choice.)
             why = ("heartbeat gap before it" if gap else "our setpoint stream is paused" if paused_now
                    else "our setpoint stream only just resumed")
             self.event("failsafe_mode_lost", mode=mode, reason=why)
