@@ -33,6 +33,15 @@ SPEEDUP = 40.0
 SEEDS = range(5)
 
 
+def test_this_module_is_grouped_onto_one_worker(request):
+    # pytest-xdist tags a grouped test's node id with "@group" and schedules by that tag; a pytest
+    # release once broke the tagging without a word (pytest-dev/pytest-xdist#1386) and these demos
+    # ran two at a time. pyproject.toml pins pytest below it; this catches the next such break.
+    if not getattr(request.config.option, "loadgroup", False):
+        pytest.skip("not run under --dist loadgroup (make test runs it so)")
+    assert request.node.nodeid.endswith("@e2e-accuracy"), request.node.nodeid
+
+
 def short_mission(tmp_path: Path, name: str = "scenario-1") -> Path:
     data = yaml.safe_load((ROOT / "mission_configs" / f"{name}.yaml").read_text())
     data["battery"]["init_range_wh"] = [22.0, 28.0]
