@@ -208,7 +208,7 @@ def package_versions() -> dict[str, str]:
 def build_config(n_seeds: int, seed: int, episodes: int | None, eval_episodes: int,
                  mission_dir: Path = MISSION_DIR) -> dict[str, Any]:
     """Everything the run depends on: with it, ``run_reproduction`` regenerates every figure."""
-    from sim.train import DEFAULT_PROTOCOL, PROTOCOLS, get_protocol
+    from sim.train import DEPLOYMENT_PROTOCOL, PROTOCOLS, get_protocol
 
     if n_seeds < 1:
         from companion.errors import UserError
@@ -230,7 +230,7 @@ def build_config(n_seeds: int, seed: int, episodes: int | None, eval_episodes: i
         "training_seeds": [int(seed) + i for i in range(n_seeds)],
         "training_episodes": episodes,  # None: each protocol's own (the mission's 50,000)
         "eval_episodes": int(eval_episodes),
-        "protocols": list(PROTOCOLS), "default_protocol": DEFAULT_PROTOCOL,
+        "protocols": list(PROTOCOLS), "default_protocol": DEPLOYMENT_PROTOCOL,
         "baselines": list(BASELINES),
         "settings": sets,
         "significance_se": SIGNIFICANCE_SE,

@@ -80,7 +80,8 @@ class Protocol:
 # The improved protocol (docs/training.md has the measurements behind it).
 IMPROVED = "decay"
 PROTOCOLS: tuple[str, ...] = ("paper", IMPROVED)
-DEFAULT_PROTOCOL: str = IMPROVED
+# The shipped policies' protocol; `tuav train` itself defaults to the paper's (sim/commands/train.py).
+DEPLOYMENT_PROTOCOL: str = IMPROVED
 
 
 def get_protocol(name: str, mission) -> Protocol:

@@ -92,7 +92,7 @@ def test_evaluation_is_deterministic():
 
 def test_short_training_beats_random_paired():
     mission = MISSIONS["scenario-1"]()
-    res = train.train(mission, train.DEFAULT_PROTOCOL, seed=0, episodes=5000)
+    res = train.train(mission, train.DEPLOYMENT_PROTOCOL, seed=0, episodes=5000)
     cond = sample_conditions(mission, 2000, 1)
     out = compare(mission, {"q": res.q, "random": "random"}, cond)
     (pair,) = out["paired"]
@@ -102,7 +102,7 @@ def test_short_training_beats_random_paired():
 
 def test_5x5_four_ruavs_trains_and_beats_random():
     mission = MISSIONS["grid-5x5-4"]()
-    res = train.train(mission, train.DEFAULT_PROTOCOL, seed=0, episodes=5000)
+    res = train.train(mission, train.DEPLOYMENT_PROTOCOL, seed=0, episodes=5000)
     assert res.q.shape == (25 * 5**4, 9)
     cond = sample_conditions(mission, 1000, 2)
     out = compare(mission, {"q": res.q, "random": "random", "no-charge": "no-charge"}, cond)
@@ -121,8 +121,8 @@ def test_protocols_and_errors():
     assert eps[0] == 1.0 and eps[ql.eps_zero_episode] == 0.0 and eps[-1] == 0.0
     assert eps[ql.eps_zero_episode // 2] == pytest.approx(0.5)
     np.testing.assert_array_equal(paper.alpha_table(), [ql.alpha])
-    assert set(train.PROTOCOLS) == {"paper", train.DEFAULT_PROTOCOL}
-    dec = train.get_protocol(train.DEFAULT_PROTOCOL, mission).alpha_table()
+    assert set(train.PROTOCOLS) == {"paper", train.DEPLOYMENT_PROTOCOL}
+    dec = train.get_protocol(train.DEPLOYMENT_PROTOCOL, mission).alpha_table()
     assert dec[0] == 1.0 and np.all(np.diff(dec) <= 0)
     assert paper.with_episodes(500).eps_zero_episode == 400
     with pytest.raises(UserError, match="unknown training protocol"):

@@ -32,9 +32,9 @@ def test_shipped_policy_loads_and_beats_random(path, k):
 def test_shipped_default_policy_beats_static_too(k):
     mission = load_mission(ROOT / "mission_configs" / f"scenario-{k}.yaml")
     pol = load_policy(ROOT / f"policies/scenario-{k}.npz", mission)
-    from sim.train import DEFAULT_PROTOCOL
+    from sim.train import DEPLOYMENT_PROTOCOL
 
-    assert pol.meta["training"]["protocol"] == DEFAULT_PROTOCOL
+    assert pol.meta["training"]["protocol"] == DEPLOYMENT_PROTOCOL
     cond = sample_conditions(mission, 2000, 18)
     out = compare(mission, {"q": pol.q, "static": "static"}, cond)
     (pair,) = out["paired"]
