@@ -6,11 +6,10 @@ every rUAV's flying time within 0.25 min, the total harvested energy within 10 %
 
 The 5 seeds x 2 flavours of scenario-1, and 4 runs of scenarios 2 and 3, use a narrower initial
 battery range ([22, 28] Wh: episodes of 2-10 min instead of 50-100 min) to keep the suite's wall
-time modest. Everything the policy depends on (the fingerprint: grid, rUAV cells, levels,
+time modest; one full-length scenario-1 run per flavour (seed 0, ~50 s each) checks a whole mission. Everything the policy depends on (the fingerprint: grid, rUAV cells, levels,
 capacity, reserve, step) is unchanged, so the shipped policy flies it. All run one after the
-other on one xdist worker. Full-length runs (20 over the three scenarios) are in
-results/e2e_accuracy.md (``python -m benchmarks.bench_e2e --accuracy``): in the suite, on a
-contended 2-core host, they stalled out of OFFBOARD (measured at 100x and at 50x).
+other on one xdist worker. All 20 full-length runs over the three scenarios are in
+results/e2e_accuracy.md (``python -m benchmarks.bench_e2e --accuracy``).
 """
 
 from __future__ import annotations
@@ -105,4 +104,15 @@ def test_end_to_end_matches_the_simulation_where_the_policy_moves_most(tmp_path,
     out = run_until_complete(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
                              "--speedup", f"{SPEEDUP:g}")
     assert out["run"]["mission"] == name
+    assert_matches_the_simulation(out)
+
+
+# The shipped mission as it is (episodes of 50-100 min) at the demo's own automatic speed-up (100 x
+# and up): one seed per flavour, so that the suite also checks the match over a whole mission's
+# worth of transit and charging, not only over the short episodes above.
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_full_length_mission_matches_the_simulation(tmp_path, flavour):
+    mission = ROOT / "mission_configs" / "scenario-1.yaml"
+    out = run_until_complete(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", "0")
+    assert out["run"]["mission"] == "scenario-1" and out["sim"]["flying_time_min"][0] > 50.0
     assert_matches_the_simulation(out)
