@@ -105,6 +105,24 @@ def test_events_are_merged_sorted_and_routine_mock_lines_dropped(tmp_path):
     assert ev[0]["counts"] == {"x": 2} and ev[1]["t_vehicle_s"] == 60.0
 
 
+def test_the_summary_folds_stream_pauses_into_one_line():
+    from sim.commands.demo import format_summary
+
+    pause = {"source": "companion", "event": "setpoint_stream_paused"}
+    events = [{**pause, "t_vehicle_s": 100.0, "pause_s": 11.0}, {**pause, "t_vehicle_s": 200.0, "pause_s": 22.1},
+              {"source": "companion", "event": "ruav_left", "t_vehicle_s": 250.0, "sysid": 12},
+              {**pause, "t_vehicle_s": 300.0, "pause_s": 10.2}]
+    out = {"e2e": {"events": events, "flying_time_min": [1.0], "harvested_wh": 0.5, "completed": True},
+           "sim": {"flying_time_min": [1.0], "harvested_wh": 0.5},
+           "run": {"mission": "m", "flavour": "px4", "seed": 0, "speedup": 100.0, "battery_wh": [30.0],
+                   "start_cell": [0, 0], "wall_s": 1.0, "log_dir": "/tmp/x"}}
+    lines = format_summary(out).splitlines()
+    paused = [ln for ln in lines if "setpoint_stream_paused" in ln]
+    assert len(paused) == 1 and "t=100.0 s" in paused[0] and "x3" in paused[0] and "longest 22.1" in paused[0]
+    assert any("ruav_left" in ln and "sysid=12" in ln for ln in lines)
+    assert lines.index(paused[0]) < next(i for i, ln in enumerate(lines) if "ruav_left" in ln)
+
+
 def test_default_timeout_covers_the_longest_episode():
     from companion.mission import load_mission
     from sim.demo import default_timeout_s

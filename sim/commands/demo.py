@@ -44,11 +44,23 @@ def format_summary(out: dict) -> str:
     """Events first, then the comparison table last, so a terminal shows the result at the bottom."""
     e2e, sim, run = out["e2e"], out["sim"], out["run"]
     lines = ["events (vehicle time):"]
+    pauses = [ev for ev in e2e["events"] if ev.get("event") == "setpoint_stream_paused"]
     for ev in e2e["events"]:
-        if ev.get("source") != "ruavs":
-            t = ev.get("t_vehicle_s")
-            lines.append(f"  t={_fmt(t, 1)} s {ev.get('source')}: "
-                         + ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("source", "t_vehicle_s")))
+        if ev.get("source") == "ruavs":
+            continue
+        t = ev.get("t_vehicle_s")
+        if ev.get("event") == "setpoint_stream_paused":
+            # One line for them all, at the first: each is this machine not scheduling the companion
+            # for a moment (over the wall floor) at a high speed-up, and a busy laptop logs dozens.
+            # The flight log and --json keep every one.
+            if ev is pauses[0]:
+                longest = max(p.get("pause_s") or 0.0 for p in pauses)
+                lines.append(f"  t={_fmt(t, 1)} s companion: setpoint_stream_paused x{len(pauses)} from here on "
+                             f"(longest {_fmt(longest, 1)} vehicle s: the process was not scheduled; each is in "
+                             "the flight log and in --json)")
+            continue
+        lines.append(f"  t={_fmt(t, 1)} s {ev.get('source')}: "
+                     + ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("source", "t_vehicle_s")))
     lines += [(f"mission {run['mission']} ({run['flavour']}, seed {run['seed']}, speedup {run['speedup']:g}), "
                f"batteries {[round(b, 2) for b in run['battery_wh']]} Wh, start cell {run['start_cell']}"),
               f"{'rUAV':>5} {'e2e min':>9} {'sim min':>9} {'diff':>7}"]
