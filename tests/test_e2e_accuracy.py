@@ -6,9 +6,10 @@ every rUAV's flying time within 0.25 min, the total harvested energy within 10 %
 
 The 5 seeds x 2 flavours of scenario-1, and 4 runs of scenarios 2 and 3, use a narrower initial
 battery range ([22, 28] Wh: episodes of 2-10 min instead of 50-100 min) to keep the suite's wall
-time modest; one full-length scenario-1 run per flavour (seed 0, ~50 s each) checks a whole mission. Everything the policy depends on (the fingerprint: grid, rUAV cells, levels,
-capacity, reserve, step) is unchanged, so the shipped policy flies it. All run one after the
-other on one xdist worker. All 20 full-length runs over the three scenarios are in
+time modest. Everything the policy depends on (the fingerprint: grid, rUAV cells, levels,
+capacity, reserve, step) is unchanged, so the shipped policy flies it. One full-length scenario-1
+run per flavour (seed 0, ~50 s each) checks a whole mission. All run one after the other on one
+xdist worker. All 20 full-length runs over the three scenarios are in
 results/e2e_accuracy.md (``python -m benchmarks.bench_e2e --accuracy``).
 """
 
