@@ -22,24 +22,22 @@ from pathlib import Path
 
 import pytest
 import yaml
+from demo_guard import one_demo_at_a_time, shared_lock_path
 
 # Every demo of this module on one xdist worker, one at a time (make test runs --dist loadgroup): two
 # demos at once, one of them at 100x, beside the rest of the suite on 2 cores stalled the other
-# worker's 20x flights long enough to trip their timing (measured in a CI run).
+# worker's 20x flights long enough to trip their timing (measured in a CI run). Each demo holds the
+# session's demo lock (demo_guard.py), so a test fails if two of them ever overlap.
 pytestmark = pytest.mark.xdist_group("e2e-accuracy")
+
+# A flight that ends early on a busy machine (at 40x one vehicle second is 25 ms: a process not
+# scheduled for ~0.1-0.3 s trips a failsafe) is rerun once, and counted in the summary line
+# ("N rerun"); a flight that completes off the simulation is not rerun.
+rerun_if_not_completed = pytest.mark.flaky(reruns=1, only_rerun=["mission did not complete"])
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEEDUP = 40.0
 SEEDS = range(5)
-
-
-def test_this_module_is_grouped_onto_one_worker(request):
-    # pytest-xdist tags a grouped test's node id with "@group" and schedules by that tag; a pytest
-    # release once broke the tagging without a word (pytest-dev/pytest-xdist#1386) and these demos
-    # ran two at a time. pyproject.toml pins pytest below it; this catches the next such break.
-    if not getattr(request.config.option, "loadgroup", False):
-        pytest.skip("not run under --dist loadgroup (make test runs it so)")
-    assert request.node.nodeid.endswith("@e2e-accuracy"), request.node.nodeid
 
 
 def short_mission(tmp_path: Path, name: str = "scenario-1") -> Path:
@@ -50,24 +48,25 @@ def short_mission(tmp_path: Path, name: str = "scenario-1") -> Path:
     return p
 
 
-def run_demo_json(tmp_path: Path, *extra: str, timeout_s: float = 150.0) -> dict:
+@pytest.fixture
+def run_demo_json(request, tmp_path_factory, tmp_path):
+    """``tuav demo --json`` with the given arguments, holding the session's demo lock."""
+    lock = shared_lock_path(tmp_path_factory)
+
+    def run(*extra: str, timeout_s: float = 150.0) -> dict:
+        with one_demo_at_a_time(lock, request.node.nodeid):
+            return _demo_json(tmp_path, *extra, timeout_s=timeout_s)
+
+    return run
+
+
+def _demo_json(tmp_path: Path, *extra: str, timeout_s: float) -> dict:
     cmd = [sys.executable, "-m", "sim.cli", "demo", "--json", "--log-dir", str(tmp_path / "logs"), *extra]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s, check=False)
     assert r.stdout.strip(), f"no JSON on stdout; stderr:\n{r.stderr[-3000:]}"
     out = json.loads(r.stdout.strip().splitlines()[-1])
     out["_rc"] = r.returncode
     out["_stderr"] = r.stderr
-    return out
-
-
-def run_until_complete(tmp_path: Path, *args: str) -> dict:
-    out = run_demo_json(tmp_path / "try1", *args)
-    if not out["e2e"]["completed"]:
-        # A clean run that ends early on a busy machine (at 40x one vehicle second is 25 ms: a process
-        # not scheduled for ~0.1-0.3 s trips a failsafe) is rerun once; the accuracy is what is tested.
-        # Two failures in a row fail the test.
-        print("first attempt did not complete; events:", [e.get("event") for e in out["e2e"]["events"]])
-        out = run_demo_json(tmp_path / "try2", *args)
     return out
 
 
@@ -87,23 +86,25 @@ def assert_matches_the_simulation(out: dict) -> None:
         assert abs(a - b) < 0.02
 
 
+@rerun_if_not_completed
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 @pytest.mark.parametrize("seed", SEEDS)
-def test_end_to_end_matches_the_simulation(tmp_path, flavour, seed):
+def test_end_to_end_matches_the_simulation(run_demo_json, tmp_path, flavour, seed):
     mission = short_mission(tmp_path)
-    out = run_until_complete(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
-                             "--speedup", f"{SPEEDUP:g}")
+    out = run_demo_json("--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
+                        "--speedup", f"{SPEEDUP:g}")
     assert_matches_the_simulation(out)
 
 
 # Scenarios 2 and 3: their policies move between cells almost every step, so the charger's transit
 # (which the model does not have) weighs most there.
+@rerun_if_not_completed
 @pytest.mark.parametrize(("name", "flavour", "seed"), [("scenario-2", "px4", 0), ("scenario-2", "ardupilot", 1),
                                                        ("scenario-3", "px4", 2), ("scenario-3", "ardupilot", 3)])
-def test_end_to_end_matches_the_simulation_where_the_policy_moves_most(tmp_path, name, flavour, seed):
+def test_end_to_end_matches_the_simulation_where_the_policy_moves_most(run_demo_json, tmp_path, name, flavour, seed):
     mission = short_mission(tmp_path, name)
-    out = run_until_complete(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
-                             "--speedup", f"{SPEEDUP:g}")
+    out = run_demo_json("--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
+                        "--speedup", f"{SPEEDUP:g}")
     assert out["run"]["mission"] == name
     assert_matches_the_simulation(out)
 
@@ -111,9 +112,10 @@ def test_end_to_end_matches_the_simulation_where_the_policy_moves_most(tmp_path,
 # The shipped mission as it is (episodes of 50-100 min) at the demo's own automatic speed-up (100 x
 # and up): one seed per flavour, so that the suite also checks the match over a whole mission's
 # worth of transit and charging, not only over the short episodes above.
+@rerun_if_not_completed
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
-def test_full_length_mission_matches_the_simulation(tmp_path, flavour):
+def test_full_length_mission_matches_the_simulation(run_demo_json, flavour):
     mission = ROOT / "mission_configs" / "scenario-1.yaml"
-    out = run_until_complete(tmp_path, "--mission", str(mission), "--flavour", flavour, "--seed", "0")
+    out = run_demo_json("--mission", str(mission), "--flavour", flavour, "--seed", "0")
     assert out["run"]["mission"] == "scenario-1" and out["sim"]["flying_time_min"][0] > 50.0
     assert_matches_the_simulation(out)
