@@ -62,7 +62,8 @@ def run() -> dict:
         t_ms = 10_000
 
         def send_vehicle(t):
-            veh.sendto(mavlink.MAVLink_local_position_ned_message(t, 15, 15, -11, 0, 0, 0).pack(vmav), ("127.0.0.1", p_ap))
+            pos = mavlink.MAVLink_local_position_ned_message(t, 15, 15, -11, 0, 0, 0)
+            veh.sendto(pos.pack(vmav), ("127.0.0.1", p_ap))
             veh.sendto(hb.pack(vmav), ("127.0.0.1", p_ap))
 
         send_vehicle(t_ms)

@@ -10,6 +10,7 @@ inside the parser is counted and its buffer dropped; every receive call is bound
 
 from __future__ import annotations
 
+import contextlib
 import struct
 import time
 from dataclasses import dataclass, field
@@ -71,8 +72,8 @@ class LinkCounters:
     bad_frames: int = 0  # BAD_DATA from the parser: malformed, truncated, bad CRC, bad signature
     parser_errors: int = 0  # exceptions inside the parser (buffer dropped)
     send_errors: int = 0
-    unknown_frames: int = 0
-    skipped: int = 0  # frames of ids the companion never reads, not decoded (still in the .tlog)  # frames of message ids we do not know (random junk often parses as these)
+    unknown_frames: int = 0  # frames of message ids we do not know (random junk often parses as these)
+    skipped: int = 0  # frames of ids the companion never reads, not decoded (still in the .tlog)
     bad_bytes: int = 0
     bad_reasons: dict = field(default_factory=dict)
 
@@ -156,10 +157,8 @@ class Link:
                     continue
                 c.received += 1
                 if self.tlog is not None:
-                    try:
+                    with contextlib.suppress(Exception):  # an unpackable oddity is not worth a crash
                         self.tlog.write(msg.get_msgbuf())
-                    except Exception:  # noqa: BLE001, S110 - an unpackable oddity is not worth a crash
-                        pass
                 out.append(msg)
         return out
 
@@ -184,10 +183,8 @@ class Link:
         return signing_counts(self.conn)
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # closing at exit, nothing to do about it
             self.conn.close()
-        except Exception:  # noqa: BLE001, S110 - closing at exit, nothing to do about it
-            pass
 
 
 # High-rate telemetry the companion never reads (it keeps LOCAL_POSITION_NED, SYSTEM_TIME, HEARTBEAT ...).
@@ -198,7 +195,8 @@ UNUSED_TELEMETRY_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_RAW_IMU, mavlink.MAVLINK_MSG_ID_SCALED_IMU, mavlink.MAVLINK_MSG_ID_SCALED_IMU2,
     mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_ALTITUDE,
     mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_RC_CHANNELS, mavlink.MAVLINK_MSG_ID_VIBRATION,
-    mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, mavlink.MAVLINK_MSG_ID_ODOMETRY, mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+    mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
 })
 
 
@@ -214,7 +212,8 @@ def open_link(url: str, name: str, sysid: int, compid: int, baud: int | None = N
     except (OSError, ValueError) as e:
         raise UserError(f"{name} link {url!r}: cannot open: {e}") from None
     except ImportError as e:
-        raise UserError(f"{name} link {url!r}: a serial link needs pyserial (pip install 'tuav[serial]'): {e}") from None
+        raise UserError(f"{name} link {url!r}: a serial link needs pyserial "
+                        f"(pip install 'tuav[serial]'): {e}") from None
     except Exception as e:  # noqa: BLE001 - pymavlink raises assorted types for a bad device
         raise UserError(f"{name} link {url!r}: cannot open: {type(e).__name__}: {e}") from None
     conn.mav.robust_parsing = True

@@ -141,7 +141,8 @@ class LinkFailsafeMixin:
                 need = max(need, self.opts.prestream_s)  # the stream (sent meanwhile) must precede OFFBOARD
             if now - r["since_v"] >= need and (self.v.flavour != ap.PX4
                                                 or time.monotonic() - r["since_wall"] >= self.opts.prestream_wall_s):
-                r["pending"] = self.start_command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                r["pending"] = self.start_command(mavlink.MAV_CMD_DO_SET_MODE,
+                                                  mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                                   self.guided.param2, self.guided.param3)
                 r["acked_wall"] = None
             return

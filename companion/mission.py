@@ -354,7 +354,8 @@ def check_model(m: Mission, src: str) -> None:
         seen[(r, c)] = i
     b = m.battery
     if b.reserve_wh >= b.capacity_wh:
-        raise _err(src, "battery.reserve_wh", f"must be below battery.capacity_wh ({b.capacity_wh}), got {b.reserve_wh}")
+        raise _err(src, "battery.reserve_wh",
+                   f"must be below battery.capacity_wh ({b.capacity_wh}), got {b.reserve_wh}")
     lo, hi = b.init_range_wh
     if not (b.reserve_wh <= lo <= hi <= b.capacity_wh):
         raise _err(src, "battery.init_range_wh",
@@ -369,7 +370,8 @@ def check_model(m: Mission, src: str) -> None:
                    f"({b.consumption_w} W), or the episode never ends")
     d = m.deployment
     if len(d.ruav_system_ids) != m.n_ruavs:
-        raise _err(src, "deployment.ruav_system_ids", f"expected {m.n_ruavs} ids (one per rUAV), got {len(d.ruav_system_ids)}")
+        raise _err(src, "deployment.ruav_system_ids",
+                   f"expected {m.n_ruavs} ids (one per rUAV), got {len(d.ruav_system_ids)}")
     if len(set(d.ruav_system_ids)) != len(d.ruav_system_ids) or not all(1 <= x <= 255 for x in d.ruav_system_ids):
         raise _err(src, "deployment.ruav_system_ids", f"expected distinct ids in 1..255, got {list(d.ruav_system_ids)}")
     if d.start_cell is not None and not (0 <= d.start_cell[0] < g.rows and 0 <= d.start_cell[1] < g.cols):

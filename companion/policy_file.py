@@ -85,7 +85,8 @@ def load_policy(path: str | Path, mission=None) -> Policy:
         raise UserError(f"{p}: corrupt or truncated policy file ({type(e).__name__}: {e})") from None
 
     if meta_arr.dtype.kind != "U" or meta_arr.shape != ():
-        raise UserError(f"{p}: 'meta' must be a JSON string, got an array of dtype {meta_arr.dtype} shape {meta_arr.shape}")
+        raise UserError(f"{p}: 'meta' must be a JSON string, "
+                        f"got an array of dtype {meta_arr.dtype} shape {meta_arr.shape}")
     try:
         meta = json.loads(str(meta_arr))
     except json.JSONDecodeError as e:
@@ -118,4 +119,5 @@ def check_policy_matches(policy: Policy, mission) -> None:
         detail = "; ".join(f"{k}: policy {got.get(k)!r}, mission {want.get(k)!r}" for k in diffs)
         raise UserError(f"{policy.path}: policy was trained for another mission ({mission.source}): {detail}")
     if policy.q.shape[0] != mission.n_states:
-        raise UserError(f"{policy.path}: 'q' has {policy.q.shape[0]} states, mission {mission.source} has {mission.n_states}")
+        raise UserError(f"{policy.path}: 'q' has {policy.q.shape[0]} states, "
+                        f"mission {mission.source} has {mission.n_states}")

@@ -471,8 +471,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         while self.v.sysid is None:
             self.spin()
             if time.monotonic() - w0 > self.opts.connect_timeout_s:
-                raise UserError(f"--autopilot {url}: no PX4/ArduPilot HEARTBEAT within {self.opts.connect_timeout_s:g} s "
-                                f"(check the URL: udpin:0.0.0.0:14540 for PX4 SITL, tcp:127.0.0.1:5760 for ArduPilot SITL)")
+                raise UserError(f"--autopilot {url}: no PX4/ArduPilot HEARTBEAT within "
+                                f"{self.opts.connect_timeout_s:g} s (check the URL: udpin:0.0.0.0:14540 for "
+                                f"PX4 SITL, tcp:127.0.0.1:5760 for ArduPilot SITL)")
         self.say(f"autopilot: {self.v.flavour} (system {self.v.sysid}), mode "
                  f"{ap.mode_name(self.v.flavour, self.v.custom_mode)}; waiting for the rUAVs' BATTERY_STATUS ...")
         w0 = time.monotonic()
@@ -628,7 +629,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         if self.m.deployment.on_end == "hold":
             if fl == ap.PX4:
                 self.set_mode(ap.hold_mode(fl))
-            self.event("holding", detail="ArduCopter GUIDED holds the last setpoint" if fl == ap.ARDUPILOT else "AUTO.LOITER")
+            self.event("holding",
+                       detail="ArduCopter GUIDED holds the last setpoint" if fl == ap.ARDUPILOT else "AUTO.LOITER")
             return
         if fl == ap.PX4:
             self.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan"),
@@ -693,11 +695,14 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             "failure": self.failure, "pilot_override": self.override,
             "flying_time_min": times, "flying_time_source": sources,
             "harvested_wh": round(harvested, 4) if harvested_ok else None,
-            "initial_batteries_wh": [None if r.initial_wh is None else round(r.initial_wh, 3) for r in self.ruavs.ruavs],
+            "initial_batteries_wh": [None if r.initial_wh is None else round(r.initial_wh, 3)
+                                     for r in self.ruavs.ruavs],
             "ruav_system_ids": list(m.deployment.ruav_system_ids),
             "start_cell": self.start_cell, "t0_vehicle_s": self.t0_v, "decisions": self.decisions,
             "decision_latency_us": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] if lat else None, "n": len(lat)},
-            "setpoints_sent": self.sp_sent, "setpoints_sent_mission": self.mission_sp, "max_setpoint_gap_vehicle_s": round(self.max_sp_gap_v, 3), "setpoint_rate_hz_vehicle": sp_rate_v, "setpoint_rate_hz_wall": sp_rate_wall,
+            "setpoints_sent": self.sp_sent, "setpoints_sent_mission": self.mission_sp,
+            "max_setpoint_gap_vehicle_s": round(self.max_sp_gap_v, 3),
+            "setpoint_rate_hz_vehicle": sp_rate_v, "setpoint_rate_hz_wall": sp_rate_wall,
             "speedup_estimate": round(self.clock.speedup, 3),
             "ignored": dict(self.ignored), "links": links,
             "event_counts": dict(self._event_counts), "events": list(self.log.events),

@@ -28,7 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = argparse.ArgumentParser(
-        prog="tuav", description="Q-learning trajectories for a charger drone (tUAV) recharging hotspot drones (rUAVs).")
+        prog="tuav",
+        description="Q-learning trajectories for a charger drone (tUAV) recharging hotspot drones (rUAVs).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = None
     for name, (module_name, help_text) in COMMANDS.items():

@@ -18,6 +18,7 @@ group is sent SIGTERM, then SIGKILL after a bounded wait: nothing is left behind
 from __future__ import annotations
 
 import atexit
+import contextlib
 import json
 import math
 import os
@@ -110,20 +111,16 @@ class Children:
                 c.proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 _signal_group(c.proc, signal.SIGKILL)
-                try:
+                with contextlib.suppress(subprocess.TimeoutExpired):  # unkillable (zombie parent?): nothing more to do
                     c.proc.wait(TERM_WAIT_S)
-                except subprocess.TimeoutExpired:
-                    pass  # unkillable (zombie parent?): nothing more we can do
         for c in self.children:
             # A child's own children share its group: make sure none survive the leader.
             _signal_group(c.proc, signal.SIGKILL)
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
-    try:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(proc.pid, sig)  # start_new_session: the group id is the child's pid
-    except (ProcessLookupError, PermissionError):
-        pass
 
 
 def _install_cleanup(children: Children):
@@ -136,10 +133,8 @@ def _install_cleanup(children: Children):
         raise KeyboardInterrupt
 
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        try:
+        with contextlib.suppress(ValueError):  # not the main thread (tests): atexit + finally still clean up
             old[sig] = signal.signal(sig, handler)
-        except ValueError:  # not the main thread (tests): atexit + finally still clean up
-            pass
 
     def restore():
         for sig, h in old.items():
@@ -283,7 +278,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
     comp_floor = [] if opt.wall_floor_s is None else ["--failsafe-wall-floor", f"{opt.wall_floor_s:g}"]
     say(f"mission {mission.name}, {opt.flavour}, seed {opt.seed}: batteries "
-        f"{[round(float(b), 2) for b in batteries]} Wh, start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
+        f"{[round(float(b), 2) for b in batteries]} Wh, "
+        f"start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
         f"speedup {speedup:g}, logs in {log_dir}")
 
     print_lock = threading.Lock()
@@ -309,7 +305,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
             "--speedup", f"{speedup:g}", "--summary-json", str(emu_summary),
             "--max-wall-s", f"{timeout_s + ORPHAN_GRACE_S:g}", *sign), log_dir)
-        mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
+        mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}",
+                     "--link", f"udpout:127.0.0.1:{p_emu}",
                      "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
                      "--mission", str(opt.mission_path), "--events", str(mock_events),
                      "--max-vehicle-s", f"{(timeout_s + ORPHAN_GRACE_S) * speedup:g}", *sign]
@@ -336,10 +333,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         if tap is not None:
             tap.stop_attack()
         # Let the emulator finish its last reports and write its summary, then stop everyone.
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             emulator.proc.wait(min(3.0, max(0.5, 5.0 * 3 / speedup)))
-        except subprocess.TimeoutExpired:
-            pass
     finally:
         children.stop_all()
         restore()
@@ -569,8 +564,8 @@ class LinkTap:
             self.a.sendto(f.pack(g), self.mock_addr)
             self.sent_to_vehicle += 1
         ap = self._spoof_ap
-        hb = ap.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR,
-                                 mavlink.MAV_AUTOPILOT_PX4 if self.flavour == "px4" else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        autopilot = mavlink.MAV_AUTOPILOT_PX4 if self.flavour == "px4" else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        hb = ap.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, autopilot,
                                  mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
                                  _manual_mode(self.flavour), mavlink.MAV_STATE_ACTIVE)
         self.b.sendto(hb.pack(ap), self.companion)

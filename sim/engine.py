@@ -209,10 +209,8 @@ def train_kernel(q, visits, eps, alpha_table, gamma, rng,
             lsum += dsum
             reward = mu * harvested + nu * n_left
             s2 = cell * cell_stride + lsum
-            if n_live > 0:
-                target = reward + gamma * _max_q(q, s2)
-            else:
-                target = reward  # the step that ends the episode: no bootstrap
+            # The step that ends the episode does not bootstrap.
+            target = reward + gamma * _max_q(q, s2) if n_live > 0 else reward
             if n_alpha == 1:
                 alpha = alpha0
             else:

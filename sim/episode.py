@@ -102,7 +102,8 @@ def check_batteries(mission, battery_wh) -> np.ndarray:
     b = np.asarray(battery_wh, dtype=np.float64).ravel()
     bat = mission.battery
     if b.shape != (mission.n_ruavs,):
-        raise UserError(f"batteries: expected {mission.n_ruavs} values (one per rUAV of {mission.source}), got {b.size}")
+        raise UserError(f"batteries: expected {mission.n_ruavs} values (one per rUAV of {mission.source}), "
+                        f"got {b.size}")
     for i, x in enumerate(b):
         if not (math.isfinite(x) and bat.reserve_wh <= x <= bat.capacity_wh):
             raise UserError(f"batteries: rUAV {i}: {x} Wh is outside [reserve {bat.reserve_wh}, "

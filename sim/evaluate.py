@@ -121,6 +121,7 @@ def compare(mission, policies: dict[str, object], conditions: Conditions, seed: 
             z = None
             significant = mean != 0
         verdict = (f"{a} better" if mean > 0 else f"{b} better") if significant else "no significant difference"
-        pairs.append({"a": a, "b": b, "mean_diff_min": mean, "se_min": se, "z": None if z is None else float(z), "verdict": verdict})
+        pairs.append({"a": a, "b": b, "mean_diff_min": mean, "se_min": se, "z": None if z is None else float(z),
+                      "verdict": verdict})
     return {"n_episodes": conditions.n_episodes, "seed": int(seed), "policies": out_pol, "paired": pairs,
             "significance_se": SIGNIFICANCE_SE}

@@ -78,7 +78,8 @@ def check_override(out: dict, at_s: float, log_dir: Path) -> tuple[bool, str]:
     ok = (delay is not None and delay <= HEARTBEAT_PERIOD_S and stop_delay <= HEARTBEAT_PERIOD_S
           and bool(out["e2e"].get("pilot_override")) and len(before) > 0)
     return ok, (f"override reported after {'-' if delay is None else f'{delay:.2f}'} s, last setpoint "
-                f"{stop_delay:.2f} s after the override ({len(after)} of {len(sp)} in the .tlog sent after it), limit one HEARTBEAT "
+                f"{stop_delay:.2f} s after the override ({len(after)} of {len(sp)} in the .tlog sent after it), "
+                f"limit one HEARTBEAT "
                 f"({HEARTBEAT_PERIOD_S} s); demo reports pilot_override={out['e2e'].get('pilot_override')}, "
                 f"completed={out['e2e']['completed']}")
 

@@ -47,7 +47,7 @@ COMMAND_ALIASES = {
 
 _PROBABILITIES = ("loss", "dup", "reorder", "garbage")
 _REPEATABLE = ("blackout", "override", "nak", "refuse_mode")
-KEYS = _PROBABILITIES + ("latency_ms",) + _REPEATABLE
+KEYS = (*_PROBABILITIES, "latency_ms", *_REPEATABLE)
 
 
 @dataclass(frozen=True)

@@ -176,7 +176,8 @@ def table_rows(summary: dict) -> list[dict]:
         for n in policy_order(summary):
             p = st["policies"][n]
             row = {"setting": st["key"], "scenario": st["scenario"], "pt_w": f"{st['pt_w']:g}", "policy": n,
-                   "label": policy_label(n, summary), "mean_min": f"{p['mean_min']:.4f}", "se_min": f"{p['se_min']:.4f}"}
+                   "label": policy_label(n, summary), "mean_min": f"{p['mean_min']:.4f}",
+                   "se_min": f"{p['se_min']:.4f}"}
             for b in ("random", "static", "no-charge"):
                 v = p["vs"].get(b)
                 keys = [f"diff_vs_{b}_min", f"se_vs_{b}_min", f"z_vs_{b}", f"better_than_{b}_3se",
@@ -219,8 +220,8 @@ def claims_rows(summary: dict) -> list[list[str]]:
     protos = summary["protocols"]
     rows = []
     for p in protos:
-        parts = [f"{s['scenario'][-1]}: {s['training'][p]['start_mean_min']:.1f} → {s['training'][p]['end_mean_min']:.1f}"
-                 for s in fig4]
+        parts = [f"{s['scenario'][-1]}: {s['training'][p]['start_mean_min']:.1f} → "
+                 f"{s['training'][p]['end_mean_min']:.1f}" for s in fig4]
         w = fig4[0]["training"][p]["window_episodes"]
         rows.append([f"flying time during training, first → last {w:,} episodes ({p} protocol), per scenario",
                      f"{claims['training_start_min']} → {claims['training_end_min']} min", "; ".join(parts) + " min"])
@@ -283,7 +284,7 @@ def write_markdown(summary: dict, path: Path) -> Path:
         "",
         ("Flying time in minutes (mean over the rUAVs of an episode, then over episodes). "
         "\"vs X\": paired difference to X ± SE. \"seeds\": training seeds whose own paired difference "
-        "exceeds 3 of its SEs. \"oracle gain\": (policy − no charging) / (oracle − no charging)."),
+        "exceeds 3 of its SEs. \"oracle gain\": (policy - no charging) / (oracle - no charging)."),
         "",
         ("| setting | policy | mean ± SE | vs random | vs static | gain vs random | gain vs static "
         "| seeds > random / > static | oracle gain |"),

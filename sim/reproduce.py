@@ -234,7 +234,8 @@ def build_config(n_seeds: int, seed: int, episodes: int | None, eval_episodes: i
         "baselines": list(BASELINES),
         "settings": sets,
         "significance_se": SIGNIFICANCE_SE,
-        "se_method": "two-way: sqrt(var over seeds of per-seed means / K + var over episodes of seed-averaged values / E)",
+        "se_method": ("two-way: sqrt(var over seeds of per-seed means / K "
+                      "+ var over episodes of seed-averaged values / E)"),
         "paper_claims": PAPER_CLAIMS,
         "versions": package_versions(),
     }

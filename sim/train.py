@@ -93,7 +93,8 @@ def get_protocol(name: str, mission) -> Protocol:
     if name == IMPROVED:
         return Protocol(name=IMPROVED, episodes=ql.episodes, eps_zero_episode=ql.eps_zero_episode,
                         alpha=1.0, alpha_decay=0.6, alpha_min=0.0, gamma=ql.gamma,
-                        description="the paper's eps schedule and gamma, learning rate 1/visits^0.6 per (state, action)")
+                        description=("the paper's eps schedule and gamma, "
+                                     "learning rate 1/visits^0.6 per (state, action)"))
     raise UserError(f"--protocol: unknown training protocol {name!r} (expected one of: {', '.join(PROTOCOLS)})")
 
 

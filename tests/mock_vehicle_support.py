@@ -72,7 +72,8 @@ class Client:
     def wait(self, mtype: str | list[str], timeout_s: float = 5.0, cond=None):
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            m = self.conn.recv_match(type=mtype, blocking=True, timeout=min(0.2, max(0.01, deadline - time.monotonic())))
+            wait_s = min(0.2, max(0.01, deadline - time.monotonic()))
+            m = self.conn.recv_match(type=mtype, blocking=True, timeout=wait_s)
             if m is not None and (cond is None or cond(m)):
                 return m
         return None

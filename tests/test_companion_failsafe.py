@@ -306,7 +306,8 @@ def test_stall_hidden_from_our_clock_by_queued_timestamps_still_counts_as_a_paus
 
 
 @pytest.mark.parametrize("flavour, mode", [(ap.PX4, ap.px4_mode("AUTO", "RTL")),
-                                           (ap.ARDUPILOT, ap.copter_mode("LOITER"))], ids=["px4-rtl", "ardupilot-loiter"])
+                                           (ap.ARDUPILOT, ap.copter_mode("LOITER"))],
+                         ids=["px4-rtl", "ardupilot-loiter"])
 def test_other_mode_right_after_our_stream_resumed_is_a_takeover(tmp_path, flavour, mode):
     """Only PX4's fallback modes can be its setpoint-loss failsafe; RTL on PX4, or any mode on
     ArduPilot (GUIDED has no such fallback), with the link up is a pilot's or GCS's takeover."""
@@ -441,7 +442,7 @@ def test_command_without_ack_is_retried_then_fails_clearly(tmp_path):
     r = Rig(tmp_path, command_timeout_s=0.02, command_retries=2)
     r.c.controlled = False
     r.ap.clear()
-    with pytest.raises(ap.CommandTimeout, match="no COMMAND_ACK.*3 attempts"):
+    with pytest.raises(ap.CommandTimeout, match=r"no COMMAND_ACK.*3 attempts"):
         r.c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
     cmds = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
     assert [m.confirmation for m in cmds] == [0, 1, 2]

@@ -5,6 +5,7 @@ blackout, a command without ACK and a refused mode change."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -104,10 +105,8 @@ class Flight:
     def _kill(self):
         for p in self.procs:
             if p.poll() is None:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
         t_end = time.monotonic() + 5
         for p in self.procs:
             try:

@@ -115,7 +115,7 @@ def test_the_summary_folds_stream_pauses_into_one_line():
     out = {"e2e": {"events": events, "flying_time_min": [1.0], "harvested_wh": 0.5, "completed": True},
            "sim": {"flying_time_min": [1.0], "harvested_wh": 0.5},
            "run": {"mission": "m", "flavour": "px4", "seed": 0, "speedup": 100.0, "battery_wh": [30.0],
-                   "start_cell": [0, 0], "wall_s": 1.0, "log_dir": "/tmp/x"}}
+                   "start_cell": [0, 0], "wall_s": 1.0, "log_dir": "logs/x"}}
     lines = format_summary(out).splitlines()
     paused = [ln for ln in lines if "setpoint_stream_paused" in ln]
     assert len(paused) == 1 and "t=100.0 s" in paused[0] and "x3" in paused[0] and "longest 22.1" in paused[0]

@@ -77,4 +77,5 @@ def test_unsigned_intruder_is_ignored_with_signing_on(mission_path, flavour):
     assert r["ok"], r["detail"]
     inj = r["out"]["run"]["injector"]
     assert inj["sent_to_vehicle"] > 20 and inj["sent_to_companion"] > 5
-    assert load_mission(mission_path).failsafe.geofence_margin_m >= r["out"]["e2e"]["charger_track"]["max_outside_grid_m"]
+    margin_m = load_mission(mission_path).failsafe.geofence_margin_m
+    assert margin_m >= r["out"]["e2e"]["charger_track"]["max_outside_grid_m"]

@@ -41,7 +41,8 @@ def test_env_checker_many_action_seeds():
 
 def test_env_checker_other_scenarios():
     for k in (2, 3):
-        check_env(gym.make("tuav/ChargingGrid-v0", mission=str(ROOT / "mission_configs" / f"scenario-{k}.yaml")).unwrapped)
+        mission = ROOT / "mission_configs" / f"scenario-{k}.yaml"
+        check_env(gym.make("tuav/ChargingGrid-v0", mission=str(mission)).unwrapped)
 
 
 def test_make_with_module_prefix():

@@ -128,7 +128,7 @@ def test_well_formed_frames_with_nonsense_values():
             c.wait_heartbeat()
             nan, inf = float("nan"), float("inf")
             m = c.conn.mav
-            for cmd in list(mavlink.enums["MAV_CMD"])[:400:7] + [400, 22, 21, 176, 511, 512, 520, 178]:
+            for cmd in [*list(mavlink.enums["MAV_CMD"])[:400:7], 400, 22, 21, 176, 511, 512, 520, 178]:
                 for vals in ((nan,) * 7, (inf,) * 7, (-1e38,) * 7, (1e38,) * 7):
                     m.command_long_send(1, 1, cmd, 0, *vals)
             m.set_mode_send(1, 1, 0xFFFFFFFF)

@@ -6,15 +6,13 @@ from __future__ import annotations
 import time
 
 import pytest
-from mock_vehicle_support import mock_process
-
-from sim.netutil import free_udp_port
-
-mavsdk = pytest.importorskip("mavsdk")
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, PositionNedYaw
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
+from mock_vehicle_support import mock_process
+
+from sim.netutil import free_udp_port
 
 SPEEDUP = 2.0  # MAVSDK streams setpoints at 20 Hz wall = 10 Hz vehicle: above PX4's 2 Hz
 

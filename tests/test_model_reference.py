@@ -41,7 +41,7 @@ def arrays(mission):
 
 
 def test_friis_overhead_and_one_cell_away():
-    assert PR_AT_1M_W == pytest.approx(PR_OVERHEAD_W, rel=1e-6)
+    assert pytest.approx(PR_OVERHEAD_W, rel=1e-6) == PR_AT_1M_W
     pr1 = friis_received_power_w(1.0, 35.0, 25.0, 25.0, 25e9, 1.0)
     assert float(pr1) == pytest.approx(3.187203, rel=1e-6)
     # one cell east of the rUAV: d^2 = 10^2 + 1^2 = 101 m^2 -> 3.187203 / 101 = 0.0315564 W
@@ -56,7 +56,8 @@ def test_friis_scales_with_efficiency_and_power():
     # d = 2 m: 3.187203 / 4 = 0.796801 W; half efficiency halves it; 55 W scales by 55/35
     assert base == pytest.approx(0.796801, rel=1e-5)
     assert float(friis_received_power_w(2.0, 35.0, 25.0, 25.0, 25e9, 0.5)) == pytest.approx(0.398400, rel=1e-5)
-    assert float(friis_received_power_w(2.0, 55.0, 25.0, 25.0, 25e9, 1.0)) == pytest.approx(0.796801 * 55 / 35, rel=1e-5)
+    pr_w = float(friis_received_power_w(2.0, 55.0, 25.0, 25.0, 25e9, 1.0))
+    assert pr_w == pytest.approx(0.796801 * 55 / 35, rel=1e-5)
 
 
 def test_harvest_table_scenario1(mission):

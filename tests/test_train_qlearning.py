@@ -41,10 +41,7 @@ def python_q_learning(mission, proto: train.Protocol, seed: int) -> tuple[np.nda
                 a = grid.greedy_action(q[s], mask)
             r = model.step(m, st, a)
             s2 = model.observe(m, st)
-            if r.done:
-                target = r.reward
-            else:
-                target = r.reward + proto.gamma * q[s2][model.available(m, st.cell) > 0].max()
+            target = r.reward if r.done else r.reward + proto.gamma * q[s2][model.available(m, st.cell) > 0].max()
             lr = alpha[min(visits[s, a], alpha.size - 1)]
             q[s, a] = (1.0 - lr) * q[s, a] + lr * target
             visits[s, a] += 1

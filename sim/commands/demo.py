@@ -23,7 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=None, metavar="NPZ",
                    help="policy file (default: the mission's shipped policy under policies/)")
     p.add_argument("--faults", default=None, metavar="SPEC",
-                   help="fault injection for the mock vehicle, e.g. loss=0.1,latency_ms=50,blackout=600:3,override=1200")
+                   help="fault injection for the mock vehicle, "
+                        "e.g. loss=0.1,latency_ms=50,blackout=600:3,override=1200")
     p.add_argument("--log-dir", default=None, metavar="DIR", help="where the three processes log (default: a temp dir)")
     p.add_argument("--timeout", type=float, default=None,
                    help="wall seconds before the run is abandoned (default: the longest possible episode at "

@@ -26,7 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "scales wall-clock waits)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--seed", type=int, default=None,
-                   help="draw the initial batteries as the simulator does (U(init_range_wh), numpy Generator); default 0")
+                   help="draw the initial batteries as the simulator does (U(init_range_wh), numpy Generator); "
+                        "default 0")
     g.add_argument("--batteries", default=None, metavar="WH,WH,...",
                    help="initial battery of each rUAV in Wh, config order")
     p.add_argument("--position-rate-hz", type=float, default=25.0,

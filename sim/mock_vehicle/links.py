@@ -7,6 +7,7 @@ port goes back to listening, so a reconnecting client (e.g. a second MAVProxy) i
 
 from __future__ import annotations
 
+import contextlib
 import re
 import socket
 
@@ -114,10 +115,8 @@ class Link:
     def _drop_tcp_client(self) -> None:
         self._tx = bytearray()
         c = self.conn
-        try:
+        with contextlib.suppress(OSError):
             c.port.close()
-        except OSError:
-            pass
         c.port = None
         c.fd = c.listen.fileno()
 

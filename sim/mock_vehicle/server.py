@@ -303,7 +303,8 @@ class MockVehicleServer:
 
     # ------------------------------------------------------------------ stats
     def stats(self) -> dict:
-        s = {"vehicle_time_s": round(self.sim_t, 3), **self.counters, "max_loop_gap_wall_ms": round(self.max_loop_gap_ms, 1),
+        s = {"vehicle_time_s": round(self.sim_t, 3), **self.counters,
+             "max_loop_gap_wall_ms": round(self.max_loop_gap_ms, 1),
              "bad_frames": dict(self.bad_frames),
              "vehicle": dict(self.vehicle.counters)}
         if self.cfg.signing_key is not None:

@@ -376,7 +376,7 @@ class MockVehicle:
         if command not in QUIET_COMMANDS or result != mavlink.MAV_RESULT_ACCEPTED:
             self.events("command", now_s, command=_cmd_name(command), result=_result_name(result),
                         sender=[msg.get_srcSystem(), msg.get_srcComponent()])
-        return [self._ack(command, result, msg)] + extra
+        return [self._ack(command, result, msg), *extra]
 
     # --- commands: each returns (MAV_RESULT, extra messages)
     def _cmd_arm(self, p, now_s, frame):
@@ -494,10 +494,7 @@ class MockVehicle:
         if not 0 <= msg_id <= 0xFFFF:
             return mavlink.MAV_RESULT_DENIED, []
         rate = self.rates_hz.get(msg_id)
-        if rate is None:
-            interval = 0
-        else:
-            interval = -1 if rate <= 0 else round(1e6 / rate)
+        interval = 0 if rate is None else (-1 if rate <= 0 else round(1e6 / rate))
         return mavlink.MAV_RESULT_ACCEPTED, [mavlink.MAVLink_message_interval_message(msg_id, interval)]
 
     def _cmd_request_message(self, p, now_s, frame):
@@ -579,10 +576,7 @@ class MockVehicle:
     def _on_param_request_read(self, msg, now_s):
         if not self.for_me(msg.target_system):
             return []
-        if msg.param_index >= 0:
-            name = self.params.name_at(msg.param_index)
-        else:
-            name = _param_name(msg.param_id)
+        name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else _param_name(msg.param_id)
         if name is None or name not in self.params:
             return []  # as PX4/ArduPilot: no answer for an unknown parameter
         return [self.params.value_message(name)]
