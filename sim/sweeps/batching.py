@@ -1,0 +1,58 @@
+"""How many points go into one task: enough that a task's fixed cost is noise, few enough to balance.
+
+A task costs the executor a fixed amount whatever it holds (a Ray task: milliseconds of
+scheduling, serialisation and a worker round trip; a process-pool task: a pickle round trip), so
+one-point tasks of a few milliseconds would spend most of the sweep on overhead. The batch size
+is chosen from an estimate of each point's cost, made from its config alone (so batches, like the
+results, do not depend on timing):
+
+    cost(point) = env steps / STEPS_PER_S + POINT_FIXED_S
+    env steps   = (training episodes + evaluation episodes) x steps per episode
+    steps per episode = (top of the initial battery range - reserve) / consumption / step_s
+                         (the longest-lived rUAV, charging neglected: an upper bound within ~5 %)
+    batch size  = clamp(floor(TARGET_TASK_S / mean cost), 1, ceil(points / (TASKS_PER_WORKER x workers)))
+
+so a task runs about a second (``TARGET_TASK_S``: a 10 ms task overhead is then 1 %) and every
+worker still gets at least ``TASKS_PER_WORKER`` tasks (the last ones finish close together, and a
+lost worker loses at most a quarter of its share). A paper-protocol point (50,000 episodes,
+~0.5 s) is one task on its own; a 1,000-episode point (~15 ms) shares its task with ~60 others.
+"""
+
+from __future__ import annotations
+
+import math
+
+from sim.sweeps.spec import LEARNED, Point
+
+STEPS_PER_S = 25e6  # the training kernel on one core (README: 25-30 M steps/s)
+POINT_FIXED_S = 0.01  # per point: mission check, engine arrays, the learning-rate table, conditions
+TARGET_TASK_S = 1.0
+TASKS_PER_WORKER = 4
+
+
+def steps_per_episode(mission: dict) -> float:
+    b = mission["battery"]
+    return (b["init_range_wh"][1] - b["reserve_wh"]) * 3600.0 / b["consumption_w"] / mission["step_s"]
+
+
+def estimated_cost_s(point: Point) -> float:
+    c = point.config
+    episodes = c["evaluation"]["episodes"] * (c["policy"] != "no-charge")
+    if c["policy"] == LEARNED:
+        episodes += c["learner"]["episodes"]
+    return episodes * steps_per_episode(c["mission"]) / STEPS_PER_S + POINT_FIXED_S
+
+
+def batch_size(points: list[Point], workers: int) -> int:
+    if not points:
+        return 1
+    mean_cost = sum(estimated_cost_s(p) for p in points) / len(points)
+    by_cost = max(1, math.floor(TARGET_TASK_S / mean_cost))
+    by_balance = max(1, math.ceil(len(points) / (TASKS_PER_WORKER * max(1, workers))))
+    return min(by_cost, by_balance)
+
+
+def batches(points: list[Point], size: int) -> list[list[Point]]:
+    """Costliest first (the last tasks to finish are the short ones), then cut into tasks of ``size``."""
+    order = sorted(points, key=estimated_cost_s, reverse=True)  # stable: equal costs keep the spec's order
+    return [order[i: i + size] for i in range(0, len(order), size)]
