@@ -1,11 +1,12 @@
 """Reproduction of the paper's results: Fig. 3, 4, 5 and a results table, from nothing.
 
-Plan: seven *settings* (scenario 1-3 at the paper's 35 W; scenario 1 also at 15, 25, 45, 55 W).
-In each setting every training protocol is trained from K seeds, and every learned Q-table and
-every reference policy is evaluated on the same ``eval_episodes`` initial conditions (common
-random numbers, sim.evaluate.sample_conditions with the run's seed). Jobs (one per setting,
-protocol and seed, plus one per setting for the baselines) run on a spawn-safe process pool; their
-results are gathered by key, so the numbers do not depend on scheduling or worker count.
+Plan: the shipped sweep spec sim/sweeps/reproduce.yaml: seven *settings* (scenario 1-3 at the
+paper's 35 W; scenario 1 also at 15, 25, 45, 55 W). In each setting every training protocol is
+trained from K seeds, and every learned Q-table and every reference policy is evaluated on the
+same ``eval_episodes`` initial conditions (common random numbers, sim.evaluate.sample_conditions
+with the run's seed). The points (one per setting, protocol and seed, plus one per setting and
+baseline) run through sim.sweeps like any sweep (local processes or a Ray cluster, resumable);
+their results are gathered by key, so the numbers do not depend on scheduling or worker count.
 
 Errors of the learned policy (``_two_way_se``): a learned figure varies with the training seed
 and with the evaluation episodes. With Y[j, e] (seed j of K, episode e of E; for a paired
@@ -17,9 +18,7 @@ is that of the seed-averaged episode values. With K = 1 only the episode term ex
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import json
-import multiprocessing
 import os
 import platform
 import sys
@@ -30,17 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from companion.mission import load_mission, mission_from_dict
-
-ROOT = Path(__file__).resolve().parents[1]
-MISSION_DIR = ROOT / "mission_configs"
-SCENARIOS = ("scenario-1", "scenario-2", "scenario-3")
 PAPER_PT_W = 35.0
-POWERS_W = (15.0, 25.0, 35.0, 45.0, 55.0)
 POWER_SCENARIO = "scenario-1"
-BASELINES = ("random", "static", "oracle", "no-charge")
 COMPARED_WITH = ("random", "static", "no-charge")  # every policy's paired difference against these
-CURVE_POINTS = 500  # learning curves are stored as means of episodes // 500 consecutive episodes
 SIGNIFICANCE_SE = 3.0
 
 # What the paper reports (Section V), beside ours in the table.
@@ -61,22 +52,16 @@ class Setting:
     figures: tuple[str, ...]  # which figures use it: "fig3", "fig4", "fig5"
 
 
-def settings() -> list[Setting]:
-    out = []
-    for sc in SCENARIOS:
-        figs = ("fig3", "fig4") + (("fig5",) if sc == POWER_SCENARIO else ())
-        out.append(Setting(f"{sc}@{PAPER_PT_W:g}W", sc, PAPER_PT_W, figs))
-    for pt in POWERS_W:
-        if pt != PAPER_PT_W:
-            out.append(Setting(f"{POWER_SCENARIO}@{pt:g}W", POWER_SCENARIO, pt, ("fig5",)))
-    return out
+def figures_of(scenario: str, pt_w: float) -> tuple[str, ...]:
+    """Fig. 3 and 4 show every scenario at the paper's power, Fig. 5 scenario 1 at every power."""
+    return (("fig3", "fig4") if pt_w == PAPER_PT_W else ()) + (("fig5",) if scenario == POWER_SCENARIO else ())
 
 
 def learned_name(protocol: str) -> str:
     return f"q-{protocol}"
 
 
-# ---------------------------------------------------------------- jobs (run in worker processes)
+# ---------------------------------------------------------------- points (sim.sweeps)
 
 
 def _conditions(mission, n_episodes: int, seed: int):
@@ -85,52 +70,49 @@ def _conditions(mission, n_episodes: int, seed: int):
     return sample_conditions(mission, n_episodes, seed)
 
 
-def train_job(job: dict) -> dict:
-    """Train one (setting, protocol, seed), evaluate the greedy policy on the run's conditions."""
-    from sim.evaluate import evaluate
-    from sim.train import Protocol, train
+def _points(config: dict) -> list:
+    """The run's sweep points, from its config: one per (setting, protocol, seed), one per (setting, baseline).
 
-    mission = mission_from_dict(job["mission"], job["key"])
-    t0, c0 = time.perf_counter(), time.process_time()
-    # The protocol's parameters as recorded in the config (not looked up by name), so that a rerun
-    # from an old config.json trains exactly as that run did.
-    res = train(mission, Protocol(**job["protocol_params"]), seed=job["seed"])
-    cond = _conditions(mission, job["eval_episodes"], job["run_seed"])
-    ev = evaluate(mission, res.q, cond, seed=job["run_seed"])
-    curve = res.episode_flying_time_min
-    n = curve.size
-    window = max(1, n // 50)  # 1,000 of the paper's 50,000 episodes
-    bin_size = max(1, n // CURVE_POINTS)
-    nb = n // bin_size
-    return {
-        "kind": "train", "key": job["key"], "protocol": job["protocol"], "seed": job["seed"],
-        "episode_mean_min": ev.episode_mean_min,
-        "curve_binned_min": curve[: nb * bin_size].reshape(nb, bin_size).mean(axis=1),
-        "curve_bin_episodes": bin_size,
-        "start_mean_min": float(curve[:window].mean()),
-        "end_mean_min": float(curve[-window:].mean()),
-        "window_episodes": window,
-        "eps_zero_episode": int(res.protocol.eps_zero_episode),
-        "episodes": int(res.protocol.episodes),
-        "steps": int(res.steps),
-        "seconds": time.perf_counter() - t0,
-        "cpu_seconds": time.process_time() - c0,
-    }
+    The protocols' parameters come from the config (not looked up by name), so that a rerun from an
+    old config.json trains exactly as that run did.
+    """
+    from sim.sweeps.spec import LEARNED, make_point
+
+    ev = {"episodes": config["eval_episodes"], "seed": config["seed"]}
+    points = []
+    for st in config["settings"]:
+        labels = {"setting": st["key"], "mission": st["scenario"], "radio.pt_w": st["pt_w"]}
+        for p in config["protocols"]:
+            for s in config["training_seeds"]:
+                points.append(make_point(st["mission"], LEARNED, st["protocols"][p], s, ev, {**labels, "learner": p}))
+        for b in config["baselines"]:
+            points.append(make_point(st["mission"], b, None, None, ev, labels))
+    return points
 
 
-def baseline_job(job: dict) -> dict:
-    from sim.evaluate import evaluate
-
-    mission = mission_from_dict(job["mission"], job["key"])
-    t0, c0 = time.perf_counter(), time.process_time()
-    cond = _conditions(mission, job["eval_episodes"], job["run_seed"])
-    out = {name: evaluate(mission, name, cond, seed=job["run_seed"]).episode_mean_min for name in BASELINES}
-    return {"kind": "baseline", "key": job["key"], "episode_mean_min": out, "seconds": time.perf_counter() - t0,
-            "cpu_seconds": time.process_time() - c0}
-
-
-def _run_job(job: dict) -> dict:
-    return train_job(job) if job["kind"] == "train" else baseline_job(job)
+def _job_results(config: dict, points: list, records: dict[str, dict]) -> list[dict]:
+    """Sweep records -> the per-(setting, protocol, seed) and per-setting results ``aggregate`` reads."""
+    results: list[dict] = []
+    baselines: dict[str, dict] = {}
+    for pt in points:
+        rec = records[pt.key]
+        m, t, key = rec["metrics"], rec["timing"], pt.labels["setting"]
+        if pt.labels.get("learner") is not None:
+            results.append({
+                "kind": "train", "key": key, "protocol": pt.labels["learner"], "seed": pt.config["seed"],
+                "episode_mean_min": rec["arrays"]["episode_mean_min"],
+                "curve_binned_min": rec["arrays"]["curve_binned_min"], "curve_bin_episodes": m["curve_bin_episodes"],
+                "start_mean_min": m["training_start_min"], "end_mean_min": m["training_end_min"],
+                "window_episodes": m["window_episodes"], "eps_zero_episode": m["eps_zero_episode"],
+                "episodes": m["episodes"], "steps": m["training_steps"],
+                "seconds": t["wall_s"], "cpu_seconds": t["cpu_s"]})
+        else:
+            b = baselines.setdefault(key, {"kind": "baseline", "key": key, "episode_mean_min": {}, "seconds": 0.0,
+                                           "cpu_seconds": 0.0})
+            b["episode_mean_min"][pt.config["policy"]] = rec["arrays"]["episode_mean_min"]
+            b["seconds"] += t["wall_s"]
+            b["cpu_seconds"] += t["cpu_s"]
+    return results + list(baselines.values())
 
 
 # ---------------------------------------------------------------- statistics
@@ -205,34 +187,56 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def reproduce_spec(n_seeds: int, seed: int, episodes: int | None, eval_episodes: int,
+                   spec_path: str | Path | None = None) -> dict[str, Any]:
+    """The shipped sweep spec (sim/sweeps/reproduce.yaml) with this run's seeds and episode counts."""
+    from sim.sweeps import REPRODUCE_SPEC
+    from sim.sweeps.spec import load_spec
+
+    spec = load_spec(spec_path or REPRODUCE_SPEC)
+    spec["seeds"] = [int(seed) + i for i in range(n_seeds)]
+    spec["evaluation"] = {"episodes": int(eval_episodes), "seed": int(seed)}
+    spec["training"] = {"episodes": episodes} if episodes else {}
+    return spec
+
+
 def build_config(n_seeds: int, seed: int, episodes: int | None, eval_episodes: int,
-                 mission_dir: Path = MISSION_DIR) -> dict[str, Any]:
-    """Everything the run depends on: with it, ``run_reproduction`` regenerates every figure."""
-    from sim.train import DEPLOYMENT_PROTOCOL, PROTOCOLS, get_protocol
+                 spec_path: str | Path | None = None) -> dict[str, Any]:
+    """Everything the run depends on: with it, ``run_reproduction`` regenerates every figure.
+
+    The settings, protocols and baselines are those of the shipped sweep spec's points.
+    """
+    from sim.sweeps.spec import LEARNED, expand
+    from sim.train import DEPLOYMENT_PROTOCOL
 
     if n_seeds < 1:
         from companion.errors import UserError
 
         raise UserError(f"--seeds: expected at least 1 training seed, got {n_seeds}")
-    sets = []
-    for st in settings():
-        base = load_mission(Path(mission_dir) / f"{st.scenario}.yaml")
-        mission = base.replace("radio", pt_w=st.pt_w)
-        protos = {}
-        for p in PROTOCOLS:
-            pr = get_protocol(p, mission)
-            protos[p] = (pr.with_episodes(episodes) if episodes else pr).to_dict()
-        sets.append({"key": st.key, "scenario": st.scenario, "pt_w": st.pt_w, "figures": list(st.figures),
-                     "mission": mission.to_dict(), "protocols": protos})
+    spec = reproduce_spec(n_seeds, seed, episodes, eval_episodes, spec_path)
+    sets: dict[str, dict] = {}
+    protocols: list[str] = []
+    baselines: list[str] = []
+    for pt in expand(spec):
+        mission = pt.config["mission"]
+        scenario, pt_w = pt.labels["mission"], float(mission["radio"]["pt_w"])
+        st = sets.setdefault(pt.setting_key, {
+            "key": f"{scenario}@{pt_w:g}W", "scenario": scenario, "pt_w": pt_w,
+            "figures": list(figures_of(scenario, pt_w)), "mission": mission, "protocols": {}})
+        if pt.config["policy"] == LEARNED:
+            st["protocols"][pt.labels["learner"]] = pt.config["learner"]
+            protocols += [pt.labels["learner"]] if pt.labels["learner"] not in protocols else []
+        else:
+            baselines += [pt.config["policy"]] if pt.config["policy"] not in baselines else []
     return {
         "format": "tuav-reproduce-config", "version": 1,
         "seed": int(seed),
-        "training_seeds": [int(seed) + i for i in range(n_seeds)],
+        "training_seeds": spec["seeds"],
         "training_episodes": episodes,  # None: each protocol's own (the mission's 50,000)
         "eval_episodes": int(eval_episodes),
-        "protocols": list(PROTOCOLS), "default_protocol": DEPLOYMENT_PROTOCOL,
-        "baselines": list(BASELINES),
-        "settings": sets,
+        "protocols": protocols, "default_protocol": DEPLOYMENT_PROTOCOL,
+        "baselines": baselines,
+        "settings": list(sets.values()),
         "significance_se": SIGNIFICANCE_SE,
         "se_method": "two-way: sqrt(var over seeds of per-seed means / K + var over episodes of seed-averaged values / E)",
         "paper_claims": PAPER_CLAIMS,
@@ -240,42 +244,9 @@ def build_config(n_seeds: int, seed: int, episodes: int | None, eval_episodes: i
     }
 
 
-def _jobs(config: dict) -> list[dict]:
-    jobs = []
-    for st in config["settings"]:
-        common = {"key": st["key"], "mission": st["mission"], "eval_episodes": config["eval_episodes"],
-                  "run_seed": config["seed"]}
-        jobs.append({"kind": "baseline", **common})
-        for p in config["protocols"]:
-            for s in config["training_seeds"]:
-                jobs.append({"kind": "train", **common, "protocol": p, "protocol_params": st["protocols"][p],
-                             "seed": s})
-    # Longest first (training), so the pool's two workers finish together.
-    return sorted(jobs, key=lambda j: j["kind"] != "train")
-
-
 def _log(msg: str, progress: bool) -> None:
     if progress:
         print(f"[reproduce] {msg}", file=sys.stderr, flush=True)
-
-
-def run_jobs(jobs: list[dict], workers: int, progress: bool) -> list[dict]:
-    t0 = time.perf_counter()
-    results = []
-    if workers <= 1:
-        for i, job in enumerate(jobs):
-            results.append(_run_job(job))
-            _log(f"{i + 1}/{len(jobs)} jobs ({time.perf_counter() - t0:.1f} s)", progress)
-        return results
-    ctx = multiprocessing.get_context("spawn")  # spawn: safe with numba and threads, same on every OS
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(_run_job, j) for j in jobs]
-        for i, fut in enumerate(cf.as_completed(futures)):
-            r = fut.result()
-            results.append(r)
-            what = f"{r['key']} {r.get('protocol', 'baselines')}" + (f" seed {r['seed']}" if "seed" in r else "")
-            _log(f"{i + 1}/{len(jobs)} jobs ({time.perf_counter() - t0:.1f} s): {what}", progress)
-    return results
 
 
 def aggregate(config: dict, results: list[dict]) -> tuple[dict, dict[str, np.ndarray]]:
@@ -338,26 +309,35 @@ def load_outputs(out: Path) -> tuple[dict, dict, dict[str, np.ndarray]]:
 
 def run_reproduction(out: str | Path = "results", n_seeds: int = 5, seed: int = 0, episodes: int | None = None,
                      eval_episodes: int = 10_000, workers: int | None = None, progress: bool = True,
-                     config: dict | None = None) -> dict[str, Any]:
+                     config: dict | None = None, ray_address: str | None = None) -> dict[str, Any]:
     """Train, evaluate, aggregate and write every figure and table into ``out``.
 
-    ``config`` (a config.json of an earlier run) overrides the other arguments: that run again.
+    The points run as a sweep (sim.sweeps) whose store is ``out/sweep``: an interrupted run, run
+    again, finishes only the missing points. ``config`` (a config.json of an earlier run)
+    overrides the other arguments: that run again.
     """
+    from sim.sweeps.runner import run_sweep
+
     out = Path(out)
     t0 = time.perf_counter()
     config = config or build_config(n_seeds, seed, episodes, eval_episodes)
-    workers = workers or min(2, os.cpu_count() or 1)
-    jobs = _jobs(config)
+    if ray_address is None:
+        workers = workers or min(2, os.cpu_count() or 1)
+    points = _points(config)
     _log(f"{len(config['settings'])} settings x {len(config['protocols'])} protocols x "
-         f"{len(config['training_seeds'])} seeds: {len(jobs)} jobs on {workers} worker(s)", progress)
-    results = run_jobs(jobs, workers, progress)
+         f"{len(config['training_seeds'])} seeds, plus {len(config['baselines'])} baselines per setting: "
+         f"{len(points)} points", progress)
+    sweep = run_sweep(points, out / "sweep", ray_address=ray_address, workers=workers, progress=progress)
+    results = _job_results(config, points, sweep.records)
     t_jobs = time.perf_counter() - t0
     summary, curves = aggregate(config, results)
     files = write_outputs(out, config, summary, curves)
     wall = time.perf_counter() - t0
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
-    timing = {"wall_s": wall, "jobs_s": t_jobs, "workers": workers, "cpu_count": os.cpu_count(),
-              # per-job wall time (inflated when other processes compete for the cores) and CPU time
+    timing = {"wall_s": wall, "jobs_s": t_jobs, "workers": sweep.workers, "cpu_count": os.cpu_count(),
+              "points": sweep.points, "points_run": sweep.ran, "points_already_finished": sweep.already_done,
+              "batch_size": sweep.batch_size, "executor": sweep.executor,
+              # per-point wall time (inflated when other processes compete for the cores) and CPU time
               "train_job_wall_s": sum(r["seconds"] for r in results if r["kind"] == "train"),
               "train_job_cpu_s": sum(r["cpu_seconds"] for r in results if r["kind"] == "train"),
               "baseline_job_wall_s": sum(r["seconds"] for r in results if r["kind"] == "baseline"),
@@ -366,7 +346,7 @@ def run_reproduction(out: str | Path = "results", n_seeds: int = 5, seed: int = 
               "load_average_1min_at_end": load}
     (out / "timing.json").write_text(json.dumps(timing, indent=2, sort_keys=True) + "\n")
     _log(f"done in {wall:.1f} s; wrote {', '.join(p.name for p in files)} and timing.json into {out}", progress)
-    return {"summary": summary, "timing": timing, "files": [*files, out / "timing.json"]}
+    return {"summary": summary, "timing": timing, "files": [*files, out / "timing.json"], "sweep": sweep}
 
 
 def replot(out: str | Path) -> list[Path]:

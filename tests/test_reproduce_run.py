@@ -39,11 +39,12 @@ def test_reproduce_tiny_end_to_end(tmp_path, capsys):
     assert (out_a / "fig4_policies.png").read_bytes() == (out_b / "fig4_policies.png").read_bytes()
     capsys.readouterr()
 
-    # Jobs train with the parameters the config records (a rerun of an old config is faithful).
+    # Points train with the parameters the config records (a rerun of an old config is faithful).
     cfg = json.loads((out_a / "config.json").read_text())
     cfg["settings"][0]["protocols"]["paper"]["alpha"] = 0.123
-    jobs = [j for j in reproduce._jobs(cfg) if j["kind"] == "train" and j["key"] == cfg["settings"][0]["key"]]
-    assert {j["protocol_params"]["alpha"] for j in jobs if j["protocol"] == "paper"} == {0.123}
+    pts = [p for p in reproduce._points(cfg) if p.labels.get("learner") == "paper"
+           and p.labels["setting"] == cfg["settings"][0]["key"]]
+    assert len(pts) == 2 and {p.config["learner"]["alpha"] for p in pts} == {0.123}
 
     # Another seed gives other evaluation conditions, hence another table.
     other = reproduce.build_config(2, 8, 300, 200)

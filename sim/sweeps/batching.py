@@ -10,7 +10,8 @@ results, do not depend on timing):
     env steps   = (training episodes + evaluation episodes) x steps per episode
     steps per episode = (top of the initial battery range - reserve) / consumption / step_s
                          (the longest-lived rUAV, charging neglected: an upper bound within ~5 %)
-    batch size  = clamp(floor(TARGET_TASK_S / mean cost), 1, ceil(points / (TASKS_PER_WORKER x workers)))
+    a task    = the next points, costliest first, while their summed cost stays within TARGET_TASK_S
+                and their number within ceil(points / (TASKS_PER_WORKER x workers)); at least one
 
 so a task runs about a second (``TARGET_TASK_S``: a 10 ms task overhead is then 1 %) and every
 worker still gets at least ``TASKS_PER_WORKER`` tasks (the last ones finish close together, and a
@@ -43,16 +44,27 @@ def estimated_cost_s(point: Point) -> float:
     return episodes * steps_per_episode(c["mission"]) / STEPS_PER_S + POINT_FIXED_S
 
 
-def batch_size(points: list[Point], workers: int) -> int:
-    if not points:
-        return 1
-    mean_cost = sum(estimated_cost_s(p) for p in points) / len(points)
-    by_cost = max(1, math.floor(TARGET_TASK_S / mean_cost))
-    by_balance = max(1, math.ceil(len(points) / (TASKS_PER_WORKER * max(1, workers))))
-    return min(by_cost, by_balance)
+def max_points_per_task(points: list[Point], workers: int) -> int:
+    """The balance cap: every worker gets at least TASKS_PER_WORKER tasks."""
+    return max(1, math.ceil(len(points) / (TASKS_PER_WORKER * max(1, workers))))
 
 
-def batches(points: list[Point], size: int) -> list[list[Point]]:
-    """Costliest first (the last tasks to finish are the short ones), then cut into tasks of ``size``."""
+def batches(points: list[Point], workers: int, size: int | None = None) -> list[list[Point]]:
+    """Tasks of points. Costliest first (the last tasks to finish are the short ones); each task is
+    filled up to TARGET_TASK_S of estimated cost and at most ``max_points_per_task`` points, or, with
+    ``size``, exactly ``size`` points (the last one fewer)."""
     order = sorted(points, key=estimated_cost_s, reverse=True)  # stable: equal costs keep the spec's order
-    return [order[i: i + size] for i in range(0, len(order), size)]
+    if size is not None:
+        return [order[i: i + size] for i in range(0, len(order), size)]
+    cap = max_points_per_task(points, workers)
+    tasks: list[list[Point]] = []
+    task: list[Point] = []
+    cost = 0.0
+    for p in order:
+        c = estimated_cost_s(p)
+        if task and (len(task) == cap or cost + c > TARGET_TASK_S):
+            tasks.append(task)
+            task, cost = [], 0.0
+        task.append(p)
+        cost += c
+    return [*tasks, task] if task else tasks

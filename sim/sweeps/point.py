@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from companion.mission import mission_from_dict
-from sim.sweeps.spec import LEARNED, point_key
+from sim.sweeps.spec import LEARNED, code_fingerprint, point_key
 
 CURVE_POINTS = 500  # training curves are kept as means of episodes // 500 consecutive episodes
 WINDOW_FRACTION = 50  # training start/end means over 1/50 of the episodes (1,000 of the paper's 50,000)
@@ -59,7 +59,7 @@ def run_point(config: dict[str, Any]) -> dict[str, Any]:
                     "harvested_wh_mean": float(result.harvested_wh.mean())})
     timing = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "pid": os.getpid(),
               "host": os.uname().nodename}
-    return {"key": point_key(config), "config": config, "metrics": metrics, "timing": timing, "arrays": arrays}
+    return {"key": point_key(config), "code": code_fingerprint(), "config": config, "metrics": metrics, "timing": timing, "arrays": arrays}
 
 
 def run_batch(configs: list[dict[str, Any]]) -> list[dict[str, Any]]:

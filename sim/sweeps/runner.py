@@ -19,9 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion.errors import UserError
 from sim.sweeps import batching
 from sim.sweeps.executors import make_executor
-from sim.sweeps.spec import Point
+from sim.sweeps.spec import Point, code_fingerprint
 from sim.sweeps.store import PointStore, atomic_write_bytes, rows, write_csv
 
 
@@ -63,8 +64,8 @@ def run_sweep(points: list[Point], out: str | Path, *, ray_address: str | None =
     already = len(points) - len(todo)
     ran = 0
     with make_executor(ray_address, workers, use_ray) as ex:
-        size = batch_size or batching.batch_size(todo, ex.workers)
-        tasks = batching.batches(todo, size)
+        tasks = batching.batches(todo, ex.workers, batch_size)
+        size = max((len(t) for t in tasks), default=0)
         _log(f"{len(points)} points: {already} already finished, {len(todo)} to run in {len(tasks)} task(s) of "
              f"up to {size} on {ex.description}", progress)
         bar = None
@@ -74,8 +75,12 @@ def run_sweep(points: list[Point], out: str | Path, *, ray_address: str | None =
             bar = tqdm(total=len(points), initial=already, unit="pt", desc="sweep", file=sys.stderr,
                        dynamic_ncols=True, mininterval=0.5)
         try:
+            code = code_fingerprint()
             for records in ex.run([[p.config for p in t] for t in tasks]):
                 for rec in records:
+                    if rec["code"] != code:  # a cluster node with another checkout: its numbers are not ours
+                        raise UserError(f"sweep: host {rec['timing']['host']} runs other tuav code ({rec['code']}, "
+                                        f"here {code}); install the same version on every node")
                     store.write(rec)
                 ran += len(records)
                 if bar is not None:

@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import hashlib
+import importlib.util
 import itertools
 import json
 from dataclasses import dataclass
@@ -65,8 +67,25 @@ def _hash(data: Any) -> str:
     return hashlib.sha256(canonical_json(data).encode()).hexdigest()[:20]
 
 
+# The modules a point's numbers come from. Their source is part of every point key, so that points
+# stored by other code (an engine fix, a changed learner) are never mistaken for finished ones.
+SCIENCE_MODULES = ("sim.sweeps.point", "sim.train", "sim.evaluate", "sim.engine", "sim.model",
+                   "companion.mission", "companion.grid", "companion.power")
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    h = hashlib.sha256()
+    for name in SCIENCE_MODULES:
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise RuntimeError(f"sim.sweeps.spec.SCIENCE_MODULES: no module {name} (moved? update the list)")
+        h.update(name.encode() + b"\0" + Path(spec.origin).read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def point_key(config: dict) -> str:
-    return _hash(config)
+    return _hash({"config": config, "code": code_fingerprint()})
 
 
 def setting_key(config: dict) -> str:

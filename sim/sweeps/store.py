@@ -54,7 +54,7 @@ class PointStore:
         return {p.name.removesuffix(SUFFIX) for p in self.folder.glob(f"*{SUFFIX}")} if self.folder.is_dir() else set()
 
     def write(self, record: dict[str, Any]) -> None:
-        meta = {k: record[k] for k in ("key", "config", "metrics", "timing")}
+        meta = {k: record[k] for k in ("key", "code", "config", "metrics", "timing")}
         buf = io.BytesIO()
         np.savez(buf, meta=np.array(canonical_json(meta)), **record["arrays"])
         atomic_write_bytes(self.path(record["key"]), buf.getvalue())

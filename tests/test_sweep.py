@@ -1,0 +1,248 @@
+"""tuav sweep: points against the same points run one by one, on local processes and on a local Ray
+instance (2 CPUs, loopback); a Ray worker killed mid-sweep; an interrupted sweep resumed; bad specs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from sim.cli import main
+from sim.sweeps import batching
+from sim.sweeps.point import run_point
+from sim.sweeps.runner import run_sweep
+from sim.sweeps.spec import LEARNED, expand, load_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _spec(tmp_path: Path, name: str, training_episodes: int, seeds: int, extra: str = "") -> Path:
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(f"""
+missions:
+  s1: {ROOT / 'mission_configs' / 'scenario-1.yaml'}
+  s2: {ROOT / 'mission_configs' / 'scenario-2.yaml'}
+cases:
+  - {{mission: s1}}
+  - {{mission: s2, radio.pt_w: 45.0}}
+grid:
+  radio.separation_m: [1.0, 2.0]
+learners: [paper, decay]
+seeds: {{start: 3, count: {seeds}}}
+policies: [random, static, no-charge]
+training: {{episodes: {training_episodes}}}
+evaluation: {{episodes: 300, seed: 5}}
+{extra}""")
+    return p
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _check_rows_one_by_one(out: Path, n_points: int, sample: int | None = None) -> list[dict[str, str]]:
+    """Every row's config run alone (in this process, no executor) gives that row's numbers, exactly."""
+    table = _read_csv(out / "results.csv")
+    assert len(table) == n_points and len({r["point"] for r in table}) == n_points  # none lost, none twice
+    for r in table[:sample]:
+        alone = run_point(json.loads(r["config"]))
+        assert alone["key"] == r["point"]
+        for k in ("mean_min", "se_min", "harvested_wh_mean"):
+            assert float(r[k]) == alone["metrics"][k], (r["point"], k)
+        if alone["config"]["policy"] == LEARNED:
+            assert float(r["training_end_min"]) == alone["metrics"]["training_end_min"]
+    return table
+
+
+def test_spec_expansion_keys_and_table_columns(tmp_path):
+    points = expand(load_spec(_spec(tmp_path, "a", 500, 2)))
+    # 2 cases x 2 heights = 4 settings; per setting 2 learners x 2 seeds + 3 reference policies
+    assert len(points) == 4 * (2 * 2 + 3)
+    assert len({p.key for p in points}) == len(points) and len({p.setting_key for p in points}) == 4
+    # the key is the config's: the same spec expands to the same keys; another seed to another key
+    assert [p.key for p in expand(load_spec(_spec(tmp_path, "b", 500, 2)))] == [p.key for p in points]
+    assert {p.key for p in expand(load_spec(_spec(tmp_path, "c", 500, 3)))} > {p.key for p in points}
+    s2 = [p for p in points if p.labels["mission"] == "s2"]
+    assert {p.config["mission"]["radio"]["pt_w"] for p in s2} == {45.0}
+    assert {p.config["mission"]["radio"]["separation_m"] for p in s2} == {1.0, 2.0}
+    assert {p.config["learner"]["episodes"] for p in points if p.config["learner"]} == {500}
+
+
+def test_local_sweep_rows_match_points_run_one_by_one_and_resume(tmp_path):
+    spec = _spec(tmp_path, "local", 400, 2)
+    n = len(expand(load_spec(spec)))
+    out = tmp_path / "out"
+    rep = run_sweep(expand(load_spec(spec)), out, workers=2, progress=False)
+    assert (rep.points, rep.ran, rep.already_done) == (n, n, 0)
+    table = _check_rows_one_by_one(out, n)
+    row = next(r for r in table if r["policy"] == "q-decay")
+    assert row["mission.radio.separation_m"] in ("1.0", "2.0") and row["learner.alpha_decay"] == "0.6"
+    # paired difference to the no-charge policy of the same setting
+    nc = next(r for r in table if r["policy"] == "no-charge" and r["setting"] == row["setting"])
+    assert float(row["diff_vs_no-charge_min"]) == pytest.approx(float(row["mean_min"]) - float(nc["mean_min"]))
+
+    # Lose three finished points (and leave a half-written temporary file): the rerun runs exactly those.
+    lost = [r["point"] for r in table[::7][:3]]
+    for key in lost:
+        (out / "points" / f"{key}.npz").unlink()
+    (out / "points" / f".{lost[0]}.npz.999.tmp").write_bytes(b"half a point")
+    before = (out / "results.csv").read_bytes()
+    rep = run_sweep(expand(load_spec(spec)), out, workers=1, progress=False)
+    assert (rep.ran, rep.already_done) == (3, n - 3)
+    assert (out / "results.csv").read_bytes() == before
+    assert not list((out / "points").glob(".*.tmp"))
+
+
+def test_tasks_filled_by_estimated_cost(tmp_path):
+    cheap = expand(load_spec(_spec(tmp_path, "cheap", 200, 10)))  # ~5 ms per point
+    dear = expand(load_spec(_spec(tmp_path, "dear", 50_000, 2)))  # ~0.5 s per learned point
+    cost = batching.estimated_cost_s
+    for points in (cheap, cheap * 50, dear):
+        tasks = batching.batches(points, workers=2)
+        assert sorted(p.key for t in tasks for p in t) == sorted(p.key for p in points)
+        cap = batching.max_points_per_task(points, 2)
+        assert cap == -(-len(points) // 8)  # >= 4 tasks per worker
+        for t in tasks:
+            assert len(t) <= cap and (len(t) == 1 or sum(map(cost, t)) <= batching.TARGET_TASK_S)
+    # expensive points: one or two per task; cheap ones share tasks up to the balance cap or the target
+    assert max(sum(p.config["policy"] == LEARNED for p in t) for t in batching.batches(dear, 2)) <= 2
+    assert len(batching.batches(cheap, 2)[0]) == batching.max_points_per_task(cheap, 2)
+    many = batching.batches(cheap * 50, 2)
+    assert 1.0 - cost(cheap[0]) * 2 < sum(map(cost, many[0])) <= batching.TARGET_TASK_S
+    assert [len(t) for t in batching.batches(cheap, 2, size=5)][:-1] == [5] * (len(cheap) // 5)
+
+
+def _ray_task_pids() -> list[int]:
+    """Ray worker processes executing our task (Ray titles them ray::run_batch while it runs)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if cmd.startswith(b"ray::run_batch"):
+                pids.append(int(d.name))
+    return pids
+
+
+@pytest.fixture
+def local_ray():
+    ray = pytest.importorskip("ray", reason="the cluster extra (make installs it)")
+    ray.init(num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False, object_store_memory=100 * 2**20,
+             log_to_driver=False)
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+def test_ray_sweep_matches_one_by_one_and_a_killed_worker_loses_nothing(tmp_path, local_ray):
+    spec = _spec(tmp_path, "ray", 400, 2)
+    n = len(expand(load_spec(spec)))
+    rep = run_sweep(expand(load_spec(spec)), tmp_path / "ray", use_ray=True, progress=False)
+    assert rep.workers == 2 and "Ray" in rep.executor and rep.ran == n
+    _check_rows_one_by_one(tmp_path / "ray", n)
+    assert (tmp_path / "ray" / "results.csv").read_bytes() == _local_csv(tmp_path, spec)
+
+    # Slower points, one per task; kill a worker while it runs one, once a first point is stored.
+    spec = _spec(tmp_path, "kill", 20_000, 3)
+    points = expand(load_spec(spec))
+    out = tmp_path / "kill"
+    killed: list[int] = []
+
+    def killer():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            if list((out / "points").glob("*.npz")):
+                for pid in _ray_task_pids()[:1]:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+            time.sleep(0.01)
+
+    t = threading.Thread(target=killer, daemon=True)
+    t.start()
+    rep = run_sweep(points, out, use_ray=True, batch_size=1, progress=False)
+    t.join(timeout=5)
+    assert killed, "no Ray worker was running a task after the first point was stored"
+    assert rep.ran == len(points)
+    _check_rows_one_by_one(out, len(points), sample=4)
+
+
+def _local_csv(tmp_path: Path, spec: Path) -> bytes:
+    out = tmp_path / "local-twin"
+    run_sweep(expand(load_spec(spec)), out, workers=1, progress=False)
+    return (out / "results.csv").read_bytes()
+
+
+def test_interrupted_sweep_resumed_finishes_exactly_the_missing_points(tmp_path):
+    spec = _spec(tmp_path, "int", 12_000, 4)
+    points = expand(load_spec(spec))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "sim.cli", "sweep", str(spec), "--out", str(out), "--workers", "2",
+                             "--batch-size", "1", "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None and not list((out / "points").glob("*.npz")):
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGINT)  # Ctrl-C (to the driver alone; its workers finish their task)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err.decode()
+    assert b"Traceback" not in err and b"interrupted" in err
+    finished = {p.name.removesuffix(".npz") for p in (out / "points").glob("*.npz")}
+    assert 1 <= len(finished) < len(points)
+    assert not (out / "results.csv").exists()  # no partial table
+
+    rep = run_sweep(points, out, workers=2, progress=False)
+    assert (rep.already_done, rep.ran) == (len(finished), len(points) - len(finished))
+    table = _check_rows_one_by_one(out, len(points), sample=0)
+    keys = [r["point"] for r in table]
+    assert keys == [p.key for p in points]
+    one_before = next(r for r in table if r["point"] in finished and r["policy"].startswith("q-"))
+    one_after = next(r for r in table if r["point"] not in finished and r["policy"].startswith("q-"))
+    for r in (one_before, one_after):
+        assert float(r["mean_min"]) == run_point(json.loads(r["config"]))["metrics"]["mean_min"]
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("missions: {s1: nowhere.yaml}\nlearners: [paper]", "nowhere.yaml: mission file not found"),
+    ("missions: {s1: M}\nlearners: [paper]\ngrid: {radio.pt: [1.0]}", "'radio.pt' is not a mission key"),
+    ("missions: {s1: M}\nlearners: [paper]\ngrid: {radio.pt_w: [1000.0]}", "radio.pt_w: max received power"),
+    ("missions: {s1: M}\nlearners: [papr]", "unknown training protocol 'papr'"),
+    ("missions: {s1: M}\nlearners: [paper]\ngrid: {learner.alpa: [0.1]}", "learner.alpa: unknown learner key"),
+    ("missions: {s1: M}\nlearners: [paper]\nseeds: [1, 1]", "seeds: repeated seeds"),
+    ("missions: {s1: M}\npolicies: [oracle, best]", "policies: expected a list of distinct names"),
+    ("missions: {s1: M}\nlearnerz: [paper]", "learnerz: unknown key"),
+    ("missions: {s1: M}\ncases: [{mission: s3}]", "cases[0].mission: expected one of the missions (s1)"),
+    ("missions: [", "not valid YAML"),
+])
+def test_bad_spec_one_line_exit_2(tmp_path, capsys, text, expected):
+    p = tmp_path / "bad.yaml"
+    p.write_text(text.replace(": M}", f": {ROOT / 'mission_configs' / 'scenario-1.yaml'}}}"))
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and str(p) in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_argument_errors(tmp_path, capsys):
+    spec = _spec(tmp_path, "a", 100, 1)
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--ray-address", "auto", "--workers", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "--workers: expected a positive number" in err and "--workers: only for local runs" in err
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--list"]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == len(expand(load_spec(spec)))
