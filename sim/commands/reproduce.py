@@ -1,4 +1,5 @@
-"""``tuav reproduce``: regenerate the paper's Fig. 3-5 and the results table from nothing."""
+"""``tuav reproduce``: regenerate the paper's Fig. 3-5 and the results table from nothing (the shipped
+sweep spec sim/sweeps/reproduce.yaml, run like any ``tuav sweep``, then aggregated)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0,
                    help="base seed: training seeds are seed..seed+K-1, evaluation conditions use seed (default 0)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: 2, or 1 on one core)")
+    p.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT",
+                   help="run the points on this Ray cluster (pip install 'tuav[cluster]'), as tuav sweep does")
     p.add_argument("--config", default=None, help="run again from an earlier run's config.json (other options ignored)")
     p.add_argument("--replot", action="store_true",
                    help="only redraw figures and tables from --out's summary.json and learning_curves.npz")
@@ -49,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{args.config}: not a tuav reproduce config.json")
     res = reproduce.run_reproduction(out, n_seeds=args.seeds, seed=args.seed, episodes=args.episodes,
                                      eval_episodes=args.eval_episodes, workers=args.workers,
-                                     progress=not args.quiet, config=config)
+                                     progress=not args.quiet, config=config, ray_address=args.ray_address)
     for p in res["files"]:
         print(p)
     return 0
