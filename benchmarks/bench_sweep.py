@@ -1,0 +1,119 @@
+"""Sweeps (sim.sweeps): the reproduce sweep on 1 and on 2 local workers, the per-point overhead of the
+local pool and of a local Ray instance (2 CPUs, loopback), and a 2,200-point tabular sweep on both.
+
+Per-point overhead: sweeps of N1 and N2 near-empty points (1 training episode, 2 evaluation
+episodes); (wall(N2) - wall(N1)) / (N2 - N1) is the wall time per extra point with start-up
+cancelled out; times the workers, minus the point's own compute time (measured in-process), it
+is what the executor costs per point of worker time.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = ROOT / "mission_configs" / "scenario-1.yaml"
+N1, N2 = 100, 500
+
+
+def _load() -> float:
+    return round(os.getloadavg()[0], 2)
+
+
+def _spec(tmp: Path, name: str, body: str) -> list:
+    from sim.sweeps.spec import expand, load_spec
+
+    p = tmp / f"{name}.yaml"
+    p.write_text(f"missions: {{s1: {MISSION}}}\n{body}")
+    return expand(load_spec(p))
+
+
+def _timed_sweep(points, out: Path, **kw) -> tuple[float, object]:
+    from sim.sweeps.runner import run_sweep
+
+    t0 = time.perf_counter()
+    rep = run_sweep(points, out, progress=False, **kw)
+    return time.perf_counter() - t0, rep
+
+
+def _reproduce(tmp: Path, workers: int) -> dict:
+    from sim.reproduce import run_reproduction
+
+    load0 = _load()
+    t0 = time.perf_counter()
+    res = run_reproduction(tmp / f"reproduce-{workers}", workers=workers, progress=False)
+    wall = time.perf_counter() - t0
+    t = res["timing"]
+    return {"wall_s": round(wall, 2), "points": t["points"], "batch_size": t["batch_size"],
+            "point_cpu_s": round(t["train_job_cpu_s"] + t["baseline_job_cpu_s"], 2),
+            "load_average_1min_before_after": [load0, _load()]}
+
+
+def _overhead(tmp: Path, tag: str, compute_ms: float, **kw) -> dict:
+    out = {}
+    for label, batch in (("one_point_per_task", 1), ("batched", None)):
+        walls = {}
+        for n in (N1, N2):
+            pts = _spec(tmp, f"tiny-{n}", f"learners: [paper]\nseeds: {{start: 0, count: {n}}}\n"
+                                          "training: {episodes: 1}\nevaluation: {episodes: 2, seed: 0}\n")
+            walls[n], rep = _timed_sweep(pts, tmp / f"{tag}-{label}-{n}", batch_size=batch, **kw)
+        per_point_ms = 1e3 * (walls[N2] - walls[N1]) / (N2 - N1)
+        out[label] = {"wall_s": {str(n): round(w, 3) for n, w in walls.items()}, "tasks_at_n2": rep.tasks,
+                      "wall_ms_per_point": round(per_point_ms, 3),
+                      "overhead_ms_per_point": round(per_point_ms * rep.workers - compute_ms, 3)}
+    return out
+
+
+def _tabular(tmp: Path, tag: str, **kw) -> dict:
+    pts = _spec(tmp, "tabular", "grid:\n  radio.pt_w: [10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 55.0]\n"
+                                "  radio.separation_m: [0.5, 1.0, 1.5, 2.0, 3.0]\nlearners: [paper, decay]\n"
+                                "seeds: {start: 0, count: 20}\npolicies: [random, static, oracle, no-charge]\n"
+                                "training: {episodes: 500}\nevaluation: {episodes: 500, seed: 0}\n")
+    load0 = _load()
+    wall, rep = _timed_sweep(pts, tmp / f"tabular-{tag}", **kw)
+    rows = rep.table
+    assert len(rows) == len(pts) == len({r["point"] for r in rows})
+    cpu = sum(r["timing"]["cpu_s"] for r in rep.records.values())
+    return {"points": len(pts), "wall_s": round(wall, 2), "points_per_s": round(len(pts) / wall, 1),
+            "tasks": rep.tasks, "max_points_per_task": rep.batch_size, "point_cpu_s": round(cpu, 2),
+            "load_average_1min_before_after": [load0, _load()]}
+
+
+def run() -> dict:
+    from sim.sweeps.point import run_point
+
+    result: dict = {"cpu_count": os.cpu_count()}
+    with tempfile.TemporaryDirectory(prefix="tuav-bench-sweep-") as d:
+        tmp = Path(d)
+        one = _reproduce(tmp, 1)
+        two = _reproduce(tmp, 2)
+        result["reproduce"] = {"workers_1": one, "workers_2": two,
+                               "speedup_2_vs_1": round(one["wall_s"] / two["wall_s"], 2), "goal_speedup": 1.8}
+
+        tiny = _spec(tmp, "tiny-c", "learners: [paper]\nseeds: {start: 0, count: 50}\ntraining: {episodes: 1}\n"
+                                    "evaluation: {episodes: 2, seed: 0}\n")
+        run_point(tiny[0].config)  # compile/load the kernels first
+        t0 = time.perf_counter()
+        for p in tiny:
+            run_point(p.config)
+        compute_ms = 1e3 * (time.perf_counter() - t0) / len(tiny)
+        result["per_point"] = {"compute_ms_in_process": round(compute_ms, 3), "n1_n2": [N1, N2],
+                               "local_2_workers": _overhead(tmp, "local", compute_ms, workers=2)}
+        result["tabular_sweep"] = {"local_2_workers": _tabular(tmp, "local", workers=2)}
+
+        import ray
+
+        t0 = time.perf_counter()
+        ray.init(num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False, object_store_memory=200 * 2**20,
+                 log_to_driver=False)
+        try:
+            result["ray_start_s"] = round(time.perf_counter() - t0, 2)
+            result["per_point"]["ray_2_cpus"] = _overhead(tmp, "ray", compute_ms, use_ray=True)
+            result["tabular_sweep"]["ray_2_cpus"] = _tabular(tmp, "ray", use_ray=True)
+        finally:
+            ray.shutdown()
+    result["load_average_1min_at_end"] = _load()
+    return result
