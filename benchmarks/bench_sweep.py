@@ -1,10 +1,11 @@
 """Sweeps (sim.sweeps): the reproduce sweep on 1 and on 2 local workers, the per-point overhead of the
 local pool and of a local Ray instance (2 CPUs, loopback), and a 2,200-point tabular sweep on both.
 
-Per-point overhead: sweeps of N1 and N2 near-empty points (1 training episode, 2 evaluation
-episodes); (wall(N2) - wall(N1)) / (N2 - N1) is the wall time per extra point with start-up
-cancelled out; times the workers, minus the point's own compute time (measured in-process), it
-is what the executor costs per point of worker time.
+Per-point overhead: 1,000 near-empty points (1 training episode, 2 evaluation episodes) through
+the executor and the point store, one point per task and batched; the wall time per point in
+steady state (from the first task's return to the last's, so pool or Ray start-up is excluded),
+times the workers, minus the point's own compute time (measured in-process), is what the
+executor costs per point of worker time.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "mission_configs" / "scenario-1.yaml"
-N1, N2 = 100, 500
+N_TINY = 1000
 
 
 def _load() -> float:
@@ -52,18 +53,33 @@ def _reproduce(tmp: Path, workers: int) -> dict:
             "load_average_1min_before_after": [load0, _load()]}
 
 
-def _overhead(tmp: Path, tag: str, compute_ms: float, **kw) -> dict:
+def _overhead(tmp: Path, tag: str, compute_ms: float, executor) -> dict:
+    """Steady-state wall time per point (first task's return -> last one's, so start-up is excluded),
+    stores included; times the workers, minus the point's own compute: the executor's cost per point."""
+    from sim.sweeps import batching
+    from sim.sweeps.store import PointStore
+
+    pts = _spec(tmp, "tiny", f"learners: [paper]\nseeds: {{start: 0, count: {N_TINY}}}\n"
+                             "training: {episodes: 1}\nevaluation: {episodes: 2, seed: 0}\n")
     out = {}
-    for label, batch in (("one_point_per_task", 1), ("batched", None)):
-        walls = {}
-        for n in (N1, N2):
-            pts = _spec(tmp, f"tiny-{n}", f"learners: [paper]\nseeds: {{start: 0, count: {n}}}\n"
-                                          "training: {episodes: 1}\nevaluation: {episodes: 2, seed: 0}\n")
-            walls[n], rep = _timed_sweep(pts, tmp / f"{tag}-{label}-{n}", batch_size=batch, **kw)
-        per_point_ms = 1e3 * (walls[N2] - walls[N1]) / (N2 - N1)
-        out[label] = {"wall_s": {str(n): round(w, 3) for n, w in walls.items()}, "tasks_at_n2": rep.tasks,
+    for label, size in (("one_point_per_task", 1), ("batched", None)):
+        store = PointStore(tmp / f"{tag}-{label}").open()
+        tasks = batching.batches(pts, executor.workers, size)
+        t0 = time.perf_counter()
+        first = last = None
+        after_first = 0
+        for records in executor.run([[p.config for p in t] for t in tasks]):
+            for r in records:
+                store.write(r)
+            last = time.perf_counter()
+            if first is None:
+                first = last
+            else:
+                after_first += len(records)
+        per_point_ms = 1e3 * (last - first) / after_first
+        out[label] = {"points": len(pts), "tasks": len(tasks), "wall_s_with_start_up": round(last - t0, 3),
                       "wall_ms_per_point": round(per_point_ms, 3),
-                      "overhead_ms_per_point": round(per_point_ms * rep.workers - compute_ms, 3)}
+                      "overhead_ms_per_point": round(per_point_ms * executor.workers - compute_ms, 3)}
     return out
 
 
@@ -100,8 +116,11 @@ def run() -> dict:
         for p in tiny:
             run_point(p.config)
         compute_ms = 1e3 * (time.perf_counter() - t0) / len(tiny)
-        result["per_point"] = {"compute_ms_in_process": round(compute_ms, 3), "n1_n2": [N1, N2],
-                               "local_2_workers": _overhead(tmp, "local", compute_ms, workers=2)}
+        from sim.sweeps.executors import LocalExecutor, RayExecutor
+
+        with LocalExecutor(2) as ex:
+            result["per_point"] = {"compute_ms_in_process": round(compute_ms, 3),
+                                   "local_2_workers": _overhead(tmp, "local", compute_ms, ex)}
         result["tabular_sweep"] = {"local_2_workers": _tabular(tmp, "local", workers=2)}
 
         import ray
@@ -111,7 +130,8 @@ def run() -> dict:
                  log_to_driver=False)
         try:
             result["ray_start_s"] = round(time.perf_counter() - t0, 2)
-            result["per_point"]["ray_2_cpus"] = _overhead(tmp, "ray", compute_ms, use_ray=True)
+            with RayExecutor(None) as ex:
+                result["per_point"]["ray_2_cpus"] = _overhead(tmp, "ray", compute_ms, ex)
             result["tabular_sweep"]["ray_2_cpus"] = _tabular(tmp, "ray", use_ray=True)
         finally:
             ray.shutdown()
