@@ -1,4 +1,4 @@
-"""Sweeps (sim.sweeps): the reproduce sweep on 1 and on 2 local workers, the per-point overhead of the
+"""Sweeps (sim.sweeps): the reproduce sweep on 1 and on 2 local workers (alternating, best of two), the per-point overhead of the
 local pool and of a local Ray instance (2 CPUs, loopback), and a 2,200-point tabular sweep on both.
 
 Per-point overhead: 1,000 near-empty points (1 training episode, 2 evaluation episodes) through
@@ -40,16 +40,21 @@ def _timed_sweep(points, out: Path, **kw) -> tuple[float, object]:
     return time.perf_counter() - t0, rep
 
 
-def _reproduce(tmp: Path, workers: int) -> dict:
+def _reproduce(tmp: Path, workers: int, run: int) -> dict:
     from sim.reproduce import run_reproduction
 
     load0 = _load()
     t0 = time.perf_counter()
-    res = run_reproduction(tmp / f"reproduce-{workers}", workers=workers, progress=False)
+    res = run_reproduction(tmp / f"reproduce-{workers}-{run}", workers=workers, progress=False)
     wall = time.perf_counter() - t0
     t = res["timing"]
-    return {"wall_s": round(wall, 2), "points": t["points"], "batch_size": t["batch_size"],
-            "point_cpu_s": round(t["train_job_cpu_s"] + t["baseline_job_cpu_s"], 2),
+    cpu = t["train_job_cpu_s"] + t["baseline_job_cpu_s"]
+    return {"wall_s": round(wall, 2), "points": t["points"], "max_points_per_task": t["batch_size"],
+            "point_cpu_s": round(cpu, 2),
+            # points running at once (sum of point wall times / sweep wall): ~workers if the pool keeps them busy
+            "concurrency": round((t["train_job_wall_s"] + t["baseline_job_wall_s"]) / t["jobs_s"], 2),
+            # share of `workers` cores the points got: < 1 when other processes compete for the cores
+            "cpu_share_of_workers": round(cpu / (t["jobs_s"] * workers), 2),
             "load_average_1min_before_after": [load0, _load()]}
 
 
@@ -104,10 +109,15 @@ def run() -> dict:
     result: dict = {"cpu_count": os.cpu_count()}
     with tempfile.TemporaryDirectory(prefix="tuav-bench-sweep-") as d:
         tmp = Path(d)
-        one = _reproduce(tmp, 1)
-        two = _reproduce(tmp, 2)
-        result["reproduce"] = {"workers_1": one, "workers_2": two,
-                               "speedup_2_vs_1": round(one["wall_s"] / two["wall_s"], 2), "goal_speedup": 1.8}
+        # Alternating runs, best of two each: the other engineers' load on the shared cores comes and goes.
+        runs = {1: [], 2: []}
+        for i in range(2):
+            for w in (1, 2):
+                runs[w].append(_reproduce(tmp, w, i))
+        best = {w: min(r, key=lambda x: x["wall_s"]) for w, r in runs.items()}
+        result["reproduce"] = {"workers_1_runs": runs[1], "workers_2_runs": runs[2],
+                               "best_wall_s": {"workers_1": best[1]["wall_s"], "workers_2": best[2]["wall_s"]},
+                               "speedup_2_vs_1": round(best[1]["wall_s"] / best[2]["wall_s"], 2), "goal_speedup": 1.8}
 
         tiny = _spec(tmp, "tiny-c", "learners: [paper]\nseeds: {start: 0, count: 50}\ntraining: {episodes: 1}\n"
                                     "evaluation: {episodes: 2, seed: 0}\n")

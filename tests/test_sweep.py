@@ -224,6 +224,7 @@ def test_interrupted_sweep_resumed_finishes_exactly_the_missing_points(tmp_path)
     ("missions: {s1: M}\nlearners: [papr]", "unknown training protocol 'papr'"),
     ("missions: {s1: M}\nlearners: [paper]\ngrid: {learner.alpa: [0.1]}", "learner.alpa: unknown learner key"),
     ("missions: {s1: M}\nlearners: [paper]\nseeds: [1, 1]", "seeds: repeated seeds"),
+    ("missions: {s1: M}\nlearners: [paper]\ngrid: {learner.gamma: [0.9, 1.5]}", "learner.gamma: expected a value in [0, 1]"),
     ("missions: {s1: M}\npolicies: [oracle, best]", "policies: expected a list of distinct names"),
     ("missions: {s1: M}\nlearnerz: [paper]", "learnerz: unknown key"),
     ("missions: {s1: M}\ncases: [{mission: s3}]", "cases[0].mission: expected one of the missions (s1)"),

@@ -87,7 +87,7 @@ def run_sweep(points: list[Point], out: str | Path, *, ray_address: str | None =
                     bar.update(len(records))
         except KeyboardInterrupt:
             _log(f"interrupted: {already + ran} of {len(points)} points finished and kept in {store.folder}; "
-                 "run the same command again to finish the rest", progress)
+                 "run the same command again to finish the rest", True)  # even when quiet: what was kept
             raise
         finally:
             if bar is not None:

@@ -185,6 +185,14 @@ def _learner_params(name: str, mission, overrides: dict, episodes: int | None, s
             if not ok or (want == "int" and not isinstance(v, int)):
                 raise _err(src, f"{where}.learner.{k}", f"expected {'a number' if want != 'str' else 'text'}, got {v!r}")
             proto = dataclasses.replace(proto, **{k: float(v) if want == "float" else v})
+    bounds = {"alpha": (0.0, 1.0, False), "gamma": (0.0, 1.0, True), "eps_start": (0.0, 1.0, True),
+              "eps_end": (0.0, 1.0, True), "alpha_min": (0.0, 1.0, True), "alpha_decay": (0.0, float("inf"), True)}
+    for k, (lo, hi, lo_ok) in bounds.items():
+        v = getattr(proto, k)
+        if not (lo <= v <= hi) or (v == lo and not lo_ok):
+            raise _err(src, f"{where}.learner.{k}", f"expected a value in {'[' if lo_ok else '('}{lo:g}, {hi:g}], got {v!r}")
+    if proto.eps_zero_episode < 1:
+        raise _err(src, f"{where}.learner.eps_zero_episode", f"expected a positive integer, got {proto.eps_zero_episode}")
     return proto.to_dict()
 
 
