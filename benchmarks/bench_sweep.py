@@ -1,5 +1,5 @@
 """Sweeps (sim.sweeps): the reproduce sweep on 1 and on 2 local workers (alternating, best of two), the per-point overhead of the
-local pool and of a local Ray instance (2 CPUs, loopback), and a 2,200-point tabular sweep on both.
+local pool and of a local Ray instance (2 CPUs, in its own network namespace: Ray binds every interface), and a 2,200-point tabular sweep on both.
 
 Per-point overhead: 1,000 near-empty points (1 training episode, 2 evaluation episodes) through
 the executor and the point store, one point per task and batched; the wall time per point in
@@ -10,7 +10,10 @@ executor costs per point of worker time.
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -126,24 +129,45 @@ def run() -> dict:
         for p in tiny:
             run_point(p.config)
         compute_ms = 1e3 * (time.perf_counter() - t0) / len(tiny)
-        from sim.sweeps.executors import LocalExecutor, RayExecutor
+        from sim.sweeps.executors import LocalExecutor
 
         with LocalExecutor(2) as ex:
             result["per_point"] = {"compute_ms_in_process": round(compute_ms, 3),
                                    "local_2_workers": _overhead(tmp, "local", compute_ms, ex)}
         result["tabular_sweep"] = {"local_2_workers": _tabular(tmp, "local", workers=2)}
 
-        import ray
-
-        t0 = time.perf_counter()
-        ray.init(num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False, object_store_memory=200 * 2**20,
-                 log_to_driver=False)
-        try:
-            result["ray_start_s"] = round(time.perf_counter() - t0, 2)
-            with RayExecutor(None) as ex:
-                result["per_point"]["ray_2_cpus"] = _overhead(tmp, "ray", compute_ms, ex)
-            result["tabular_sweep"]["ray_2_cpus"] = _tabular(tmp, "ray", use_ray=True)
-        finally:
-            ray.shutdown()
+        # Ray's servers bind every interface: the Ray instance runs in its own network namespace (only lo).
+        ray_json = tmp / "ray.json"
+        subprocess.run(["unshare", "-n", "--", "sh", "-c", 'ip link set lo up && exec "$0" "$@"', sys.executable,
+                        "-m", "benchmarks.bench_sweep", "ray", str(tmp), str(compute_ms), str(ray_json)],
+                       cwd=ROOT, check=True, timeout=900)
+        ray_part = json.loads(ray_json.read_text())
+        result["ray_start_s"] = ray_part["ray_start_s"]
+        result["per_point"]["ray_2_cpus"] = ray_part["per_point"]
+        result["tabular_sweep"]["ray_2_cpus"] = ray_part["tabular_sweep"]
     result["load_average_1min_at_end"] = _load()
     return result
+
+
+def _ray_part(tmp: Path, compute_ms: float) -> dict:
+    """The Ray measurements, in this process (run inside a network namespace by ``run``)."""
+    import ray
+
+    from sim.sweeps.executors import RayExecutor
+
+    t0 = time.perf_counter()
+    ray.init(num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False, object_store_memory=200 * 2**20,
+             log_to_driver=False)
+    try:
+        out = {"ray_start_s": round(time.perf_counter() - t0, 2)}
+        with RayExecutor(None) as ex:
+            out["per_point"] = _overhead(tmp, "ray", compute_ms, ex)
+        out["tabular_sweep"] = _tabular(tmp, "ray", use_ray=True)
+    finally:
+        ray.shutdown()
+    return out
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["ray"]:
+    _tmp, _compute_ms, _out = Path(sys.argv[2]), float(sys.argv[3]), Path(sys.argv[4])
+    _out.write_text(json.dumps(_ray_part(_tmp, _compute_ms)))

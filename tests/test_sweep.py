@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -121,61 +120,35 @@ def test_tasks_filled_by_estimated_cost(tmp_path):
     assert [len(t) for t in batching.batches(cheap, 2, size=5)][:-1] == [5] * (len(cheap) // 5)
 
 
-def _ray_task_pids() -> list[int]:
-    """Ray worker processes executing our task (Ray titles them ray::run_batch while it runs)."""
-    pids = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes()
-            except OSError:
-                continue
-            if cmd.startswith(b"ray::run_batch"):
-                pids.append(int(d.name))
-    return pids
-
-
-@pytest.fixture
-def local_ray():
-    ray = pytest.importorskip("ray", reason="the cluster extra (make installs it)")
-    ray.init(num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False, object_store_memory=100 * 2**20,
-             log_to_driver=False)
+def test_ray_sweep_matches_one_by_one_and_a_killed_worker_loses_nothing(tmp_path):
+    pytest.importorskip("ray", reason="the cluster extra (make installs it)")
+    spec, kill_spec = _spec(tmp_path, "ray", 400, 2), _spec(tmp_path, "kill", 20_000, 3)
+    report = tmp_path / "report.json"
+    # Ray's servers bind every interface: the Ray instance runs in its own network namespace (only lo).
+    cmd = ["unshare", "-n", "--", "sh", "-c", 'ip link set lo up && exec "$0" "$@"', sys.executable,
+           str(ROOT / "tests" / "sweep_ray_support.py"), str(spec), str(tmp_path / "ray"), str(kill_spec),
+           str(tmp_path / "kill"), str(report)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     try:
-        yield ray
+        _, err = proc.communicate(timeout=240)
     finally:
-        ray.shutdown()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, err.decode()[-3000:]
+    rep = json.loads(report.read_text())
+    assert rep["node_ips"] == ["127.0.0.1"] and rep["workers"] == 2 and "Ray" in rep["executor"]
 
-
-def test_ray_sweep_matches_one_by_one_and_a_killed_worker_loses_nothing(tmp_path, local_ray):
-    spec = _spec(tmp_path, "ray", 400, 2)
     n = len(expand(load_spec(spec)))
-    rep = run_sweep(expand(load_spec(spec)), tmp_path / "ray", use_ray=True, progress=False)
-    assert rep.workers == 2 and "Ray" in rep.executor and rep.ran == n
+    assert rep["ran"] == n
     _check_rows_one_by_one(tmp_path / "ray", n)
     assert (tmp_path / "ray" / "results.csv").read_bytes() == _local_csv(tmp_path, spec)
 
-    # Slower points, one per task; kill a worker while it runs one, once a first point is stored.
-    spec = _spec(tmp_path, "kill", 20_000, 3)
-    points = expand(load_spec(spec))
-    out = tmp_path / "kill"
-    killed: list[int] = []
-
-    def killer():
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not killed:
-            if list((out / "points").glob("*.npz")):
-                for pid in _ray_task_pids()[:1]:
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-            time.sleep(0.01)
-
-    t = threading.Thread(target=killer, daemon=True)
-    t.start()
-    rep = run_sweep(points, out, use_ray=True, batch_size=1, progress=False)
-    t.join(timeout=5)
-    assert killed, "no Ray worker was running a task after the first point was stored"
-    assert rep.ran == len(points)
-    _check_rows_one_by_one(out, len(points), sample=4)
+    # A worker was SIGKILLed while it ran a task, after the first point was stored: Ray ran the task
+    # again, and the table still has every point once, with the numbers of the point run alone.
+    assert rep["killed"], "no Ray worker was running a task after the first point was stored"
+    assert rep["kill_ran"] == rep["kill_points"]
+    _check_rows_one_by_one(tmp_path / "kill", rep["kill_points"], sample=4)
 
 
 def _local_csv(tmp_path: Path, spec: Path) -> bytes:
