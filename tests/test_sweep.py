@@ -216,7 +216,17 @@ def test_cli_argument_errors(tmp_path, capsys):
     spec = _spec(tmp_path, "a", 100, 1)
     assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
     assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--ray-address", "auto", "--workers", "2"]) == 2
+    # nothing listens on the port (a socket bound and closed again; loopback): one line, not minutes of Ray retries
+    import socket
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--ray-address", f"127.0.0.1:{port}"]) == 2
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--ray-address", "somewhere"]) == 2
     err = capsys.readouterr().err
     assert "--workers: expected a positive number" in err and "--workers: only for local runs" in err
+    assert f"--ray-address 127.0.0.1:{port}: no Ray head answers there" in err
+    assert "--ray-address: expected auto or HOST:PORT, got 'somewhere'" in err and "Traceback" not in err
     assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--list"]) == 0
     assert len(capsys.readouterr().out.splitlines()) == len(expand(load_spec(spec)))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing
 import os
+import socket
 import sys
 from collections.abc import Iterator
 from typing import Any, Self
@@ -97,6 +98,7 @@ class RayExecutor:
         if not ray.is_initialized():
             if self.address is None:
                 raise UserError("--ray-address: expected auto or HOST:PORT of a running Ray cluster")
+            _check_reachable(self.address)
             try:
                 ray.init(address=self.address, log_to_driver=False)
             except (ConnectionError, RuntimeError, ValueError) as e:
@@ -127,6 +129,20 @@ class RayExecutor:
         finally:
             for ref in pending:  # interrupted (or the caller stopped early): nothing more will be collected
                 ray.cancel(ref, force=True)
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """HOST:PORT must accept a connection: Ray itself retries an absent head for minutes."""
+    if address == "auto":
+        return
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        raise UserError(f"--ray-address: expected auto or HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise UserError(f"--ray-address {address}: no Ray head answers there ({e.strerror or e}); "
+                        "start one with: ray start --head") from None
 
 
 def make_executor(ray_address: str | None = None, workers: int | None = None, use_ray: bool = False):
