@@ -76,6 +76,15 @@ def test_spec_expansion_keys_and_table_columns(tmp_path):
     assert {p.config["learner"]["episodes"] for p in points if p.config["learner"]} == {500}
 
 
+def test_points_of_other_code_are_other_points(tmp_path, monkeypatch):
+    from sim.sweeps import spec as spec_module
+
+    points = expand(load_spec(_spec(tmp_path, "a", 500, 1)))
+    assert len(spec_module.code_fingerprint()) == 16  # every SCIENCE_MODULES entry found and read
+    monkeypatch.setattr(spec_module, "code_fingerprint", lambda: "another-engine")
+    assert not {p.key for p in points} & {spec_module.point_key(p.config) for p in points}
+
+
 def test_local_sweep_rows_match_points_run_one_by_one_and_resume(tmp_path):
     spec = _spec(tmp_path, "local", 400, 2)
     n = len(expand(load_spec(spec)))

@@ -67,15 +67,26 @@ def _hash(data: Any) -> str:
     return hashlib.sha256(canonical_json(data).encode()).hexdigest()[:20]
 
 
-# The modules a point's numbers come from. Their source is part of every point key, so that points
-# stored by other code (an engine fix, a changed learner) are never mistaken for finished ones.
+# The modules a point's numbers come from. Their source (and the numpy and numba versions) is part of
+# every point key, so that points stored by other code (an engine fix, a changed learner, another
+# numba) are never mistaken for finished ones.
 SCIENCE_MODULES = ("sim.sweeps.point", "sim.train", "sim.evaluate", "sim.engine", "sim.model",
                    "companion.mission", "companion.grid", "companion.power")
 
 
+NUMERIC_PACKAGES = ("numpy", "numba")  # their versions too: another LLVM or numpy may round differently
+
+
 @functools.cache
 def code_fingerprint() -> str:
+    import importlib.metadata as md
+
     h = hashlib.sha256()
+    for pkg in NUMERIC_PACKAGES:
+        try:
+            h.update(f"{pkg}=={md.version(pkg)}\0".encode())
+        except md.PackageNotFoundError:
+            h.update(f"{pkg} missing\0".encode())
     for name in SCIENCE_MODULES:
         spec = importlib.util.find_spec(name)
         if spec is None or spec.origin is None:
