@@ -239,3 +239,17 @@ def test_cli_argument_errors(tmp_path, capsys):
     assert "--ray-address: expected auto or HOST:PORT, got 'somewhere'" in err and "Traceback" not in err
     assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--list"]) == 0
     assert len(capsys.readouterr().out.splitlines()) == len(expand(load_spec(spec)))
+
+
+def test_tuav_reproduce_is_the_shipped_spec():
+    # tuav reproduce's points (from its config.json) are exactly those of `tuav sweep sim/sweeps/reproduce.yaml`.
+    from sim import reproduce
+    from sim.sweeps import REPRODUCE_SPEC
+
+    config = reproduce.build_config(5, 0, None, 10_000)
+    spec_points = expand(load_spec(REPRODUCE_SPEC))
+    assert len(spec_points) == 7 * (2 * 5 + 4)
+    assert sorted(p.key for p in reproduce._points(config)) == sorted(p.key for p in spec_points)
+    # and the committed run's config is this config (the committed table came from these points)
+    committed = json.loads((ROOT / "results" / "config.json").read_text())
+    assert {k: v for k, v in committed.items() if k != "versions"} == {k: v for k, v in config.items() if k != "versions"}
