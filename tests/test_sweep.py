@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -158,6 +159,45 @@ def test_ray_sweep_matches_one_by_one_and_a_killed_worker_loses_nothing(tmp_path
     assert rep["killed"], "no Ray worker was running a task after the first point was stored"
     assert rep["kill_ran"] == rep["kill_points"]
     _check_rows_one_by_one(tmp_path / "kill", rep["kill_points"], sample=4)
+
+
+def _pool_worker_pids() -> list[int]:
+    """This process's spawned pool workers (not the resource tracker)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                cmd = (d / "cmdline").read_bytes()
+            except (OSError, ValueError, IndexError):
+                continue
+            if ppid == os.getpid() and b"spawn_main" in cmd:
+                pids.append(int(d.name))
+    return pids
+
+
+def test_local_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path, capsys):
+    points = expand(load_spec(_spec(tmp_path, "lkill", 12_000, 3)))
+    out = tmp_path / "lkill"
+    killed: list[int] = []
+
+    def killer():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            if list((out / "points").glob("*.npz")):
+                for pid in _pool_worker_pids()[:1]:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+            time.sleep(0.01)
+
+    t = threading.Thread(target=killer, daemon=True)
+    t.start()
+    rep = run_sweep(points, out, workers=2, batch_size=1, progress=False)
+    t.join(timeout=5)
+    assert killed, "no pool worker was alive after the first point was stored"
+    assert "a worker process died; running the" in capsys.readouterr().err  # the pool broke mid-sweep
+    assert rep.ran == len(points)  # every task's records taken once, after the restart too
+    _check_rows_one_by_one(out, len(points), sample=4)
 
 
 def _local_csv(tmp_path: Path, spec: Path) -> bytes:
