@@ -1,5 +1,6 @@
-"""Sweeps (sim.sweeps): the reproduce sweep on 1 and on 2 local workers (alternating, best of two), the per-point overhead of the
-local pool and of a local Ray instance (2 CPUs, in its own network namespace: Ray binds every interface), and a 2,200-point tabular sweep on both.
+"""Sweeps (sim.sweeps): the reproduce sweep on 1 and on 2 local workers (alternating, best of two), the
+per-point overhead of the local pool and of a local Ray instance (2 CPUs, in its own network
+namespace: Ray binds every interface), and a 2,200-point tabular sweep on both.
 
 Per-point overhead: 1,000 near-empty points (1 training episode, 2 evaluation episodes) through
 the executor and the point store, one point per task and batched; the wall time per point in
@@ -99,7 +100,8 @@ def _tabular(tmp: Path, tag: str, **kw) -> dict:
     load0 = _load()
     wall, rep = _timed_sweep(pts, tmp / f"tabular-{tag}", **kw)
     rows = rep.table
-    assert len(rows) == len(pts) == len({r["point"] for r in rows})
+    if not len(rows) == len(pts) == len({r["point"] for r in rows}):
+        raise RuntimeError(f"tabular sweep: {len(rows)} rows for {len(pts)} points")
     cpu = sum(r["timing"]["cpu_s"] for r in rep.records.values())
     return {"points": len(pts), "wall_s": round(wall, 2), "points_per_s": round(len(pts) / wall, 1),
             "tasks": rep.tasks, "max_points_per_task": rep.batch_size, "point_cpu_s": round(cpu, 2),

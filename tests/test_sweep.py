@@ -246,7 +246,8 @@ def test_interrupted_sweep_resumed_finishes_exactly_the_missing_points(tmp_path)
     ("missions: {s1: M}\nlearners: [papr]", "unknown training protocol 'papr'"),
     ("missions: {s1: M}\nlearners: [paper]\ngrid: {learner.alpa: [0.1]}", "learner.alpa: unknown learner key"),
     ("missions: {s1: M}\nlearners: [paper]\nseeds: [1, 1]", "seeds: repeated seeds"),
-    ("missions: {s1: M}\nlearners: [paper]\ngrid: {learner.gamma: [0.9, 1.5]}", "learner.gamma: expected a value in [0, 1]"),
+    ("missions: {s1: M}\nlearners: [paper]\ngrid: {learner.gamma: [0.9, 1.5]}",
+     "learner.gamma: expected a value in [0, 1]"),
     ("missions: {s1: M}\npolicies: [oracle, best]", "policies: expected a list of distinct names"),
     ("missions: {s1: M}\nlearnerz: [paper]", "learnerz: unknown key"),
     ("missions: {s1: M}\ncases: [{mission: s3}]", "cases[0].mission: expected one of the missions (s1)"),
@@ -292,4 +293,5 @@ def test_tuav_reproduce_is_the_shipped_spec():
     assert sorted(p.key for p in reproduce._points(config)) == sorted(p.key for p in spec_points)
     # and the committed run's config is this config (the committed table came from these points)
     committed = json.loads((ROOT / "results" / "config.json").read_text())
-    assert {k: v for k, v in committed.items() if k != "versions"} == {k: v for k, v in config.items() if k != "versions"}
+    committed.pop("versions")
+    assert committed == {k: v for k, v in config.items() if k != "versions"}

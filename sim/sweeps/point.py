@@ -59,7 +59,8 @@ def run_point(config: dict[str, Any]) -> dict[str, Any]:
                     "harvested_wh_mean": float(result.harvested_wh.mean())})
     timing = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "pid": os.getpid(),
               "host": os.uname().nodename}
-    return {"key": point_key(config), "code": code_fingerprint(), "config": config, "metrics": metrics, "timing": timing, "arrays": arrays}
+    return {"key": point_key(config), "code": code_fingerprint(), "config": config, "metrics": metrics,
+            "timing": timing, "arrays": arrays}
 
 
 def run_batch(configs: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -194,16 +194,19 @@ def _learner_params(name: str, mission, overrides: dict, episodes: int | None, s
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) if want in ("float", "int") \
                 else isinstance(v, str)
             if not ok or (want == "int" and not isinstance(v, int)):
-                raise _err(src, f"{where}.learner.{k}", f"expected {'a number' if want != 'str' else 'text'}, got {v!r}")
+                what = "a number" if want != "str" else "text"
+                raise _err(src, f"{where}.learner.{k}", f"expected {what}, got {v!r}")
             proto = dataclasses.replace(proto, **{k: float(v) if want == "float" else v})
     bounds = {"alpha": (0.0, 1.0, False), "gamma": (0.0, 1.0, True), "eps_start": (0.0, 1.0, True),
               "eps_end": (0.0, 1.0, True), "alpha_min": (0.0, 1.0, True), "alpha_decay": (0.0, float("inf"), True)}
     for k, (lo, hi, lo_ok) in bounds.items():
         v = getattr(proto, k)
         if not (lo <= v <= hi) or (v == lo and not lo_ok):
-            raise _err(src, f"{where}.learner.{k}", f"expected a value in {'[' if lo_ok else '('}{lo:g}, {hi:g}], got {v!r}")
+            opening = "[" if lo_ok else "("
+            raise _err(src, f"{where}.learner.{k}", f"expected a value in {opening}{lo:g}, {hi:g}], got {v!r}")
     if proto.eps_zero_episode < 1:
-        raise _err(src, f"{where}.learner.eps_zero_episode", f"expected a positive integer, got {proto.eps_zero_episode}")
+        raise _err(src, f"{where}.learner.eps_zero_episode",
+                   f"expected a positive integer, got {proto.eps_zero_episode}")
     return proto.to_dict()
 
 
@@ -245,8 +248,10 @@ def expand(spec: dict[str, Any]) -> list[Point]:
     from sim.evaluate import POLICY_NAMES
 
     policies = spec.get("policies", [])
-    if not isinstance(policies, list) or not all(p in POLICY_NAMES for p in policies) or len(set(policies)) != len(policies):
-        raise _err(src, "policies", f"expected a list of distinct names from {', '.join(POLICY_NAMES)}, got {policies!r}")
+    if not isinstance(policies, list) or not all(p in POLICY_NAMES for p in policies) \
+            or len(set(policies)) != len(policies):
+        raise _err(src, "policies",
+                   f"expected a list of distinct names from {', '.join(POLICY_NAMES)}, got {policies!r}")
     training = spec.get("training") or {}
     if not isinstance(training, dict) or set(training) - {"episodes"}:
         raise _err(src, "training", f"expected a mapping {{episodes: N}}, got {training!r}")
@@ -290,7 +295,8 @@ def expand(spec: dict[str, Any]) -> list[Point]:
             md = mission.to_dict()  # normalised (floats as floats), so equal science gives equal keys
             labels = {"mission": case["mission"], **{k: _label(v) for k, v in mission_overrides.items()}}
             names = [overrides["learner"]] if "learner" in overrides else learners
-            learner_overrides = {k.removeprefix("learner."): v for k, v in overrides.items() if k.startswith("learner.")}
+            learner_overrides = {k.removeprefix("learner."): v for k, v in overrides.items()
+                                 if k.startswith("learner.")}
             for name in names:
                 params = _learner_params(name, mission, learner_overrides, episodes, src, w)
                 for s in seeds:

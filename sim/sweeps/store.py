@@ -97,7 +97,8 @@ def rows(points: list[Point], records: dict[str, dict[str, Any]]) -> list[dict[s
     by_setting: dict[str, dict[str, np.ndarray]] = {}
     for pt in points:
         if pt.config["policy"] != LEARNED:
-            by_setting.setdefault(pt.setting_key, {})[pt.config["policy"]] = records[pt.key]["arrays"]["episode_mean_min"]
+            per_episode = records[pt.key]["arrays"]["episode_mean_min"]
+            by_setting.setdefault(pt.setting_key, {})[pt.config["policy"]] = per_episode
     refs = sorted({name for d in by_setting.values() for name in d})
     label_cols: list[str] = []
     for pt in points:
