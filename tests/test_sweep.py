@@ -295,3 +295,20 @@ def test_tuav_reproduce_is_the_shipped_spec():
     committed = json.loads((ROOT / "results" / "config.json").read_text())
     committed.pop("versions")
     assert committed == {k: v for k, v in config.items() if k != "versions"}
+
+
+def test_gain_figure_from_a_sweep_table(tmp_path, capsys):
+    from sim.sweeps import plot
+
+    spec = tmp_path / "fig.yaml"
+    spec.write_text(f"missions: {{s1: {ROOT / 'mission_configs' / 'scenario-1.yaml'}}}\n"
+                    "grid: {radio.pt_w: [25.0, 45.0], radio.separation_m: [0.5, 1.0]}\nlearners: [decay]\n"
+                    "seeds: [0, 1]\npolicies: [oracle, no-charge]\ntraining: {episodes: 300}\n"
+                    "evaluation: {episodes: 100, seed: 0}\n")
+    run_sweep(expand(load_spec(spec)), tmp_path / "o", workers=1, progress=False)
+    png = tmp_path / "gain.png"
+    assert plot.main([str(tmp_path / "o" / "results.csv"), str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a table without the swept column: one line, exit 2
+    assert plot.main([str(tmp_path / "o" / "results.csv"), str(png), "--hue", "battery.levels"]) == 2
+    assert "expected columns radio.pt_w, battery.levels" in capsys.readouterr().err
