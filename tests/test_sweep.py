@@ -103,12 +103,16 @@ def test_local_sweep_rows_match_points_run_one_by_one_and_resume(tmp_path):
     lost = [r["point"] for r in table[::7][:3]]
     for key in lost:
         (out / "points" / f"{key}.npz").unlink()
-    (out / "points" / f".{lost[0]}.npz.999.tmp").write_bytes(b"half a point")
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    (out / "points" / f".{lost[0]}.npz.{gone.pid}.tmp").write_bytes(b"half a point, its writer gone")
+    busy = out / "points" / f".{lost[1]}.npz.{os.getppid()}.tmp"  # its writer (another sweep) still running
+    busy.write_bytes(b"being written")
     before = (out / "results.csv").read_bytes()
     rep = run_sweep(expand(load_spec(spec)), out, workers=1, progress=False)
     assert (rep.ran, rep.already_done) == (3, n - 3)
     assert (out / "results.csv").read_bytes() == before
-    assert not list((out / "points").glob(".*.tmp"))
+    assert list((out / "points").glob(".*.tmp")) == [busy]
 
 
 def test_tasks_filled_by_estimated_cost(tmp_path):

@@ -34,6 +34,20 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+def _writer_alive(tmp: Path) -> bool:
+    """A temporary file is named .KEY.npz.PID.tmp: is its writer still running?"""
+    pid = tmp.name.rsplit(".", 2)[-2]
+    if not pid.isdigit() or int(pid) == os.getpid():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, someone else's
+        return True
+    return True
+
+
 class PointStore:
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
@@ -44,7 +58,8 @@ class PointStore:
         except OSError as e:
             raise UserError(f"{self.folder}: cannot create the sweep's point folder: {e}") from None
         for tmp in self.folder.glob(".*.tmp"):  # left by a write that was killed midway: never a point
-            tmp.unlink(missing_ok=True)
+            if not _writer_alive(tmp):  # (another sweep on this folder may be writing it right now)
+                tmp.unlink(missing_ok=True)
         return self
 
     def path(self, key: str) -> Path:
