@@ -316,3 +316,14 @@ def test_gain_figure_from_a_sweep_table(tmp_path, capsys):
     # a table without the swept column: one line, exit 2
     assert plot.main([str(tmp_path / "o" / "results.csv"), str(png), "--hue", "battery.levels"]) == 2
     assert "expected columns radio.pt_w, battery.levels" in capsys.readouterr().err
+
+
+def test_a_worker_with_other_code_is_refused(tmp_path, monkeypatch):
+    from companion.errors import UserError
+    from sim.sweeps import runner
+
+    points = expand(load_spec(_spec(tmp_path, "other", 100, 1)))
+    monkeypatch.setattr(runner, "code_fingerprint", lambda: "the-driver's")  # the worker (here: in-process) differs
+    with pytest.raises(UserError, match="runs other tuav code"):
+        run_sweep(points, tmp_path / "o", workers=1, progress=False)
+    assert not list((tmp_path / "o" / "points").glob("*.npz"))  # nothing of it stored
