@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 # remove it from .venv, which it keeps exactly as the lock says).
 UV_DIR := .uv
 UV     := $(UV_DIR)/bin/uv
-EXTRAS := --extra sim --extra dev
+EXTRAS := --extra sim --extra dev --extra cluster
 # Use the Python found above, never one that uv downloads.
 export UV_PYTHON_DOWNLOADS := never
 export UV_PROJECT_ENVIRONMENT := $(VENV)
