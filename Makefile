@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench faults lint clean
+.PHONY: demo test bench faults lint clean sitl
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "Python 3.11+ needed, found " + sys.version' 
@@ -30,3 +30,8 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache
+
+# The tests on the real autopilots (ArduCopter SITL, PX4 SIH from ../shared/sitl); they say so when
+# the binaries are missing. One worker: each SITL already takes a core.
+sitl: $(STAMP)
+	$(BIN)/python -m pytest -m sitl -q -p no:cacheprovider
