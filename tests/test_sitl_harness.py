@@ -67,7 +67,7 @@ def test_sitl_starts_in_own_namespace_and_stops_clean(autopilot):
             assert s.in_namespace(_tcp_port_open, 5763)  # "loopback" here is the sim's own lo
         assert run_dir.is_dir()
     assert not s.alive()
-    assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+    assert not os.path.exists(f"/proc/{pid}")  # reaped by stop()
     assert not run_dir.exists()
     if autopilot == "px4":
         assert not (sitl_mod.PX4_TMP / f"px4-sock-{s.instance}").exists()
