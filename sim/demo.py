@@ -18,10 +18,12 @@ group is sent SIGTERM, then SIGKILL after a bounded wait: nothing is left behind
 from __future__ import annotations
 
 import atexit
+import contextlib
 import json
 import math
 import os
 import select
+import shutil
 import signal
 import socket
 import subprocess
@@ -32,6 +34,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from companion import grid
 from companion.errors import UserError
@@ -169,6 +173,15 @@ class DemoOptions:
     verbose: bool = False
     injector: str | None = None  # "unsigned": an unsigned intruder on the companion's autopilot link
     attack_from_s: float = 60.0  # vehicle time the intruder starts
+    # A real autopilot instead of the mock: "px4" (PX4 SIH) or "ardupilot" (ArduCopter SITL), from
+    # sim/standins/sitl.py, in its own network namespace; the companion and the emulator join it.
+    autopilot_sitl: str | None = None
+    batteries_wh: list[float] | None = None  # initial batteries instead of the seed's draw (short episodes)
+
+
+# A SITL's own speed-up when none is given: modest, the machine's other work shares its cores.
+SITL_DEFAULT_SPEEDUP = 5.0
+SITL_RUAV_PORT = 14600  # the rUAV link inside the SITL's namespace (no SITL port; nothing else lives there)
 
 
 def longest_episode_s(mission) -> float:
@@ -250,6 +263,10 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     say = say or (lambda text: print(f"[demo] {text}", file=sys.stderr, flush=True))
     wall0 = time.monotonic()
     mission = load_mission(opt.mission_path)
+    if opt.autopilot_sitl is not None:
+        if opt.faults or opt.injector:
+            raise UserError("--autopilot-sitl: --faults and --intruder act on the mock vehicle; not with a SITL")
+        opt.flavour = opt.autopilot_sitl
     if opt.flavour not in ("px4", "ardupilot"):
         raise UserError(f"--flavour: expected px4 or ardupilot, got {opt.flavour!r}")
     if opt.speedup is not None and not opt.speedup > 0:
@@ -263,12 +280,27 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
 
         load_signing_key(opt.signing_key_file)  # a missing/empty key file is a user error now, not in a child
     batteries, start_cell = initial_batteries_from_seed(mission, opt.seed)
+    if opt.batteries_wh is not None:
+        if len(opt.batteries_wh) != mission.n_ruavs:
+            raise UserError(f"--batteries: expected {mission.n_ruavs} values (one per rUAV), got {len(opt.batteries_wh)}")
+        batteries = np.asarray(opt.batteries_wh, dtype=float)
+    if opt.autopilot_sitl is not None:
+        # A SITL's home is its local origin: the companion's "nearest cell after takeoff" is the
+        # cell nearest (0, 0), and the offline simulation starts there too.
+        start_cell = grid.nearest_cell(mission, 0.0, 0.0)
     if mission.deployment.start_cell is not None:  # the companion flies to a fixed start cell: so does the sim
         start_cell = grid.cell_index(*mission.deployment.start_cell, mission.grid.cols)
     # The offline simulation first: it is the comparison, and its length sets the automatic speed-up.
     sim = simulate_episode(mission, str(policy), batteries, start_cell, seed=opt.seed)
-    speedup = opt.speedup if opt.speedup is not None else auto_speedup(60.0 * max(sim["flying_time_min"]))
-    timeout_s = opt.timeout_s if opt.timeout_s is not None else default_timeout_s(mission, speedup)
+    if opt.autopilot_sitl is not None:
+        speedup = opt.speedup if opt.speedup is not None else SITL_DEFAULT_SPEEDUP
+        # the episode as simulated, plus arming, takeoff, transit and landing; a real autopilot's
+        # speed-up is a goal it may fall short of on a loaded machine, hence the factor 2
+        timeout_s = opt.timeout_s if opt.timeout_s is not None else (
+            60.0 + 2.0 * (60.0 * max(sim["flying_time_min"]) + 2 * TAKEOFF_AND_LANDING_S) / speedup)
+    else:
+        speedup = opt.speedup if opt.speedup is not None else auto_speedup(60.0 * max(sim["flying_time_min"]))
+        timeout_s = opt.timeout_s if opt.timeout_s is not None else default_timeout_s(mission, speedup)
     if opt.faults:
         _warn_if_blackout_hidden(opt, mission, speedup, say)
     home_n, home_e, _ = grid.cell_setpoint_ned(mission, start_cell)
@@ -282,7 +314,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     p_mock_to_comp = tap.mock_port if tap is not None else p_comp
     sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
     comp_floor = [] if opt.wall_floor_s is None else ["--failsafe-wall-floor", f"{opt.wall_floor_s:g}"]
-    say(f"mission {mission.name}, {opt.flavour}, seed {opt.seed}: batteries "
+    target = f"{opt.flavour} SITL" if opt.autopilot_sitl else opt.flavour
+    say(f"mission {mission.name}, {target}, seed {opt.seed}: batteries "
         f"{[round(float(b), 2) for b in batteries]} Wh, start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
         f"speedup {speedup:g}, logs in {log_dir}")
 
@@ -299,16 +332,31 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     children = Children(progress)
     restore = _install_cleanup(children)
     status: dict[str, Any] = {"timed_out": False}
+    sitl = None
+
+    def wrap(argv: list[str]) -> list[str]:  # the children join a SITL's namespace, if there is one
+        return argv if sitl is None else sitl.nsenter_argv(argv)
+
+    ap_url, emu_vehicle_url = f"udpin:127.0.0.1:{p_comp}", f"udpin:127.0.0.1:{p_emu}"
     try:
-        companion = children.start("companion", _tuav(
+        if opt.autopilot_sitl is not None:
+            from sim.standins.sitl import Sitl
+
+            say(f"starting {opt.autopilot_sitl} SITL at {speedup:g}x and waiting until it is ready to arm ...")
+            sitl = Sitl(opt.autopilot_sitl, speedup=speedup).start()
+            status["sitl"] = {"autopilot": opt.autopilot_sitl, "ready": sitl.ready_line}
+            say(f"{opt.autopilot_sitl} SITL: {sitl.ready_line}")
+            ap_url, emu_vehicle_url = sitl.companion_url, sitl.second_url
+            p_ruav = SITL_RUAV_PORT
+        companion = children.start("companion", wrap(_tuav(
             "companion", "--policy", str(policy), "--mission", str(opt.mission_path),
-            "--autopilot", f"udpin:127.0.0.1:{p_comp}", "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
-            "--log", str(comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor), log_dir)
-        emulator = children.start("ruavs", _tuav(
-            "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
+            "--autopilot", ap_url, "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
+            "--log", str(comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor)), log_dir)
+        emulator = children.start("ruavs", wrap(_tuav(
+            "ruavs", "--mission", str(opt.mission_path), "--vehicle", emu_vehicle_url,
             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
             "--speedup", f"{speedup:g}", "--summary-json", str(emu_summary),
-            "--max-wall-s", f"{timeout_s + ORPHAN_GRACE_S:g}", *sign), log_dir)
+            "--max-wall-s", f"{timeout_s + ORPHAN_GRACE_S:g}", *sign)), log_dir)
         mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
                      "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
                      "--mission", str(opt.mission_path), "--events", str(mock_events),
@@ -317,8 +365,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
             mock_args += ["--faults", opt.faults]
         if opt.wall_floor_s is not None:
             mock_args += ["--loss-wall-floor-s", f"{opt.wall_floor_s:g}"]
-        mock = children.start("mock", _tuav(*mock_args), log_dir)
-        say("mock vehicle, rUAV emulator and companion started")
+        mock = children.start("mock", _tuav(*mock_args), log_dir) if sitl is None else None
+        say(f"{'mock vehicle' if sitl is None else opt.flavour + ' SITL'}, rUAV emulator and companion started")
         deadline = wall0 + timeout_s
         while companion.proc.poll() is None:
             if time.monotonic() > deadline:
@@ -326,10 +374,13 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
                 say(f"timeout: the companion did not finish within {timeout_s:g} s wall")
                 break
             for c in (mock, emulator):
-                if c.proc.poll() not in (None, 0) and "died" not in status:
+                if c is not None and c.proc.poll() not in (None, 0) and "died" not in status:
                     status["died"] = c.name
                     say(f"{c.name} exited with code {c.proc.returncode}; see {c.stderr_path}")
-            if "died" in status and status["died"] == "mock":
+            if sitl is not None and not sitl.alive() and "died" not in status:
+                status["died"] = "sitl"
+                say(f"the {opt.flavour} SITL exited; its log: {sitl.log_path}")
+            if status.get("died") in ("mock", "sitl"):
                 break
             time.sleep(0.05)
         status["companion_rc"] = companion.proc.poll()
@@ -345,6 +396,10 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         restore()
         if tap is not None:
             tap.close()
+        if sitl is not None:
+            with contextlib.suppress(OSError):  # keep the autopilot's log beside the others
+                shutil.copyfile(sitl.log_path, log_dir / f"{opt.flavour}-sitl.log")
+            sitl.stop()
     for c in children.children:
         if c.thread is not None:
             c.thread.join(2.0)
@@ -367,7 +422,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         "sim": {"flying_time_min": sim["flying_time_min"], "harvested_wh": sim["harvested_wh_total"],
                 "n_steps": sim["n_steps"]},
         "run": {
-            "mission": mission.name, "flavour": opt.flavour, "seed": opt.seed, "speedup": speedup,
+            "mission": mission.name, "flavour": opt.flavour, "autopilot_sitl": opt.autopilot_sitl,
+            "seed": opt.seed, "speedup": speedup,
             "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(policy),
             "wall_floor_s": opt.wall_floor_s,
             "battery_wh": [float(b) for b in batteries],

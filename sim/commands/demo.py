@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from companion.errors import UserError
 from companion.signing import add_signing_argument
 
 
@@ -33,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--intruder", action="store_true",
                    help="fault run: an unsigned intruder on the companion's autopilot link tries to move the vehicle "
                         "(use with --signing-key-file: everything it sends must be dropped)")
+    p.add_argument("--autopilot-sitl", choices=("px4", "ardupilot"), default=None,
+                   help="fly a real autopilot instead of the mock: PX4 SIH or ArduCopter SITL from ../shared/sitl "
+                        "(or TUAV_SITL_DIR), in its own network namespace (needs root); default speed-up 5")
+    p.add_argument("--batteries", default=None, metavar="WH,WH,...",
+                   help="initial rUAV batteries instead of the seed's draw (e.g. 26,24,28: a short episode)")
     add_signing_argument(p)
 
 
@@ -61,7 +67,8 @@ def format_summary(out: dict) -> str:
             continue
         lines.append(f"  t={_fmt(t, 1)} s {ev.get('source')}: "
                      + ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("source", "t_vehicle_s")))
-    lines += [(f"mission {run['mission']} ({run['flavour']}, seed {run['seed']}, speedup {run['speedup']:g}), "
+    target = f"{run['flavour']} SITL" if run.get("autopilot_sitl") else run["flavour"]
+    lines += [(f"mission {run['mission']} ({target}, seed {run['seed']}, speedup {run['speedup']:g}), "
                f"batteries {[round(b, 2) for b in run['battery_wh']]} Wh, start cell {run['start_cell']}"),
               f"{'rUAV':>5} {'e2e min':>9} {'sim min':>9} {'diff':>7}"]
     for i, (a, b) in enumerate(zip(e2e["flying_time_min"], sim["flying_time_min"])):
@@ -79,7 +86,14 @@ def run(args: argparse.Namespace) -> int:
         from sim.faults import parse_faults
 
         parse_faults(args.faults)  # a bad SPEC is the user's error, reported before anything starts
-    opt = DemoOptions(mission_path=Path(args.mission), flavour=args.flavour, seed=args.seed, speedup=args.speedup,
+    batteries = None
+    if args.batteries:
+        try:
+            batteries = [float(x) for x in args.batteries.split(",")]
+        except ValueError:
+            raise UserError(f"--batteries: expected comma-separated Wh values, got {args.batteries!r}") from None
+    opt = DemoOptions(mission_path=Path(args.mission), flavour=args.flavour,
+                      autopilot_sitl=args.autopilot_sitl, batteries_wh=batteries, seed=args.seed, speedup=args.speedup,
                       faults=args.faults, signing_key_file=args.signing_key_file,
                       policy_path=Path(args.policy) if args.policy else None,
                       log_dir=Path(args.log_dir) if args.log_dir else None, timeout_s=args.timeout,

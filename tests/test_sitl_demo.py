@@ -1,0 +1,33 @@
+"""``tuav demo --autopilot-sitl``: the same end-to-end run and table as on the mock, on PX4 SIH and
+ArduCopter SITL (short scenario-1 episodes: batteries 22.5/21.5/23.5 Wh, 1.8-4.2 min)."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim.commands.demo import format_summary
+from sim.demo import DemoOptions, run_demo
+from tests.sitl_support import require_sitl
+
+BATTERIES = [22.5, 21.5, 23.5]
+# The harvest gap on PX4 SIH: it hovers 0.29 m (median) off the setpoint, and at h = 1 m the Friis
+# power falls fast with that offset (measured -14..-16 %, docs/end-to-end.md). ArduCopter: ~1-3 %.
+HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.25}
+
+
+@pytest.mark.sitl
+@pytest.mark.parametrize("autopilot,speedup", [("ardupilot", 10.0), ("px4", 5.0)])
+def test_demo_on_real_autopilot_matches_simulation(tmp_path, autopilot, speedup):
+    require_sitl(autopilot)
+    out = run_demo(DemoOptions(autopilot_sitl=autopilot, speedup=speedup, batteries_wh=BATTERIES,
+                               log_dir=tmp_path, timeout_s=240.0))
+    text = format_summary(out)
+    e2e, sim = out["e2e"], out["sim"]
+    assert e2e["completed"], text
+    assert out["run"]["sitl"]["ready"].startswith("READY")
+    assert f"{autopilot} SITL" in text
+    for a, b in zip(e2e["flying_time_min"], sim["flying_time_min"], strict=True):
+        assert abs(a - b) <= 0.25, text
+    gap = e2e["harvested_wh"] / sim["harvested_wh"] - 1.0
+    assert abs(gap) <= HARVEST_TOL[autopilot], f"harvest gap {gap:+.1%}\n{text}"
+    assert (tmp_path / f"{autopilot}-sitl.log").stat().st_size > 0
