@@ -6,8 +6,6 @@ a difference between the mock and the real thing fails here.
 Deliberate differences (docs/mock-vehicle.md, "Conformance"), each tested as such:
 - ``MOCK_TRACKS_PERFECTLY``: the mock flies its kinematic model exactly onto a position setpoint
   (hover error ~0); PX4 SIH hovers ~0.3-0.4 m off, ArduCopter ~0.02 m.
-- ``MOCK_NO_STATUSTEXT_ON_PX4``: neither mock flavour sends PX4's STATUSTEXTs; ArduPilot's arming
-  refusal text ("Arm: <mode> mode not armable") is sent by both.
 - ``MOCK_TIMEOUTS_AT_1X``: a PX4 SITL started with a speed factor S scales COM_OF_LOSS_T (and the
   other loss timeouts) by S so they stay the same in wall time; the mock keeps PX4's stock values at
   any speed-up. The tests read COM_OF_LOSS_T from the target.

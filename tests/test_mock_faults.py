@@ -135,7 +135,9 @@ def test_nak_and_refuse_mode_over_the_wire():
             c.stream_setpoints((0, 0, -3), wall_s=0.5)
             c.setpoint(0, 0, -3)
             assert c.set_mode("OFFBOARD").result == mavlink.MAV_RESULT_DENIED  # stream ok, but refused
-            assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF).result == mavlink.MAV_RESULT_DENIED  # still ACKed
+            # still ACKed (disarmed: PX4 accepts a takeoff and selects Takeoff, nothing moves)
+            assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF).result == mavlink.MAV_RESULT_ACCEPTED
+            assert not srv.vehicle.armed
         finally:
             c.close()
     assert srv.vehicle.counters["naks_withheld"] == 1

@@ -51,7 +51,7 @@ def test_mavsdk_px4_arm_takeoff_offboard_position(tmp_path):
 
             target = PositionNedYaw(12.0, -6.0, -5.0, 0.0)
             offboard.set_position_ned(target)  # MAVSDK now streams it at 20 Hz
-            time.sleep(1.5 / SPEEDUP + 0.3)  # > 1 s of vehicle time of stream before the switch
+            time.sleep(1.5 / SPEEDUP + 0.3)  # a stream first (one setpoint also does: tests/test_conformance)
             offboard.start()
             assert _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 5.0)
 

@@ -48,23 +48,23 @@ def test_px4_offboard_rules_over_the_wire():
         c = Client(url)
         try:
             assert c.wait_heartbeat().autopilot == mavlink.MAV_AUTOPILOT_PX4
-            assert c.mode() == "POSCTL"
+            assert c.mode() == "LOITER"  # PX4 boots in Hold (AUTO.LOITER)
             assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
             assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
                              488.0 + 6.0).result == mavlink.MAV_RESULT_ACCEPTED  # AMSL, as PX4 reads it
             assert c.wait("LOCAL_POSITION_NED", 10, lambda m: m.z < -5.8) is not None
-            # no stream: refused
+            # no setpoint yet: refused
             ack = c.set_mode("OFFBOARD")
-            assert ack is not None and ack.result == mavlink.MAV_RESULT_DENIED
-            # stream 20 Hz wall (4 Hz vehicle) for 2 vehicle seconds, then accepted
+            assert ack is not None and ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            # one setpoint, then the switch: accepted (the signal is recent, within COM_OF_LOSS_T)
             target = (8.0, -4.0, -6.0)
-            c.stream_setpoints(target, wall_s=2.0 / SPEEDUP, rate_hz=20.0)
             c.setpoint(*target)
             ack = c.set_mode("OFFBOARD")
             assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
             last = c.stream_setpoints(target, wall_s=6.0, rate_hz=20.0, until=lambda m: near(m, target, 0.1))
             assert near(last, target, 0.1) and c.mode() == "OFFBOARD"
-            # stop streaming: back to position mode after COM_OF_LOSS_T (1 vehicle s = 0.2 wall s)
+            # stop streaming: Position mode after COM_OF_LOSS_T (1 vehicle s = 0.2 wall s); with no
+            # RC it cannot run there, so it descends (tests/test_conformance)
             hb = c.wait("HEARTBEAT", 3, lambda m: (m.custom_mode >> 16) & 0xFF == 3)
             assert hb is not None and c.mode() == "POSCTL"
             assert srv.vehicle.mode == "POSCTL"

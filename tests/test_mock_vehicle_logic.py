@@ -80,6 +80,8 @@ class Sim:
 
 
 OFFBOARD_P = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD, 0)
+LOITER_P = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mavutil.PX4_CUSTOM_MAIN_MODE_AUTO,
+            mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER)
 
 
 # ------------------------------------------------------------------ kinematics
@@ -164,24 +166,37 @@ def _px4_in_air(s: Sim):
     assert s.v.kin.pos[2] == pytest.approx(-2.5, abs=0.25)  # MIS_TAKEOFF_ALT
 
 
-def test_px4_offboard_refused_without_stream_then_accepted():
+def test_px4_offboard_refused_without_setpoint_then_accepted_after_one():
+    """PX4's offboardCheck.cpp: the offboard signal is there once a setpoint is recent (within
+    COM_OF_LOSS_T); no stream length or rate is required (MAVSDK: one setpoint, then start)."""
     s = Sim()
     _px4_in_air(s)
-    assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *OFFBOARD_P)) == mavlink.MAV_RESULT_DENIED
-    s.run(0.9, setpoint=(5, 0, -5))  # streamed, but not for more than 1 s yet
-    assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *OFFBOARD_P)) == mavlink.MAV_RESULT_DENIED
-    s.run(0.3, setpoint=(5, 0, -5))
+    assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *OFFBOARD_P)) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    s.run(DT, setpoint=(5, 0, -5))  # one setpoint
     assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *OFFBOARD_P)) == mavlink.MAV_RESULT_ACCEPTED
     assert s.mode_string() == "OFFBOARD"
     s.run(8.0, setpoint=(5, 0, -5))
     assert s.v.kin.pos == pytest.approx([5, 0, -5], abs=0.05)
 
 
-def test_px4_offboard_refused_for_slow_stream():
+def test_px4_offboard_refused_once_the_last_setpoint_is_older_than_com_of_loss_t():
     s = Sim()
     _px4_in_air(s)
-    s.run(3.0, setpoint=(5, 0, -5), rate_hz=1.9)  # below 2 Hz
-    assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *OFFBOARD_P)) == mavlink.MAV_RESULT_DENIED
+    s.run(DT, setpoint=(5, 0, -5))
+    s.run(0.9)  # 0.9 s < COM_OF_LOSS_T (1 s): still recent
+    assert s.v.offboard_signal_ok(s.t)
+    s.run(0.2)
+    assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *OFFBOARD_P)) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert s.mode_string() == "LOITER"
+
+
+def test_px4_disarmed_any_mode_selectable_but_arming_refused_without_offboard_signal():
+    s = Sim()
+    assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *OFFBOARD_P)) == mavlink.MAV_RESULT_ACCEPTED
+    s.run(2.0)
+    assert s.mode_string() == "OFFBOARD"  # no failsafe while disarmed
+    assert s.ack(cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert not s.v.armed
 
 
 def test_px4_offboard_loss_falls_back_to_posctl_after_com_of_loss_t():
@@ -198,8 +213,20 @@ def test_px4_offboard_loss_falls_back_to_posctl_after_com_of_loss_t():
     lost = [e for e in s.events if e[0] == "offboard_lost"]
     assert len(lost) == 1 and 1.0 < lost[0][1] - t_last <= 1.0 + 2 * DT
     pos = list(s.v.kin.pos)
-    s.run(3.0)  # position mode holds where it is (no teleport, no drift back)
-    assert math.dist(pos, s.v.kin.pos) < 1.0
+    s.run(3.0)  # Position mode with no RC cannot run: PX4 descends where it is (MPC_LAND_SPEED)
+    assert math.hypot(pos[0] - s.v.kin.pos[0], pos[1] - s.v.kin.pos[1]) < 0.1
+    assert s.v.kin.pos[2] - pos[2] == pytest.approx(3.0 * 0.7, abs=0.4)
+    s.run(10.0)
+    assert not s.v.armed and s.v.kin.on_ground  # landed, then auto-disarmed (COM_DISARM_LAND)
+
+
+def test_px4_position_mode_holds_with_a_pilot_on_the_sticks():
+    s = Sim()
+    _px4_in_air(s)
+    s.v.pilot_set_mode("POSCTL", s.t)  # the override fault: a pilot, so manual control
+    pos = list(s.v.kin.pos)
+    s.run(3.0)
+    assert math.dist(pos, s.v.kin.pos) < 0.1 and s.v.armed
 
 
 def test_px4_com_of_loss_t_param_is_honoured():
@@ -217,7 +244,11 @@ def test_px4_com_of_loss_t_param_is_honoured():
 
 def test_px4_setpoints_ignored_outside_offboard_and_takeoff_needs_arming():
     s = Sim()
-    assert s.ack(cmd(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5)) == mavlink.MAV_RESULT_DENIED
+    # disarmed: PX4 ACKs the takeoff and selects Takeoff, nothing moves (tests/test_conformance)
+    assert s.ack(cmd(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5)) == mavlink.MAV_RESULT_ACCEPTED
+    s.run(2.0)
+    assert s.mode_string() == "TAKEOFF" and s.v.kin.on_ground and not s.v.armed
+    assert s.ack(cmd(mavlink.MAV_CMD_DO_SET_MODE, *LOITER_P)) == mavlink.MAV_RESULT_ACCEPTED
     _px4_in_air(s)
     s.run(3.0, setpoint=(20, 0, -5))
     assert abs(s.v.kin.pos[0]) < 0.01  # LOITER: the stream is only recorded

@@ -24,25 +24,32 @@ PX4_PARAMS: dict[str, tuple[float, int]] = {
     "COM_DISARM_LAND": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),   # auto-disarm after landing, s
     "COM_DISARM_PRFLT": (10.0, mavlink.MAV_PARAM_TYPE_REAL32),  # auto-disarm if no takeoff, s
     "MIS_TAKEOFF_ALT": (2.5, mavlink.MAV_PARAM_TYPE_REAL32),   # default takeoff altitude, m
-    "MPC_XY_VEL_MAX": (8.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "MPC_ACC_HOR_MAX": (4.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MPC_XY_VEL_MAX": (12.0, mavlink.MAV_PARAM_TYPE_REAL32),   # PX4 v1.16 stock (tests/test_conformance)
+    "MPC_ACC_HOR_MAX": (5.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MPC_XY_CRUISE": (5.0, mavlink.MAV_PARAM_TYPE_REAL32),     # informative only
     "MPC_Z_VEL_MAX_UP": (3.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_Z_VEL_MAX_DN": (1.5, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_LAND_SPEED": (0.7, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_TKO_SPEED": (1.5, mavlink.MAV_PARAM_TYPE_REAL32),
-    "NAV_DLL_ACT": (0, mavlink.MAV_PARAM_TYPE_INT32),
+    "NAV_DLL_ACT": (0, mavlink.MAV_PARAM_TYPE_INT32),          # data-link loss action (0: none)
+    "NAV_RCL_ACT": (2, mavlink.MAV_PARAM_TYPE_INT32),          # RC loss action, informative only
+    "COM_RC_IN_MODE": (1, mavlink.MAV_PARAM_TYPE_INT32),       # SITL's rcS: joystick only (no RC here)
+    "COM_DL_LOSS_T": (10, mavlink.MAV_PARAM_TYPE_INT32),
+    "COM_OBC_LOSS_T": (5.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "SYS_AUTOSTART": (4001, mavlink.MAV_PARAM_TYPE_INT32),
     "MAV_SYS_ID": (1, mavlink.MAV_PARAM_TYPE_INT32),
 }
 
 ARDUPILOT_PARAMS: dict[str, tuple[float, int]] = {
-    "WPNAV_SPEED": (800.0, mavlink.MAV_PARAM_TYPE_REAL32),     # cm/s
-    "WPNAV_ACCEL": (400.0, mavlink.MAV_PARAM_TYPE_REAL32),     # cm/s/s
-    "WPNAV_SPEED_UP": (300.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "WPNAV_SPEED": (1000.0, mavlink.MAV_PARAM_TYPE_REAL32),    # cm/s; ArduCopter 4.7 stock (test_conformance)
+    "WPNAV_ACCEL": (250.0, mavlink.MAV_PARAM_TYPE_REAL32),     # cm/s/s
+    "WPNAV_SPEED_UP": (250.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "WPNAV_SPEED_DN": (150.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "LAND_SPEED": (50.0, mavlink.MAV_PARAM_TYPE_REAL32),       # cm/s, final descent
-    "DISARM_DELAY": (10, mavlink.MAV_PARAM_TYPE_INT16),        # s, auto-disarm on the ground
-    "FS_GCS_ENABLE": (0, mavlink.MAV_PARAM_TYPE_INT8),
+    "LAND_SPEED": (50, mavlink.MAV_PARAM_TYPE_INT16),          # cm/s, final descent
+    "DISARM_DELAY": (10, mavlink.MAV_PARAM_TYPE_INT8),         # s, auto-disarm on the ground
+    "FS_GCS_ENABLE": (0, mavlink.MAV_PARAM_TYPE_INT8),         # GCS (companion) loss failsafe: off
+    "FS_GCS_TIMEOUT": (5.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "FS_OPTIONS": (16, mavlink.MAV_PARAM_TYPE_INT32),
     "GUID_TIMEOUT": (3.0, mavlink.MAV_PARAM_TYPE_REAL32),      # informative only
     "SYSID_THISMAV": (1, mavlink.MAV_PARAM_TYPE_INT16),
     "FRAME_CLASS": (1, mavlink.MAV_PARAM_TYPE_INT8),           # quad
@@ -110,11 +117,11 @@ class Flavour:
 
 
 PX4 = Flavour(
-    name="px4", autopilot=mavlink.MAV_AUTOPILOT_PX4, boot_mode="POSCTL", external_mode="OFFBOARD",
+    name="px4", autopilot=mavlink.MAV_AUTOPILOT_PX4, boot_mode="LOITER", external_mode="OFFBOARD",
     fallback_mode="POSCTL", override_mode="POSCTL", takeoff_mode="TAKEOFF", after_takeoff_mode="LOITER",
     land_mode="LAND", rtl_mode="RTL",
     armable_modes=frozenset({"MANUAL", "STABILIZED", "ALTCTL", "POSCTL", "LOITER", "TAKEOFF", "OFFBOARD", "ACRO"}),
-    params=PX4_PARAMS, version=(1, 14, 0))
+    params=PX4_PARAMS, version=(1, 16, 0))
 
 ARDUPILOT = Flavour(
     name="ardupilot", autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, boot_mode="STABILIZE",

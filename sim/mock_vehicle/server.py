@@ -81,8 +81,9 @@ class MockVehicleServer:
         self._stop = threading.Event()
         self.sim_t = 0.0
         self._wall0: float | None = None
-        self._next_due: dict[int, float] = {}
-        self._sched_rate: dict[int, float] = {}
+        # per (link index, message id): message rates are per link, as on PX4 and ArduPilot
+        self._next_due: dict[tuple[int, int], float] = {}
+        self._sched_rate: dict[tuple[int, int], float] = {}
         self._next_summary_s = SUMMARY_EVERY_S
         self._bad_reported = 0
         self.counters: dict[str, int] = {"messages_in": 0, "messages_out": 0, "own_echo": 0, "unknown_msgid": 0,
@@ -176,19 +177,24 @@ class MockVehicleServer:
             self._summarise_bad_input()
 
     def _emit_due(self, t: float) -> None:
-        for msg_id, rate in self.vehicle.rates_hz.items():
-            if rate != self._sched_rate.get(msg_id):
-                self._sched_rate[msg_id] = rate
-                self._next_due[msg_id] = t
-            if rate <= 0 or self._next_due[msg_id] > t + 1e-9:
-                continue
-            period = 1.0 / rate
-            nd = self._next_due[msg_id] + period
-            self._next_due[msg_id] = nd if nd > t else t + period
-            self.send(self.vehicle.build(msg_id, t), t)
+        built: dict[int, object] = {}
+        for i in range(len(self.links) or 1):
+            for msg_id, rate in self.vehicle.link_rates(i).items():
+                key = (i, msg_id)
+                if rate != self._sched_rate.get(key):
+                    self._sched_rate[key] = rate
+                    self._next_due[key] = t
+                if rate <= 0 or self._next_due[key] > t + 1e-9:
+                    continue
+                period = 1.0 / rate
+                nd = self._next_due[key] + period
+                self._next_due[key] = nd if nd > t else t + period
+                if msg_id not in built:
+                    built[msg_id] = self.vehicle.build(msg_id, t)
+                self.send(built[msg_id], t, link_index=i)
 
     def _wait(self, now_v: float) -> None:
-        candidates = [d for m, d in self._next_due.items() if self.vehicle.rates_hz.get(m, 0) > 0]
+        candidates = [d for (i, m), d in self._next_due.items() if self.vehicle.link_rates(i).get(m, 0) > 0]
         if self.faults is not None and self.faults.next_due_s() is not None:
             candidates.append(self.faults.next_due_s())
         if self._overrides:
@@ -205,8 +211,9 @@ class MockVehicleServer:
             time.sleep(timeout)
 
     # ------------------------------------------------------------------ out
-    def send(self, msg, t: float) -> None:
-        """Pack once (signed if a key is set) and write to every link, through the fault layer."""
+    def send(self, msg, t: float, link_index: int | None = None) -> None:
+        """Pack once (signed if a key is set) and write to every link (or just ``link_index``),
+        through the fault layer."""
         if msg is None:
             return
         if self.encoder.signing.sign_outgoing:
@@ -220,6 +227,8 @@ class MockVehicleServer:
         buf = self._capture.buf
         self.counters["messages_out"] += 1
         for i, link in enumerate(self.links):
+            if link_index is not None and i != link_index:
+                continue
             if self.faults is None:
                 link.write(buf)
             else:
@@ -233,7 +242,7 @@ class MockVehicleServer:
             if h.direction == "out":
                 self.links[h.link_index].write(h.item)
             else:
-                self._dispatch(h.item, now_v)
+                self._dispatch(h.item, now_v, h.link_index)
 
     # ------------------------------------------------------------------ in
     def _receive(self, now_v: float) -> None:
@@ -241,10 +250,10 @@ class MockVehicleServer:
             for chunk in link.read_chunks():
                 for msg in self._parse(link, chunk, now_v):
                     if self.faults is None:
-                        self._dispatch(msg, now_v)
+                        self._dispatch(msg, now_v, i)
                     else:
                         for m in self.faults.incoming(i, msg, now_v):
-                            self._dispatch(m, now_v)
+                            self._dispatch(m, now_v, i)
 
     def _parse(self, link: Link, chunk: bytes, now_v: float) -> list:
         try:
@@ -283,7 +292,7 @@ class MockVehicleServer:
             self._bad_reported = total
             self.events("bad_input_summary", self.sim_t, counts=dict(self.bad_frames))
 
-    def _dispatch(self, msg, now_v: float) -> None:
+    def _dispatch(self, msg, now_v: float, link_index: int | None = None) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if src == (self.vehicle.cfg.sysid, self.vehicle.cfg.compid):
             self.counters["own_echo"] += 1  # our own frames looped back (e.g. a UDP broadcast)
@@ -292,6 +301,7 @@ class MockVehicleServer:
         if msg.get_type() == "HEARTBEAT" and src not in self.peers:
             self.peers.add(src)
             self.events("peer", now_v, sysid=src[0], compid=src[1], type=msg.type)
+        self.vehicle.current_link = link_index  # SET_MESSAGE_INTERVAL acts on the link it came in on
         try:
             replies = self.vehicle.handle(msg, now_v)
         except (ValueError, TypeError, OverflowError, KeyError, IndexError, AttributeError) as e:

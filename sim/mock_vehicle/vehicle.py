@@ -24,8 +24,6 @@ REF_LAT_DEG = 47.397742
 REF_LON_DEG = 8.545594
 REF_ALT_AMSL_M = 488.0
 
-STREAM_MAX_GAP_S = 0.5     # "more than 2 Hz": consecutive setpoints at most this far apart
-STREAM_MIN_LENGTH_S = 1.0  # "for more than 1 s" before OFFBOARD is accepted
 TAKEOFF_DONE_M = 0.2       # takeoff complete within this of the target altitude
 FORCE_DISARM_MAGIC = 21196
 MAX_TAKEOFF_ALT_M = 1000.0  # (D) a takeoff above this is refused as nonsense
@@ -119,16 +117,22 @@ class MockVehicle:
         self.hold_pos: list[float] | None = None
         self.takeoff_target: list[float] | None = None
         self.setpoint: Setpoint | None = None
-        self.stream_start_s: float | None = None
         self.last_setpoint_s: float | None = None
         self.battery_pct = 100.0
-        self.rates_hz = dict(DEFAULT_RATES_HZ)
+        # Message rates are per link (PX4: per MAVLink instance; ArduPilot: per serial port). The
+        # server sets current_link to the link a message came in on before handing it in.
+        self._rates_by_link: dict[int, dict[int, float]] = {}
+        self.current_link: int | None = None
+        # PX4: no RC / joystick (the SITL's COM_RC_IN_MODE 1 with none connected). Position and
+        # Altitude modes cannot run without it: in the air PX4 descends instead. The override fault
+        # is a pilot on the sticks, so it brings manual control.
+        self.manual_control = False
+        self._descend_reported = False
         self.counters: dict[str, int] = {"commands": 0, "unsupported_commands": 0, "setpoints": 0,
                                          "setpoints_ignored": 0, "naks_withheld": 0}
         self.boot_unix_s: float = 0.0  # set by the server: SYSTEM_TIME = boot_unix_s + now_s
         self.wall_clock: Callable[[], float] | None = None  # set by the server (time.monotonic)
         self.last_setpoint_wall_s: float | None = None
-        self.stream_count = 0  # setpoints in the current unbroken stream
 
     # ----------------------------------------------------------------- parameters -> limits
     def _apply_mission_limits(self, speed: float | None, accel: float | None) -> None:
@@ -146,7 +150,7 @@ class MockVehicle:
 
     def _limits(self) -> Limits:
         lim = self._param_limits()
-        if self.mode == self.fl.land_mode:  # the final descent's own speed
+        if self.mode == self.fl.land_mode or self._descending_without_rc():  # the final descent's own speed
             land = self.params.get("MPC_LAND_SPEED") if self.fl.is_px4 else self.params.get("LAND_SPEED") / 100.0
             lim.max_speed_down_m_s = max(0.1, land)
         return lim
@@ -206,7 +210,21 @@ class MockVehicle:
 
     def pilot_set_mode(self, mode: str, now_s: float) -> None:
         """A pilot on the RC switches the mode (the override fault); no command, no ACK."""
+        self.manual_control = True
         self._set_mode(mode, now_s, reason="pilot")
+
+    # ----------------------------------------------------------------- message rates (per link)
+    def link_rates(self, link: int | None) -> dict[int, float]:
+        """The message rates (Hz of vehicle time) on ``link`` (None: link 0)."""
+        key = 0 if link is None else link
+        if key not in self._rates_by_link:
+            self._rates_by_link[key] = dict(DEFAULT_RATES_HZ)
+        return self._rates_by_link[key]
+
+    @property
+    def rates_hz(self) -> dict[int, float]:
+        """The rates on the link the current message came in on (link 0 outside a message)."""
+        return self.link_rates(self.current_link)
 
     # ----------------------------------------------------------------- physics and timers
     def step(self, dt_s: float, now_s: float) -> None:
@@ -245,6 +263,12 @@ class MockVehicle:
             return self.takeoff_target, None, 1.0
         if m == fl.land_mode:
             return [self.kin.pos[0], self.kin.pos[1], self.home[2] + 1.0], None, 0.0
+        if self._descending_without_rc():
+            # PX4: "Matching flight task was not able to run" -> Descend (lands, then auto-disarms)
+            if not self._descend_reported:
+                self._descend_reported = True
+                self.events("descend_no_manual_control", now_s, mode=m)
+            return [self.kin.pos[0], self.kin.pos[1], self.home[2] + 1.0], None, 0.0
         if m == fl.rtl_mode:
             if math.hypot(self.kin.pos[0] - self.home[0], self.kin.pos[1] - self.home[1]) > 1.0 and self.in_air:
                 return [self.home[0], self.home[1], self.kin.pos[2]], None, 1.0
@@ -263,6 +287,10 @@ class MockVehicle:
         if not self.in_air:
             return None, None, 1.0  # a manual/position mode on the ground: idle
         return self.hold_pos or list(self.kin.pos), None, 1.0
+
+    def _descending_without_rc(self) -> bool:
+        return (self.fl.is_px4 and self.mode in PX4_MANUAL_CONTROL_MODES and not self.manual_control
+                and self.armed and self.in_air and self.takeoff_target is None)
 
     def _takeoff_progress(self, now_s: float) -> None:
         t = self.takeoff_target
@@ -302,34 +330,27 @@ class MockVehicle:
                                    or (sp.vel is not None and sp.vel[2] < 0))
 
     # ----------------------------------------------------------------- PX4 offboard rules
-    def offboard_stream_ok(self, now_s: float) -> bool:
-        """Setpoints have streamed for more than 1 s at more than 2 Hz (vehicle time) and still do."""
-        if self.last_setpoint_s is None or self.stream_start_s is None:
+    def offboard_signal_ok(self, now_s: float) -> bool:
+        """PX4's offboard signal: the last setpoint is recent, within COM_OF_LOSS_T (vehicle time).
+
+        As PX4's commander (HealthAndArmingChecks/checks/offboardCheck.cpp): no stream length or
+        rate is required, so one setpoint and then the switch (MAVSDK's offboard flow) is accepted.
+        (D) With a wall clock and a wall floor, a setpoint less than the floor ago in wall time is
+        still recent: at speed-up 100, 1 vehicle s is 10 ms, one scheduling hiccup."""
+        last = self.last_setpoint_s
+        if last is None:
             return False
-        return (not self._stream_gap(now_s)
-                and self.last_setpoint_s - self.stream_start_s > STREAM_MIN_LENGTH_S)
-
-    def _stream_gap(self, now_s: float) -> bool:
-        """Has the setpoint stream broken off (more than STREAM_MAX_GAP_S since the last one)?
-
-        (D) With a wall clock and a wall floor, the gap must also be half the floor in wall time,
-        as for COM_OF_LOSS_T: at speed-up 100, 0.5 vehicle s is 5 ms, one scheduling hiccup."""
-        if self.last_setpoint_s is None:
+        if now_s - last <= self.params.get("COM_OF_LOSS_T"):
             return True
-        if now_s - self.last_setpoint_s <= STREAM_MAX_GAP_S:
-            return False
-        if self.wall_clock is not None and self.last_setpoint_wall_s is not None:
-            return self.wall_clock() - self.last_setpoint_wall_s >= self.cfg.loss_wall_floor_s / 2.0
-        return True
+        return (self.wall_clock is not None and self.last_setpoint_wall_s is not None
+                and self.wall_clock() - self.last_setpoint_wall_s < self.cfg.loss_wall_floor_s)
 
     def _check_offboard_loss(self, now_s: float) -> None:
-        if not self.fl.is_px4 or self.mode != self.fl.external_mode:
+        # PX4's failsafes act only while armed: a disarmed vehicle stays in OFFBOARD
+        if not self.fl.is_px4 or self.mode != self.fl.external_mode or not self.armed:
             return
         last = self.last_setpoint_s
-        if last is None or now_s - last > self.params.get("COM_OF_LOSS_T"):
-            if (self.wall_clock is not None and self.last_setpoint_wall_s is not None
-                    and self.wall_clock() - self.last_setpoint_wall_s < self.cfg.loss_wall_floor_s):
-                return
+        if not self.offboard_signal_ok(now_s):
             self.events("offboard_lost", now_s, last_setpoint_s=None if last is None else round(last, 3))
             self._set_mode(self.fl.fallback_mode, now_s, reason="offboard setpoints lost")
 
@@ -386,13 +407,21 @@ class MockVehicle:
         if action == 1:
             if self.armed:
                 return mavlink.MAV_RESULT_ACCEPTED, []
+            # PX4 refuses TEMPORARILY_REJECTED (a mode that cannot run now), ArduPilot FAILED with
+            # a STATUSTEXT, as the real ones do (tests/test_conformance)
+            refused = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED if self.fl.is_px4 else mavlink.MAV_RESULT_FAILED)
             if self.mode not in self.fl.armable_modes and not force:
                 self.events("arm_refused", now_s, mode=self.mode)
-                return mavlink.MAV_RESULT_DENIED, []
-            if self.fl.is_px4 and self.mode == "OFFBOARD" and not self.offboard_stream_ok(now_s) and not force:
-                return mavlink.MAV_RESULT_DENIED, []
+                text = [] if self.fl.is_px4 else [_statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                                                              f"Arm: {self.mode} mode not armable")]
+                return refused, text
+            if self.fl.is_px4 and self.mode == "OFFBOARD" and not self.offboard_signal_ok(now_s) and not force:
+                self.events("arm_refused", now_s, mode=self.mode, reason="no offboard signal")
+                return refused, []
             self._arm(now_s, reason="command")
             self.on_ground_since_s = now_s
+            if self.fl.is_px4 and self.mode == self.fl.takeoff_mode:
+                self._start_takeoff(self.params.get("MIS_TAKEOFF_ALT"), now_s)  # armed in Takeoff: it goes
             return mavlink.MAV_RESULT_ACCEPTED, []
         if not self.armed:
             return mavlink.MAV_RESULT_ACCEPTED, []
@@ -416,7 +445,11 @@ class MockVehicle:
 
     def _cmd_takeoff(self, p, now_s, frame):
         if not self.armed:
-            return mavlink.MAV_RESULT_DENIED, []
+            if self.fl.is_px4 and not self.in_air:
+                # PX4 ACKs it and selects Takeoff; nothing moves until armed (tests/test_conformance)
+                self._set_mode(self.fl.takeoff_mode, now_s, reason="takeoff command (disarmed)")
+                return mavlink.MAV_RESULT_ACCEPTED, []
+            return (mavlink.MAV_RESULT_DENIED if self.fl.is_px4 else mavlink.MAV_RESULT_FAILED), []
         if self.in_air:
             # (D) a no-op, accepted: a client whose first ACK was lost retries while (or after) climbing
             return mavlink.MAV_RESULT_ACCEPTED, []
@@ -443,15 +476,18 @@ class MockVehicle:
     def request_mode(self, mode: str | None, now_s: float, reason: str) -> int:
         """A mode change asked for by a client: the MAV_RESULT."""
         if mode is None or mode not in self.fl.modes():
-            return mavlink.MAV_RESULT_DENIED
+            # ArduPilot: FAILED ("No such mode"); PX4 v1.16 ACKs an unknown custom mode ACCEPTED and
+            # stays where it is (tests/test_conformance)
+            self.events("mode_unknown", now_s)
+            return mavlink.MAV_RESULT_ACCEPTED if self.fl.is_px4 else mavlink.MAV_RESULT_FAILED
         if mode in self.cfg.faults.refuse_modes:
             self.events("fault_refuse_mode", now_s, mode=mode)
             return mavlink.MAV_RESULT_DENIED
-        if self.fl.is_px4 and mode == "OFFBOARD" and not self.offboard_stream_ok(now_s):
-            self.events("offboard_refused", now_s, reason="no setpoint stream (>2 Hz for >1 s)",
-                        stream_start_s=_r(self.stream_start_s), last_setpoint_s=_r(self.last_setpoint_s),
-                        stream_setpoints=self.stream_count)
-            return mavlink.MAV_RESULT_DENIED
+        if self.fl.is_px4 and mode == "OFFBOARD" and self.armed and not self.offboard_signal_ok(now_s):
+            # Disarmed, PX4 lets any mode be selected (arming is then refused where it cannot run).
+            self.events("offboard_refused", now_s, reason="no setpoint within COM_OF_LOSS_T",
+                        last_setpoint_s=_r(self.last_setpoint_s), com_of_loss_t=self.params.get("COM_OF_LOSS_T"))
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         if mode == self.mode:
             return mavlink.MAV_RESULT_ACCEPTED
         if self.fl.is_px4 and mode == "TAKEOFF":
@@ -553,11 +589,7 @@ class MockVehicle:
             return []
         yaw = None if mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE or not math.isfinite(msg.yaw) else msg.yaw
         self.counters["setpoints"] += 1
-        # the stream (for the PX4 rule) counts every valid setpoint, in any mode
-        if self._stream_gap(now_s):
-            self.stream_start_s = now_s
-            self.stream_count = 0
-        self.stream_count += 1
+        # the offboard signal (for the PX4 rule) counts every valid setpoint, in any mode
         self.last_setpoint_s = now_s
         self.last_setpoint_wall_s = self.wall_clock() if self.wall_clock is not None else None
         sp = Setpoint(now_s, pos, vel, yaw)
@@ -722,6 +754,13 @@ class MockVehicle:
         mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
         mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
     }
+
+
+PX4_MANUAL_CONTROL_MODES = frozenset({"POSCTL", "ALTCTL", "MANUAL", "STABILIZED", "ACRO"})
+
+
+def _statustext(severity: int, text: str):
+    return mavlink.MAVLink_statustext_message(severity, text.encode()[:50])
 
 
 def _r(t: float | None) -> float | None:
