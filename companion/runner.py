@@ -25,6 +25,7 @@ from companion.decision import DecisionTable
 from companion.errors import UserError
 from companion.flight_log import FlightLog
 from companion.geofence import Geofence
+from companion.input_counters import InputCounters
 from companion.link import Link
 from companion.link_failsafe import LinkFailsafeMixin
 from companion.mavlink import mavlink
@@ -152,7 +153,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self._event_counts: dict[str, int] = {}
         self._seen_unknown: set[int] = set()
         self._seen_second_ap: set[int] = set()
-        self._last_bad_frames = 0
+        self._last_bad_frames = 0  # malformed frames so far (companion/input_counters; unknown ids apart)
+        self.input_counts = InputCounters()
 
     # ------------------------------------------------------------------ events
 
@@ -163,7 +165,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             return  # counted, but hostile input must not flood the log
         t = self.clock.now() if self.clock.valid else None
         self.log.event(kind, t, **detail)
-        if kind not in ("ruav_invalid_battery", "unknown_system", "bad_frames"):
+        if kind not in ("ruav_invalid_battery", "unknown_system", "bad_frames", "unknown_messages"):
             self.say(f"[{'-' if t is None else f'{t:9.2f}'}] {kind} {detail if detail else ''}".rstrip())
 
     # ------------------------------------------------------------------ receive
@@ -384,12 +386,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         now = self.clock.now()
         self._check_link(now)
         self._retry_commands(mono)
-        bad = sum(x.counters.bad_frames + x.counters.unknown_frames + x.counters.parser_errors
-                  for x in (self.ap_link, self.ruav_link) if x is not None)
-        if bad != self._last_bad_frames:
-            if self._last_bad_frames == 0:
-                self.event("bad_frames", detail="malformed/unsigned MAVLink input dropped (counted in summary)")
-            self._last_bad_frames = bad
+        for kind, detail in self.input_counts.update(self.ap_link, self.ruav_link):  # companion/input_counters
+            self.event(kind, detail=detail)
+        self._last_bad_frames = self.input_counts.malformed
         if self.t0_v is not None:
             for r in self.ruavs.check_stale(now, wall, self.opts.ruav_stale_wall_floor_s):
                 self.event("ruav_telemetry_stale", sysid=r.sysid,
