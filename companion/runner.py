@@ -68,7 +68,6 @@ class Options:
     # (D) ... and at least this much wall time: at speed-up 100, 1.5 vehicle s are 15 ms, about one
     # scheduling slice of the vehicle's own loop, which then sees a shorter stream (measured: refused).
     prestream_wall_s: float = 0.3
-    land_wait_s: float = 20.0  # wall
     # (D) A vehicle-time timeout that ends in a failsafe also needs this much wall time: at a high
     # speed-up 1.5 vehicle s are a few ms, less than a process may go unscheduled. No effect at 1x.
     failsafe_wall_floor_s: float = 0.1
@@ -90,6 +89,7 @@ class Vehicle:
     pos_ms: int = 0
     landed_state: int = 0
     params: dict = field(default_factory=dict)
+    param_types: dict = field(default_factory=dict)  # MAV_PARAM_TYPE of each (companion/autopilot_params)
 
 
 class Companion(CommandsMixin, LinkFailsafeMixin):
@@ -212,6 +212,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             self.v.landed_state = msg.landed_state
         elif mtype == "PARAM_VALUE":
             self.v.params[msg.param_id] = msg.param_value
+            self.v.param_types[msg.param_id] = msg.param_type
         elif mtype == "STATUSTEXT":
             self.event("autopilot_text", severity=int(msg.severity), text=str(msg.text)[:50])
 
@@ -634,13 +635,23 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                          what="land")
         else:
             self.set_mode(ap.land_mode(fl))
-        self.event("landing")
+        limit_v = self._land_limit_vehicle_s()  # companion/landing
+        self.event("landing", limit_vehicle_s=round(limit_v, 1))
         try:
             self.wait_for(lambda: not self.v.armed or self.v.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
-                          "the vehicle to land", wall_s=self.opts.land_wait_s)
+                          "the vehicle to land", vehicle_s=limit_v,
+                          wall_s=30.0 + 3.0 * limit_v / max(self.clock.speedup, 1e-3))
             self.event("landed")
         except ap.FlightError:
-            self.event("landing_unconfirmed", detail=f"not on the ground after {self.opts.land_wait_s:g} s")
+            self.event("landing_unconfirmed", detail=f"not on the ground after {limit_v:.0f} vehicle s")
+
+    def _land_limit_vehicle_s(self) -> float:
+        from companion import autopilot_params, landing
+
+        name = landing.DESCENT_PARAM[self.v.flavour][0]
+        speed = landing.descent_speed_m_s(self.v.flavour, autopilot_params.read(self, [name]))
+        altitude = -self.v.pos[2] if self.v.pos is not None else 0.0
+        return landing.land_limit_vehicle_s(altitude, speed)
 
     def run(self) -> None:
         self.connect()

@@ -31,3 +31,5 @@ def test_demo_on_real_autopilot_matches_simulation(tmp_path, autopilot, speedup)
     gap = e2e["harvested_wh"] / sim["harvested_wh"] - 1.0
     assert abs(gap) <= HARVEST_TOL[autopilot], f"harvest gap {gap:+.1%}\n{text}"
     assert (tmp_path / f"{autopilot}-sitl.log").stat().st_size > 0
+    kinds = [ev.get("event") for ev in e2e["events"] if ev.get("source") == "companion"]
+    assert "landed" in kinds and "landing_unconfirmed" not in kinds, kinds  # waited on the landed state
