@@ -29,6 +29,7 @@ from companion.input_counters import InputCounters
 from companion.link import Link
 from companion.link_failsafe import LinkFailsafeMixin
 from companion.mavlink import mavlink
+from companion.readiness import Readiness, wait_until_ready
 from companion.ruav_state import RuavTracker
 
 POSITION_ONLY_MASK = (
@@ -68,6 +69,7 @@ class Options:
     # (D) ... and at least this much wall time: at speed-up 100, 1.5 vehicle s are 15 ms, about one
     # scheduling slice of the vehicle's own loop, which then sees a shorter stream (measured: refused).
     prestream_wall_s: float = 0.3
+    ready_timeout_s: float = 120.0  # vehicle: how long to wait for the autopilot's readiness to arm
     # (D) A vehicle-time timeout that ends in a failsafe also needs this much wall time: at a high
     # speed-up 1.5 vehicle s are a few ms, less than a process may go unscheduled. No effect at 1x.
     failsafe_wall_floor_s: float = 0.1
@@ -155,6 +157,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self._seen_second_ap: set[int] = set()
         self._last_bad_frames = 0  # malformed frames so far (companion/input_counters; unknown ids apart)
         self.input_counts = InputCounters()
+        self.readiness = Readiness()
 
     # ------------------------------------------------------------------ events
 
@@ -213,7 +216,10 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         elif mtype == "PARAM_VALUE":
             self.v.params[msg.param_id] = msg.param_value
             self.v.param_types[msg.param_id] = msg.param_type
+        elif mtype == "SYS_STATUS":
+            self.readiness.on_sys_status(msg)  # companion/readiness
         elif mtype == "STATUSTEXT":
+            self.readiness.on_text(msg.text)
             self.event("autopilot_text", severity=int(msg.severity), text=str(msg.text)[:50])
 
     def _lock_vehicle(self, hb) -> None:
@@ -491,12 +497,15 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.phase = "PREPARE"
         fl = self.v.flavour
         for msg_id, rate in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.opts.position_rate_hz),
-                             (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0)):
+                             (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
+                             (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0)):
             try:
                 self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate,
                              what=f"SET_MESSAGE_INTERVAL {msg_id}")
             except ap.FlightError as e:
                 self.event("message_interval_failed", message_id=msg_id, detail=str(e))
+        if not self.v.armed:
+            wait_until_ready(self, self.opts.ready_timeout_s)  # SYS_STATUS pre-arm, a position
         self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", wall_s=10.0)
         alt = self.m.deployment.ruav_altitude_m + self.m.radio.separation_m
         airborne = self.v.armed and -self.v.pos[2] > 1.0

@@ -137,6 +137,7 @@ class Sitl:
     speedup: float = 5.0
     ready_timeout_s: float | None = None  # wall; None: from READY_VEHICLE_S and the speed-up
     keep_dir: bool = False
+    wait_ready: bool = True  # False: start() returns once the simulator runs (a client checks readiness)
     pid: int | None = None
     run_dir: Path | None = None
     instance: int = 0
@@ -212,7 +213,8 @@ class Sitl:
         self.pid = self._proc.pid
         try:
             self._wait_exec(b.binary)
-            self._wait_ready(b)
+            if self.wait_ready:
+                self._wait_ready(b)
         except BaseException:
             self.stop()
             raise

@@ -1,0 +1,58 @@
+"""The companion waits for a real autopilot's readiness before arming (companion/readiness.py):
+ArduCopter SITL is started and the companion connects at once, ~40 vehicle s before the EKF uses
+GPS; it must wait, then arm at the first attempt."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion import autopilot as ap
+from companion.errors import UserError
+from companion.flight_log import FlightLog
+from companion.link import open_link
+from companion.mavlink import mavlink
+from companion.mission import load_mission
+from companion.policy_file import Policy
+from companion.readiness import wait_until_ready
+from companion.runner import Companion, Options
+from sim.standins.sitl import Sitl
+from tests.sitl_support import require_sitl
+
+
+@pytest.mark.sitl
+def test_companion_waits_for_arducopter_readiness_then_arms(tmp_path):
+    require_sitl("ardupilot")
+    m = load_mission("mission_configs/scenario-1.yaml")
+    with Sitl("ardupilot", speedup=10.0, wait_ready=False) as s:
+        link = s.in_namespace(lambda: _open_retrying(s.companion_url))
+        comp = Companion(m, Policy(np.zeros((m.n_states, 9)), {}, "zero.npz"), link, None,
+                         FlightLog(tmp_path / "log"), Options(speedup_hint=10.0))
+        try:
+            comp.wait_for(lambda: comp.v.sysid is not None, "HEARTBEAT", wall_s=20.0)
+            comp.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1e6,
+                         what="SYS_STATUS rate")
+            comp.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5,
+                         what="LOCAL_POSITION_NED rate")
+            assert comp.readiness.missing(comp.v), "ready already: the test would show nothing"
+            took = wait_until_ready(comp, 120.0)
+            assert took > 10.0  # ArduCopter is ready ~42 vehicle s after boot
+            assert comp.v.pos is not None and comp.readiness.prearm_ok
+            comp.set_mode(ap.copter_mode("GUIDED"))
+            comp.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")  # raises if refused
+            comp.wait_for(lambda: comp.v.armed, "armed", wall_s=5.0)
+        finally:
+            link.conn.close()
+
+
+def _open_retrying(url: str):
+    import time
+
+    t0 = time.monotonic()
+    while True:
+        try:
+            return open_link(url, "autopilot", 191, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        except UserError:
+            if time.monotonic() - t0 > 10.0:
+                raise
+            time.sleep(0.2)
