@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
-from companion import grid
+from companion import grid, speed_limits
 from companion.clock import VehicleClock
 from companion.commands import CommandsMixin, Pending
 from companion.decision import DecisionTable
@@ -506,6 +506,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                 self.event("message_interval_failed", message_id=msg_id, detail=str(e))
         if not self.v.armed:
             wait_until_ready(self, self.opts.ready_timeout_s)  # SYS_STATUS pre-arm, a position
+        speed_limits.apply(self)  # the mission's speed/accel limits on the autopilot, read back
         self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", wall_s=10.0)
         alt = self.m.deployment.ruav_altitude_m + self.m.radio.separation_m
         airborne = self.v.armed and -self.v.pos[2] > 1.0

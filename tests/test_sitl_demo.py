@@ -33,3 +33,4 @@ def test_demo_on_real_autopilot_matches_simulation(tmp_path, autopilot, speedup)
     assert (tmp_path / f"{autopilot}-sitl.log").stat().st_size > 0
     kinds = [ev.get("event") for ev in e2e["events"] if ev.get("source") == "companion"]
     assert "landed" in kinds and "landing_unconfirmed" not in kinds, kinds  # waited on the landed state
+    assert "limits_set" in kinds, kinds  # the mission's 12 m/s, 8 m/s2 taken by the autopilot, read back
