@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
-from companion import grid, speed_limits
+from companion import failsafe_params, grid, speed_limits
 from companion.clock import VehicleClock
 from companion.commands import CommandsMixin, Pending
 from companion.decision import DecisionTable
@@ -168,7 +168,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             return  # counted, but hostile input must not flood the log
         t = self.clock.now() if self.clock.valid else None
         self.log.event(kind, t, **detail)
-        if kind not in ("ruav_invalid_battery", "unknown_system", "bad_frames", "unknown_messages"):
+        # (failsafe_params: the full list is for the log; each difference is said on its own)
+        if kind not in ("ruav_invalid_battery", "unknown_system", "bad_frames", "unknown_messages", "failsafe_params"):
             self.say(f"[{'-' if t is None else f'{t:9.2f}'}] {kind} {detail if detail else ''}".rstrip())
 
     # ------------------------------------------------------------------ receive
@@ -507,6 +508,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         if not self.v.armed:
             wait_until_ready(self, self.opts.ready_timeout_s)  # SYS_STATUS pre-arm, a position
         speed_limits.apply(self)  # the mission's speed/accel limits on the autopilot, read back
+        failsafe_params.check(self)  # the autopilot's failsafes against the mission's: reported
         self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", wall_s=10.0)
         alt = self.m.deployment.ruav_altitude_m + self.m.radio.separation_m
         airborne = self.v.armed and -self.v.pos[2] > 1.0

@@ -395,6 +395,27 @@ def test_setpoint_loss(target):
     _after_companion_stopped(c, loss_t)
 
 
+def test_setpoint_loss_with_hold_fallback(target):
+    """What the companion's pre-flight check asks for on PX4 (companion/failsafe_params.py):
+    COM_OBL_RC_ACT 5, so the offboard-loss fallback is Hold, which needs no pilot: the vehicle
+    waits where it was, and a restarted companion can take it up again. ArduCopter needs nothing."""
+    c = connect(target)
+    if px4(c):
+        from companion import autopilot_params
+
+        m = c.set_param("COM_OBL_RC_ACT", autopilot_params.encode("px4", 5, mavlink.MAV_PARAM_TYPE_INT32),
+                        mavlink.MAV_PARAM_TYPE_INT32)
+        assert m is not None and autopilot_params.decode("px4", m.param_value, m.param_type) == 5
+    loss_t = com_of_loss_t(c) if px4(c) else 0.0
+    airborne(c)
+    fly_to_hop(c)
+    c.run_for(2.0)
+    c.stream(None)
+    c.run_for(loss_t + 12.0)
+    assert c.armed and c.mode_is("AUTO.LOITER" if px4(c) else "GUIDED"), c.diagnostics()
+    assert c.horizontal_error(HOP) < 1.5 and abs(c.pos.z - HOP[2]) < 1.0, c.diagnostics()
+
+
 def test_companion_death(target):
     """The companion's process dies: setpoints, HEARTBEATs and (ArduPilot TCP) its connection end.
     A second client watches. PX4: as for setpoint loss (NAV_DLL_ACT 0: no data-link failsafe);

@@ -52,8 +52,8 @@ def format_summary(out: dict) -> str:
     lines = ["events (vehicle time):"]
     pauses = [ev for ev in e2e["events"] if ev.get("event") == "setpoint_stream_paused"]
     for ev in e2e["events"]:
-        if ev.get("source") == "ruavs":
-            continue
+        if ev.get("source") == "ruavs" or ev.get("event") == "failsafe_params":
+            continue  # (the full failsafe listing is in --json; each difference has its own line)
         t = ev.get("t_vehicle_s")
         if ev.get("event") == "setpoint_stream_paused":
             # One line for them all, at the first: each is this machine not scheduling the companion

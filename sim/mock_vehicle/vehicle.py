@@ -352,7 +352,14 @@ class MockVehicle:
         last = self.last_setpoint_s
         if not self.offboard_signal_ok(now_s):
             self.events("offboard_lost", now_s, last_setpoint_s=None if last is None else round(last, 3))
-            self._set_mode(self.fl.fallback_mode, now_s, reason="offboard setpoints lost")
+            self._set_mode(self._offboard_loss_mode(), now_s, reason="offboard setpoints lost")
+
+    def _offboard_loss_mode(self) -> str:
+        """PX4's COM_OBL_RC_ACT: 0 Position (the flavour's fallback), 1 Altitude, 2 Manual, 3 Return,
+        4 Land, 5 Hold; other values (terminate, disarm) are not modelled: Position."""
+        act = int(self.params.get("COM_OBL_RC_ACT")) if "COM_OBL_RC_ACT" in self.params else 0
+        return {1: "ALTCTL", 2: "MANUAL", 3: self.fl.rtl_mode, 4: self.fl.land_mode, 5: "LOITER"}.get(
+            act, self.fl.fallback_mode)
 
     # ----------------------------------------------------------------- incoming messages
     def for_me(self, target_system: int, target_component: int | None = None) -> bool:
