@@ -95,7 +95,8 @@ class RuavTracker:
         return not r.gone and not r.stale and r.battery_wh is not None and r.battery_wh >= self.reserve_wh
 
     def all_reported(self) -> bool:
-        return all(r.battery_wh is not None for r in self.ruavs)
+        """Every rUAV has reported a battery, or (a restart mid-episode) that it has already left."""
+        return all(r.battery_wh is not None or r.left_s is not None for r in self.ruavs)
 
     def all_left(self, now_v: float | None = None, wall: float | None = None,
                  end_factor: float = 1.0, end_wall_s: float = 0.0) -> bool:

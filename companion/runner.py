@@ -18,10 +18,11 @@ import time
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
-from companion import failsafe_params, grid, speed_limits
+from companion import episode_resume, failsafe_params, grid, speed_limits
 from companion.clock import VehicleClock
 from companion.commands import CommandsMixin, Pending
 from companion.decision import DecisionTable
+from companion.episode_resume import EpisodeRecords
 from companion.errors import UserError
 from companion.flight_log import FlightLog
 from companion.geofence import Geofence
@@ -158,6 +159,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self._last_bad_frames = 0  # malformed frames so far (companion/input_counters; unknown ids apart)
         self.input_counts = InputCounters()
         self.readiness = Readiness()
+        self.episodes = EpisodeRecords(mission.deployment.ruav_system_ids)  # a running episode to resume
 
     # ------------------------------------------------------------------ events
 
@@ -270,6 +272,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                 self._seen_unknown.add(src)
                 self.event("unknown_system", sysid=src, message=mtype)
             return
+        if mtype in ("NAMED_VALUE_INT", "NAMED_VALUE_FLOAT") and self.episodes.on_message(src, msg):
+            return  # the rUAVs' episode record (companion/episode_resume)
         now = self.clock.now()
         if mtype == "BATTERY_STATUS":
             r, ev = self.ruavs.battery_status(src, msg, now, wall)
@@ -491,7 +495,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                 raise UserError(f"no BATTERY_STATUS from rUAV system(s) {missing} on {where} within "
                                 f"{self.opts.ruav_wait_s:g} s (deployment.ruav_system_ids, --ruav-link)")
         self.event("vehicle_checked", flavour=self.v.flavour,
-                   batteries_wh=[round(r.battery_wh, 3) for r in self.ruavs.ruavs])
+                   batteries_wh=[None if r.battery_wh is None else round(r.battery_wh, 3) for r in self.ruavs.ruavs])
 
     def prepare(self) -> None:
         """Streams, arm, take off, OFFBOARD/GUIDED; ends with the vehicle under our control."""
@@ -514,6 +518,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         airborne = self.v.armed and -self.v.pos[2] > 1.0
         if airborne:
             self.event("already_airborne", altitude_m=round(-self.v.pos[2], 2))
+        episode_resume.listen(self)  # the rUAVs' running episode, if any
+        episode_resume.refuse_if_landed_mid_episode(self, airborne)
         if fl == ap.ARDUPILOT and not ap.in_mode(fl, self.v.custom_mode, self.guided):
             self.set_mode(self.guided)  # ArduCopter takes off in GUIDED
         if fl == ap.PX4 and not airborne:
@@ -533,6 +539,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             r, c = self.m.deployment.start_cell
             self.start_cell = grid.cell_index(r, c, self.m.grid.cols)
         else:
+            self.start_cell = grid.nearest_cell(self.m, x, y)
+        if self.episodes.running() is not None:  # resuming: the cell the vehicle is over
             self.start_cell = grid.nearest_cell(self.m, x, y)
         self.cell = self.start_cell
         self.stream_sp = self.table.setpoints[self.start_cell]
@@ -606,6 +614,10 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                       vehicle_s=budget_v + 60.0, wall_s=budget_v + 60.0)
         if self.passive:
             raise ap.FlightError("pilot took over before the start cell was reached")
+        t0_running = self.episodes.running()
+        if t0_running is not None:
+            episode_resume.resume(self, t0_running)  # same t0, same decision phase, batteries at t0
+            return
         # t0 = the next whole vehicle second: the rUAVs report at whole seconds, so with a whole T
         # every decision time t0 + k*T coincides with a report (same batteries as offline).
         self.t0_ms = int(math.ceil(self.v.pos_ms / 1000.0) * 1000)
@@ -619,7 +631,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
 
     def fly_mission(self) -> None:
         self.phase = "MISSION"
-        self.k = 0  # decision 0 is due at t0 (_decision_tick)
+        # self.k: 0 (decision 0 is due at t0, _decision_tick), or the next one of a resumed episode
         gc.freeze()  # O(1): what exists now lives all flight; keep it out of the collector's scans
         while not self.ruavs.all_left(self.clock.now(), time.perf_counter(), END_SILENCE_FACTOR, END_SILENCE_WALL_S):
             self.spin()

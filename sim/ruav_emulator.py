@@ -415,9 +415,15 @@ class RuavEmulator:
         now_ms = round((self.vehicle_s or 0.0) * 1000.0)
         at = self.integrator.battery_at(report_s)
         for r, rep, battery_wh in zip(self.integrator.ruavs, self.reporters, at):
+            if self.integrator.started:
+                # The episode record (docs/protocol.md), so that a companion restarted mid-episode
+                # resumes this episode: its start t0 and this rUAV's battery then; LEFT_S once gone.
+                rep.mav.named_value_int_send(round(self.integrator.t0_s * 1000.0) & 0xFFFFFFFF, b"EP_T0", 1)
+                rep.mav.named_value_float_send(now_ms & 0xFFFFFFFF, b"EP_B0", float(r.initial_wh))
             if not r.live:
                 if rep.gone_reports_left <= 0:
-                    continue  # fallen silent
+                    rep.mav.named_value_float_send(now_ms & 0xFFFFFFFF, b"LEFT_S", float(r.flying_time_s))
+                    continue  # fallen silent (but for the record)
                 if rep.gone_reports_left == GONE_REPORTS:
                     self._event("ruav_left", system_id=r.system_id, flying_time_s=round(r.flying_time_s, 3),
                                 harvested_wh=round(r.harvested_wh, 5))
