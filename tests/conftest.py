@@ -24,3 +24,13 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
             tr.write_line(f"  {r}")
     else:
         tr.write_sep("=", f"SITL suite ran: {sitl['passed']} passed, {sitl['failed']} failed", bold=True)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every SITL test on one xdist worker, one at a time (make test runs --dist loadgroup): each
+    simulator takes most of a core, and the machine has two."""
+    import pytest
+
+    for item in items:
+        if item.get_closest_marker("sitl") is not None:
+            item.add_marker(pytest.mark.xdist_group("sitl"))
