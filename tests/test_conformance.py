@@ -82,10 +82,12 @@ def airborne(c: VClient) -> None:
         assert c.set_mode("GUIDED").result == ACCEPTED
     assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == ACCEPTED, c.diagnostics()
     assert c.wait(lambda: c.armed, 3.0), c.diagnostics()
+    # PX4 SIH's local z drifts up to ~1 m on the ground: the takeoff altitude is relative to it
+    c.ground_z = c.pos.z
     alt = float("nan") if px4(c) else ALT_M
     ack = c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"), alt)
     assert ack is not None and ack.result == ACCEPTED, c.diagnostics()
-    assert c.wait(lambda: -c.pos.z > ALT_M - 0.5, 40.0), c.diagnostics()
+    assert c.wait(lambda: c.ground_z - c.pos.z > ALT_M - 0.5, 40.0), c.diagnostics()
     assert c.wait(lambda: abs(c.pos.vz) < 0.3 and (not px4(c) or c.mode_is("AUTO.LOITER")), 15.0), c.diagnostics()
 
 
@@ -263,7 +265,7 @@ def test_takeoff(target):
         assert c.wait(lambda: c.mode_is("AUTO.LOITER"), 3.0)
     airborne(c)
     assert c.wait(lambda: c.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR, 5.0), c.diagnostics()
-    assert c.pos.z == pytest.approx(-ALT_M, abs=1.0)  # PX4 SIH: local z drifts ~1 m on the ground
+    assert c.pos.z - c.ground_z == pytest.approx(-ALT_M, abs=0.6)
     assert c.mode_is("AUTO.LOITER" if px4(c) else "GUIDED"), c.mode_name()
 
 
