@@ -14,7 +14,7 @@ EXTRAS := --extra sim --extra dev --extra cluster
 export UV_PYTHON_DOWNLOADS := never
 export UV_PROJECT_ENVIRONMENT := $(VENV)
 
-.PHONY: demo test bench faults lint lock clean
+.PHONY: demo test bench faults lint lock clean sitl
 
 $(UV): tools/uv-requirements.txt
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "Python 3.11+ needed, found " + sys.version'
@@ -53,3 +53,8 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) $(UV_DIR) .pytest_cache
+
+# The tests on the real autopilots (ArduCopter SITL, PX4 SIH from ../shared/sitl); they say so when
+# the binaries are missing. One worker: each SITL already takes a core.
+sitl: $(STAMP)
+	$(BIN)/python -m pytest -m sitl -q -p no:cacheprovider

@@ -18,16 +18,19 @@ import time
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
-from companion import grid
+from companion import episode_resume, failsafe_params, grid, speed_limits
 from companion.clock import VehicleClock
 from companion.commands import CommandsMixin, Pending
 from companion.decision import DecisionTable
+from companion.episode_resume import EpisodeRecords
 from companion.errors import UserError
 from companion.flight_log import FlightLog
 from companion.geofence import Geofence
+from companion.input_counters import InputCounters
 from companion.link import Link
 from companion.link_failsafe import LinkFailsafeMixin
 from companion.mavlink import mavlink
+from companion.readiness import Readiness, wait_until_ready
 from companion.ruav_state import RuavTracker
 
 POSITION_ONLY_MASK = (
@@ -67,7 +70,7 @@ class Options:
     # (D) ... and at least this much wall time: at speed-up 100, 1.5 vehicle s are 15 ms, about one
     # scheduling slice of the vehicle's own loop, which then sees a shorter stream (measured: refused).
     prestream_wall_s: float = 0.3
-    land_wait_s: float = 20.0  # wall
+    ready_timeout_s: float = 120.0  # vehicle: how long to wait for the autopilot's readiness to arm
     # (D) A vehicle-time timeout that ends in a failsafe also needs this much wall time: at a high
     # speed-up 1.5 vehicle s are a few ms, less than a process may go unscheduled. No effect at 1x.
     failsafe_wall_floor_s: float = 0.1
@@ -89,6 +92,7 @@ class Vehicle:
     pos_ms: int = 0
     landed_state: int = 0
     params: dict = field(default_factory=dict)
+    param_types: dict = field(default_factory=dict)  # MAV_PARAM_TYPE of each (companion/autopilot_params)
 
 
 class Companion(CommandsMixin, LinkFailsafeMixin):
@@ -152,7 +156,10 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self._event_counts: dict[str, int] = {}
         self._seen_unknown: set[int] = set()
         self._seen_second_ap: set[int] = set()
-        self._last_bad_frames = 0
+        self._last_bad_frames = 0  # malformed frames so far (companion/input_counters; unknown ids apart)
+        self.input_counts = InputCounters()
+        self.readiness = Readiness()
+        self.episodes = EpisodeRecords(mission.deployment.ruav_system_ids)  # a running episode to resume
 
     # ------------------------------------------------------------------ events
 
@@ -163,7 +170,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             return  # counted, but hostile input must not flood the log
         t = self.clock.now() if self.clock.valid else None
         self.log.event(kind, t, **detail)
-        if kind not in ("ruav_invalid_battery", "unknown_system", "bad_frames"):
+        # (failsafe_params: the full list is for the log; each difference is said on its own)
+        if kind not in ("ruav_invalid_battery", "unknown_system", "bad_frames", "unknown_messages", "failsafe_params"):
             self.say(f"[{'-' if t is None else f'{t:9.2f}'}] {kind} {detail if detail else ''}".rstrip())
 
     # ------------------------------------------------------------------ receive
@@ -210,7 +218,11 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             self.v.landed_state = msg.landed_state
         elif mtype == "PARAM_VALUE":
             self.v.params[msg.param_id] = msg.param_value
+            self.v.param_types[msg.param_id] = msg.param_type
+        elif mtype == "SYS_STATUS":
+            self.readiness.on_sys_status(msg)  # companion/readiness
         elif mtype == "STATUSTEXT":
+            self.readiness.on_text(msg.text)
             self.event("autopilot_text", severity=int(msg.severity), text=str(msg.text)[:50])
 
     def _lock_vehicle(self, hb) -> None:
@@ -260,6 +272,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                 self._seen_unknown.add(src)
                 self.event("unknown_system", sysid=src, message=mtype)
             return
+        if mtype in ("NAMED_VALUE_INT", "NAMED_VALUE_FLOAT") and self.episodes.on_message(src, msg):
+            return  # the rUAVs' episode record (companion/episode_resume)
         now = self.clock.now()
         if mtype == "BATTERY_STATUS":
             r, ev = self.ruavs.battery_status(src, msg, now, wall)
@@ -384,12 +398,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         now = self.clock.now()
         self._check_link(now)
         self._retry_commands(mono)
-        bad = sum(x.counters.bad_frames + x.counters.unknown_frames + x.counters.parser_errors
-                  for x in (self.ap_link, self.ruav_link) if x is not None)
-        if bad != self._last_bad_frames:
-            if self._last_bad_frames == 0:
-                self.event("bad_frames", detail="malformed/unsigned MAVLink input dropped (counted in summary)")
-            self._last_bad_frames = bad
+        for kind, detail in self.input_counts.update(self.ap_link, self.ruav_link):  # companion/input_counters
+            self.event(kind, detail=detail)
+        self._last_bad_frames = self.input_counts.malformed
         if self.t0_v is not None:
             for r in self.ruavs.check_stale(now, wall, self.opts.ruav_stale_wall_floor_s):
                 self.event("ruav_telemetry_stale", sysid=r.sysid,
@@ -485,24 +496,31 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                 raise UserError(f"no BATTERY_STATUS from rUAV system(s) {missing} on {where} within "
                                 f"{self.opts.ruav_wait_s:g} s (deployment.ruav_system_ids, --ruav-link)")
         self.event("vehicle_checked", flavour=self.v.flavour,
-                   batteries_wh=[round(r.battery_wh, 3) for r in self.ruavs.ruavs])
+                   batteries_wh=[None if r.battery_wh is None else round(r.battery_wh, 3) for r in self.ruavs.ruavs])
 
     def prepare(self) -> None:
         """Streams, arm, take off, OFFBOARD/GUIDED; ends with the vehicle under our control."""
         self.phase = "PREPARE"
         fl = self.v.flavour
         for msg_id, rate in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.opts.position_rate_hz),
-                             (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0)):
+                             (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
+                             (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0)):
             try:
                 self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate,
                              what=f"SET_MESSAGE_INTERVAL {msg_id}")
             except ap.FlightError as e:
                 self.event("message_interval_failed", message_id=msg_id, detail=str(e))
+        if not self.v.armed:
+            wait_until_ready(self, self.opts.ready_timeout_s)  # SYS_STATUS pre-arm, a position
+        speed_limits.apply(self)  # the mission's speed/accel limits on the autopilot, read back
+        failsafe_params.check(self)  # the autopilot's failsafes against the mission's: reported
         self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", wall_s=10.0)
         alt = self.m.deployment.ruav_altitude_m + self.m.radio.separation_m
         airborne = self.v.armed and -self.v.pos[2] > 1.0
         if airborne:
             self.event("already_airborne", altitude_m=round(-self.v.pos[2], 2))
+        episode_resume.listen(self)  # the rUAVs' running episode, if any
+        episode_resume.refuse_if_landed_mid_episode(self, airborne)
         if fl == ap.ARDUPILOT and not ap.in_mode(fl, self.v.custom_mode, self.guided):
             self.set_mode(self.guided)  # ArduCopter takes off in GUIDED
         if fl == ap.PX4 and not airborne:
@@ -522,6 +540,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             r, c = self.m.deployment.start_cell
             self.start_cell = grid.cell_index(r, c, self.m.grid.cols)
         else:
+            self.start_cell = grid.nearest_cell(self.m, x, y)
+        if self.episodes.running() is not None:  # resuming: the cell the vehicle is over
             self.start_cell = grid.nearest_cell(self.m, x, y)
         self.cell = self.start_cell
         self.stream_sp = self.table.setpoints[self.start_cell]
@@ -595,6 +615,10 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                       vehicle_s=budget_v + 60.0, wall_s=budget_v + 60.0)
         if self.passive:
             raise ap.FlightError("pilot took over before the start cell was reached")
+        t0_running = self.episodes.running()
+        if t0_running is not None:
+            episode_resume.resume(self, t0_running)  # same t0, same decision phase, batteries at t0
+            return
         # t0 = the next whole vehicle second: the rUAVs report at whole seconds, so with a whole T
         # every decision time t0 + k*T coincides with a report (same batteries as offline).
         self.t0_ms = int(math.ceil(self.v.pos_ms / 1000.0) * 1000)
@@ -608,7 +632,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
 
     def fly_mission(self) -> None:
         self.phase = "MISSION"
-        self.k = 0  # decision 0 is due at t0 (_decision_tick)
+        # self.k: 0 (decision 0 is due at t0, _decision_tick), or the next one of a resumed episode
         gc.freeze()  # O(1): what exists now lives all flight; keep it out of the collector's scans
         while not self.ruavs.all_left(self.clock.now(), time.perf_counter(), END_SILENCE_FACTOR, END_SILENCE_WALL_S):
             self.spin()
@@ -637,13 +661,23 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                          what="land")
         else:
             self.set_mode(ap.land_mode(fl))
-        self.event("landing")
+        limit_v = self._land_limit_vehicle_s()  # companion/landing
+        self.event("landing", limit_vehicle_s=round(limit_v, 1))
         try:
             self.wait_for(lambda: not self.v.armed or self.v.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
-                          "the vehicle to land", wall_s=self.opts.land_wait_s)
+                          "the vehicle to land", vehicle_s=limit_v,
+                          wall_s=30.0 + 3.0 * limit_v / max(self.clock.speedup, 1e-3))
             self.event("landed")
         except ap.FlightError:
-            self.event("landing_unconfirmed", detail=f"not on the ground after {self.opts.land_wait_s:g} s")
+            self.event("landing_unconfirmed", detail=f"not on the ground after {limit_v:.0f} vehicle s")
+
+    def _land_limit_vehicle_s(self) -> float:
+        from companion import autopilot_params, landing
+
+        name = landing.DESCENT_PARAM[self.v.flavour][0]
+        speed = landing.descent_speed_m_s(self.v.flavour, autopilot_params.read(self, [name]))
+        altitude = -self.v.pos[2] if self.v.pos is not None else 0.0
+        return landing.land_limit_vehicle_s(altitude, speed)
 
     def run(self) -> None:
         self.connect()
