@@ -1,7 +1,7 @@
 """Grid, action table, battery levels and state encoding: the one definition of each rule.
 
 Every user (trainer, evaluator, Gymnasium env, companion) calls these functions or the arrays
-they build; nothing else re-derives them. See MODEL.md, "World", "Observation and state".
+they build; nothing else re-derives them. See docs/model.md, "World", "Observation and state".
 """
 
 from __future__ import annotations

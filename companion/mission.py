@@ -1,6 +1,6 @@
 """Mission config: the one loader and validator, and the mission fingerprint.
 
-A mission YAML holds the paper's Table I, the model's decisions (MODEL.md), the Q-learning
+A mission YAML holds the paper's Table I, the model's decisions (docs/model.md), the Q-learning
 protocol, the rUAV cells and the deployment/failsafe settings. Every error names the file and the
 dotted key and says what was expected; it is raised as ``UserError`` (exit code 2 at the CLI).
 """

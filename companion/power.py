@@ -1,4 +1,4 @@
-"""Friis free-space received power (MODEL.md, "World"): the one power model.
+"""Friis free-space received power (docs/model.md, "World"): the one power model.
 
 Used by the mission loader (to refuse a mission that never ends), the simulator's power table and
 the rUAV emulator, which applies it to the charger's actual position.

@@ -1,6 +1,6 @@
 """What the companion knows about each rUAV: latest battery, when it reported, whether it has left.
 
-Rules (MODEL.md, "Deployment mapping"): an rUAV counts as gone (level 0) when it reports
+Rules (docs/model.md, "Deployment mapping"): an rUAV counts as gone (level 0) when it reports
 ``EMERGENCY``/``FAILED`` (it left), reports a battery below the reserve, or has been silent for
 longer than ``failsafe.ruav_telemetry_timeout_s`` of vehicle time. Leaving is final; silence is
 not: a silent rUAV that reports again (above the reserve) counts again. Impossible reports

@@ -41,7 +41,7 @@ MAX_EVENTS_PER_KIND = 50
 CATCH_UP_PERIODS = 3  # setpoint periods a late stream may make up at once
 POLL_READS = 40  # socket reads per link per loop pass
 # (D) The mission ends on silence only after 3 telemetry timeouts and 1 s of wall time; a stale rUAV
-# counts as level 0 (MODEL.md) from the first timeout, but a silent fleet may come back.
+# counts as level 0 (docs/model.md) from the first timeout, but a silent fleet may come back.
 END_SILENCE_FACTOR = 3.0
 END_SILENCE_WALL_S = 1.0
 

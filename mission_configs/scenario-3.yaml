@@ -1,4 +1,4 @@
-# Scenario 3 of the paper (Table I), with the model's decisions from MODEL.md marked (D).
+# Scenario 3 of the paper (Table I), with the model's decisions from docs/model.md marked (D).
 # The paper's scenario figure is missing from its source; these rUAV cells are the project's choice.
 name: scenario-3
 grid:

@@ -1,4 +1,4 @@
-"""The compiled episode engine: numba kernels for training, batch evaluation and replay (MODEL.md).
+"""The compiled episode engine: numba kernels for training, batch evaluation and replay (docs/model.md).
 
 The dynamics are those of ``sim.model.step`` (the plain-Python twin), line for line: the tests step
 both with the same actions and compare batteries, rewards and flying times. Nothing here assumes a
@@ -68,7 +68,7 @@ def engine_arrays(mission_or_arrays) -> EngineArrays:
 
 @njit(cache=True, inline="always")
 def _level(battery_wh, level_wh, levels):
-    """MODEL.md battery level of a live rUAV: min(levels - 1, floor(B / (capacity / levels)))."""
+    """docs/model.md battery level of a live rUAV: min(levels - 1, floor(B / (capacity / levels)))."""
     lv = int(np.floor(battery_wh / level_wh))
     lv = min(lv, levels - 1)
     lv = max(lv, 0)

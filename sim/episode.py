@@ -2,7 +2,7 @@
 
 ``simulate_episode`` is what ``tuav simulate`` prints (``--json``) and what the end-to-end MAVLink
 demo is compared with: the ground truth of one episode. Policies are resolved here once:
-a policy file (greedy over available actions, MODEL.md's tie rule), a Q-table array, or one of
+a policy file (greedy over available actions, docs/model.md's tie rule), a Q-table array, or one of
 the named reference policies.
 """
 

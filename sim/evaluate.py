@@ -1,4 +1,4 @@
-"""Batch evaluation of policies on common random numbers (MODEL.md, "Metrics").
+"""Batch evaluation of policies on common random numbers (docs/model.md, "Metrics").
 
 Every policy runs from the same initial batteries and start cells (``Conditions``), so that
 differences between policies are paired: their standard error is that of the per-episode

@@ -12,7 +12,7 @@ It is not registered on ``import sim``, so the command line does not pay for imp
   and columns): the space does not know the state, and gymnasium's env checker draws an action
   before a seeded ``reset()`` and then steps with it, so only a state-independent choice is
   always legal;
-- reward: MODEL.md's step reward; ``terminated`` when every rUAV has left; never truncated
+- reward: docs/model.md's step reward; ``terminated`` when every rUAV has left; never truncated
   (every validated mission's episode ends: max received power < consumption);
 - randomness: only ``reset(seed=...)`` seeds (gymnasium's ``np_random``); the initial batteries
   and start cell are drawn from it as in sim.model.random_initial_state. ``reset(options=...)``

@@ -1,4 +1,4 @@
-"""The model of MODEL.md as plain Python: one episode step, readable top to bottom.
+"""The model of docs/model.md as plain Python: one episode step, readable top to bottom.
 
 This is the reference ("Python twin") of the compiled engine: the compiled kernels are tested
 against it step by step. ``tuav simulate`` and the Gymnasium env step through it too.
@@ -89,7 +89,7 @@ def initial_state(m: ModelArrays, battery_wh, start_cell: int) -> EpisodeState:
 
 
 def random_initial_state(m: ModelArrays, rng: np.random.Generator) -> EpisodeState:
-    """MODEL.md: batteries i.i.d. U(lo, hi), start cell uniform (drawn in that order)."""
+    """docs/model.md: batteries i.i.d. U(lo, hi), start cell uniform (drawn in that order)."""
     battery = rng.uniform(m.init_lo_wh, m.init_hi_wh, size=m.n_ruavs)
     return initial_state(m, battery, int(rng.integers(m.n_cells)))
 

@@ -11,7 +11,7 @@ Two parts:
   integrates every rUAV's battery over vehicle time, piecewise between samples (position linear
   between samples, power by Simpson's rule), starting exactly at the episode start ``t0`` even
   when that is learnt late (it keeps a short history of samples). An rUAV that crosses the
-  reserve leaves at the interpolated crossing time, as in MODEL.md.
+  reserve leaves at the interpolated crossing time, as in docs/model.md.
 * :class:`RuavEmulator` is the process: it reads the vehicle link, answers to ``EP_START`` on the
   rUAV link, sends the rUAVs' telemetry and, when an rUAV leaves, its ``LEFT_S`` flying time.
 """
@@ -165,7 +165,7 @@ class BatteryIntegrator:
             pr = float(mean_pr[i])
             after = min(self.capacity_wh, r.battery_wh + (pr - self.consumption_w) * dt / 3600.0)
             if after < self.reserve_wh:
-                # Leaves at the interpolated crossing time, harvests only until then (MODEL.md).
+                # Leaves at the interpolated crossing time, harvests only until then (docs/model.md).
                 tau = (r.battery_wh - self.reserve_wh) / (self.consumption_w - pr) * 3600.0
                 tau = min(max(tau, 0.0), dt)
                 r.harvested_wh += pr * tau / 3600.0

@@ -1,4 +1,4 @@
-"""Tabular Q-learning of a mission (MODEL.md, "Q-learning"): protocols and the training driver.
+"""Tabular Q-learning of a mission (docs/model.md, "Q-learning"): protocols and the training driver.
 
 The hot loop is ``sim.engine.train_kernel``; this module turns a protocol into the kernel's
 schedules (eps per episode, learning rate per visit), trains in chunks so that a progress bar can

@@ -1,6 +1,6 @@
 """The model (sim/model.py, companion/power.py, companion/grid.py) against hand-computed values.
 
-Each expected number is worked out here from MODEL.md's formulas with the paper's parameters
+Each expected number is worked out here from docs/model.md's formulas with the paper's parameters
 (Pt 35 W, Gt = Gr = 25 dBi, f 25 GHz, eta 1, h 1 m, L 10 m, Pc 50 W, T 20 s, R 20 Wh), not
 copied from the code's output.
 """

@@ -1,4 +1,4 @@
-"""The emulator's battery integration against the model (MODEL.md), with no network."""
+"""The emulator's battery integration against the model (docs/model.md), with no network."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ from sim.evaluate import compare, evaluate, sample_conditions
 
 
 def python_q_learning(mission, proto: train.Protocol, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """MODEL.md's Q-learning written plainly over sim.model, drawing the kernel's random numbers in its order."""
+    """docs/model.md's Q-learning written plainly over sim.model, drawing the kernel's random numbers in its order."""
     m = model.model_arrays(mission)
     q = np.zeros((m.n_states, 9))
     visits = np.zeros((m.n_states, 9), dtype=np.int64)
