@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from companion import autopilot as ap
+from companion.control_state import State
 from companion.flight_log import FlightLog
 from companion.link import open_link
 from companion.mavlink import mavlink
@@ -70,12 +71,14 @@ def run() -> dict:
         t_end = time.monotonic() + 5
         while (c.v.sysid is None or not c.clock.valid or c.v.hb_v is None) and time.monotonic() < t_end:
             c.spin()
-        c.phase, c.controlled, c.cell, c.start_cell = "MISSION", True, 4, 4
-        c.t0_ms, c.t0_v = t_ms, t_ms / 1000.0
-        c.stream_sp = c.table.setpoints[4]
         for r in c.ruavs.ruavs:
-            r.battery_wh = r.initial_wh = 90.0
-            r.last_report_v = c.t0_v
+            r.battery_wh = 90.0
+            r.last_report_v = t_ms / 1000.0
+        c.control.advance(State.PREPARE)  # in control over cell 4, the episode starting now
+        c.start_streaming(4)
+        c.enter_control()
+        c.start_episode(t_ms)
+        c.start_mission()
         for k in range(DECISIONS):
             t_ms = 10_000 + int(k * m.step_s * 1000)
             send_vehicle(t_ms)

@@ -1,4 +1,8 @@
-"""Vehicle time, from the autopilot's own timestamps (``time_boot_ms``).
+"""The companion's two clocks: wall time (one injected object) and vehicle time, from the
+autopilot's own timestamps (``time_boot_ms``).
+
+Wall time is read from one :class:`WallClock` (the process's monotonic clock) handed to the
+companion; tests hand it a :class:`ManualClock` instead and move time by hand, with no real sleep.
 
 Decisions happen every ``T`` seconds of *vehicle* time, so a simulator running faster than real
 time gives the same decisions. Between two timestamps, and when none arrive (link lost), the
@@ -14,6 +18,35 @@ import time
 
 REBOOT_JUMP_S = 10.0
 ESTIMATE_WINDOW_WALL_S = 2.0
+
+
+class WallClock:
+    """Wall time in seconds from an arbitrary origin (monotonic), and sleeping."""
+
+    def now(self) -> float:
+        return time.perf_counter()
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+
+class ManualClock(WallClock):
+    """Wall time that moves only when told to: ``advance(s)``, or a ``sleep(s)``, which returns at
+    once, ``s`` later but at least ``resolution_s`` later (a real sleep never takes no time, and a
+    loop that sleeps until a deadline must get there)."""
+
+    def __init__(self, start_s: float = 0.0, resolution_s: float = 1e-6):
+        self.t = float(start_s)
+        self.resolution_s = resolution_s
+
+    def now(self) -> float:
+        return self.t
+
+    def advance(self, seconds: float) -> None:
+        self.t += float(seconds)
+
+    def sleep(self, seconds: float) -> None:
+        self.advance(max(self.resolution_s, seconds))
 
 
 class VehicleClock:

@@ -8,7 +8,6 @@ an ACK in ``self.pending``. Nothing blocks: a wait is a loop of ``spin``, which 
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 from companion import autopilot as ap
@@ -19,7 +18,7 @@ MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer coun
 
 @dataclass
 class Pending:
-    """A COMMAND_LONG awaiting its COMMAND_ACK (times are time.monotonic())."""
+    """A COMMAND_LONG awaiting its COMMAND_ACK (times are self.wall.now())."""
 
     cmd: int
     params: tuple[float, ...]
@@ -39,17 +38,17 @@ class CommandsMixin:
         if p is None or p.done:
             return
         if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
-            if time.monotonic() - p.first_wall < MAX_IN_PROGRESS_S:
-                p.sent_wall = time.monotonic()  # keep waiting (bounded)
+            if self.wall.now() - p.first_wall < MAX_IN_PROGRESS_S:
+                p.sent_wall = self.wall.now()  # keep waiting (bounded)
             return
         p.result = msg.result
         p.done = True
 
     def start_command(self, cmd: int, *params: float) -> Pending:
         p7 = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
-        p = Pending(cmd, p7, first_wall=time.monotonic())
+        p = Pending(cmd, p7, first_wall=self.wall.now())
         self.pending[cmd] = p
-        self._send_command(p, time.monotonic())
+        self._send_command(p, self.wall.now())
         return p
 
     def _send_command(self, p: Pending, wall: float) -> None:
@@ -63,7 +62,7 @@ class CommandsMixin:
         for p in self.pending.values():
             if p.done or wall - p.sent_wall < f.command_timeout_s:
                 continue
-            if self.link_lost or self.passive:
+            if not self.control.may_command:
                 p.done = p.timed_out = True
             elif p.attempts <= f.command_retries:
                 self._send_command(p, wall)
@@ -75,9 +74,9 @@ class CommandsMixin:
         p = self.start_command(cmd, *params)
         while not p.done:
             self.spin()
-        return self._check_result(p, what)
+        return self.check_result(p, what)
 
-    def _check_result(self, p: Pending, what: str) -> int:
+    def check_result(self, p: Pending, what: str) -> int:
         name = what or ap.command_name(p.cmd)
         if p.timed_out:
             f = self.m.failsafe

@@ -1,15 +1,14 @@
 """The companion's link and takeover failsafes (issue 4): autopilot HEARTBEAT lost, link back, the
 vehicle leaving OFFBOARD/GUIDED (the autopilot's own setpoint-loss fallback, or a pilot), resuming.
 
-A mixin of :class:`companion.runner.Companion`, on its state: ``link_lost``, ``controlled``,
-``passive`` (never command again), ``resume`` (re-entering the mode after a link loss), ``override``.
+A mixin of :class:`companion.runner.Companion`. What it decides it does through the companion's
+control state (companion.control_state): LINK_LOST, RESUMING, PASSIVE and back.
 """
 
 from __future__ import annotations
 
-import time
-
 from companion import autopilot as ap
+from companion.control_state import BACK_TO_STAGE, Resume, State
 from companion.mavlink import mavlink
 
 STREAM_PAUSE_S = 1.0  # vehicle: a setpoint pause this long lets PX4 leave OFFBOARD (COM_OF_LOSS_T default)
@@ -81,96 +80,86 @@ class LinkFailsafeMixin:
         return True
 
     def _check_link(self, now: float) -> None:
-        if self.v.hb_v is None or self.link_lost:
+        if self.v.hb_v is None or self.v.hb_lost:
             return
         age = now - self.v.hb_v
         if (age > self.m.failsafe.heartbeat_timeout_s
-                and time.perf_counter() - self.v.hb_wall > self.opts.failsafe_wall_floor_s):
-            self.link_lost = True
-            self.resume = None
+                and self.wall.now() - self.v.hb_wall > self.opts.failsafe_wall_floor_s):
+            self.v.hb_lost = True
+            if self.control.state not in (State.PASSIVE, State.DONE):
+                self.control.go(State.LINK_LOST, f"no HEARTBEAT for {age:.3f} s")
             self.event("failsafe_heartbeat_lost", heartbeat_age_s=round(age, 3),
                        detail="stopped commanding", speedup_estimate=round(self.clock.speedup, 3))
 
     def _link_regained(self) -> None:
         v = self.v
         mode = ap.mode_name(v.flavour, v.custom_mode)
-        if self.passive or not self.flying:
+        if self.control.state is not State.LINK_LOST:  # PASSIVE: for ever, whatever the link does
+            self.event("heartbeat_regained", mode=mode, armed=v.armed)
+            return
+        if not self.control.flying:
+            self.control.go(BACK_TO_STAGE, "HEARTBEAT back (not flying under our command)")
             self.event("heartbeat_regained", mode=mode, armed=v.armed)
             return
         if v.armed and ap.in_mode(v.flavour, v.custom_mode, self.guided):
-            self.controlled = True
-            self.resume = None
+            self.control.go(BACK_TO_STAGE, f"HEARTBEAT back, still armed in {mode}")
             self.event("failsafe_cleared", mode=mode, detail="still in control; resuming the setpoint stream")
             return
         if not v.armed:
-            self.controlled = False
-            self.passive = True
-            self.stream_sp = None
-            self.event("failsafe_passive", reason="disarmed during the link loss", mode=mode)
+            self._passive("disarmed during the link loss", mode=mode)
             return
         self._mode_left_during_link_loss(mode)
 
     def _mode_left_during_link_loss(self, mode: str) -> None:
         v = self.v
-        self.controlled = False
         if not ap.is_setpoint_loss_fallback(v.flavour, v.custom_mode):
             # Not the autopilot's own reaction to our silence (PX4: Position/Altitude/Hold): a pilot
             # or another failsafe (RTL, LAND, a battery failsafe) chose it. Never switch back.
-            self.passive = True
-            self.stream_sp = None
-            self.event("failsafe_passive", reason=f"vehicle left {self.guided.name} during the link loss for {mode}, "
-                       "not the autopilot's setpoint-loss fallback: someone else has the vehicle", mode=mode)
+            self._passive(f"vehicle left {self.guided.name} during the link loss for {mode}, "
+                          "not the autopilot's setpoint-loss fallback: someone else has the vehicle", mode=mode)
             return
         if self.m.failsafe.resume_after_link_loss:
-            self.resume = {"since_v": v.hb_v, "since_wall": time.monotonic(), "pending": None}
+            self.control.go(State.RESUMING, f"{mode} is the autopilot's setpoint-loss fallback",
+                            resume=Resume(since_v=v.hb_v, since_wall=self.wall.now()))
             self.event("failsafe_resume_wait", mode=mode, link_stable_s=self.m.failsafe.link_stable_s)
         else:
-            self.passive = True
-            self.stream_sp = None
-            self.event("failsafe_passive", reason=f"vehicle left {self.guided.name} during the link loss "
-                       f"(now {mode}) and failsafe.resume_after_link_loss is false", mode=mode)
+            self._passive(f"vehicle left {self.guided.name} during the link loss "
+                          f"(now {mode}) and failsafe.resume_after_link_loss is false", mode=mode)
+
+    def _passive(self, reason: str, **detail) -> None:
+        """Give up for good (``failsafe_passive``): someone else has the vehicle, or re-entering failed."""
+        self.control.go(State.PASSIVE, reason, cause="failsafe_passive")
+        self.stream_sp = None
+        self.event("failsafe_passive", reason=reason, **detail)
 
     def _resume_tick(self, now: float) -> None:
-        r = self.resume
-        if self.link_lost or self.passive:
-            self.resume = None
-            return
-        if r["pending"] is None:
+        r = self.control.resume
+        if r.pending is None:
             need = self.m.failsafe.link_stable_s
             if self.v.flavour == ap.PX4:
                 need = max(need, self.opts.prestream_s)  # the stream (sent meanwhile) must precede OFFBOARD
-            if now - r["since_v"] >= need and (self.v.flavour != ap.PX4
-                                                or time.monotonic() - r["since_wall"] >= self.opts.prestream_wall_s):
-                r["pending"] = self.start_command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                                  self.guided.param2, self.guided.param3)
-                r["acked_wall"] = None
+            if now - r.since_v >= need and (self.v.flavour != ap.PX4
+                                            or self.wall.now() - r.since_wall >= self.opts.prestream_wall_s):
+                r.pending = self.start_command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                               self.guided.param2, self.guided.param3)
             return
-        p = r["pending"]
+        p = r.pending
         if not p.done:
             return
         if p.timed_out or p.result != mavlink.MAV_RESULT_ACCEPTED:
-            self.passive = True
-            self.resume = None
-            self.event("failsafe_passive", reason=f"re-entering {self.guided.name} failed: "
-                       f"{'no ACK' if p.timed_out else ap.result_name(p.result)}")
+            self._passive(f"re-entering {self.guided.name} failed: "
+                          f"{'no ACK' if p.timed_out else ap.result_name(p.result)}")
             return
         if ap.in_mode(self.v.flavour, self.v.custom_mode, self.guided) and self.v.armed:
-            self.controlled = True
-            self.resume = None
+            self.control.go(BACK_TO_STAGE, f"{self.guided.name} re-entered")
             self.event("failsafe_cleared", mode=self.guided.name, detail="re-entered after the link loss")
             return
-        if r["acked_wall"] is None:
-            r["acked_wall"] = time.monotonic()
-        elif time.monotonic() - r["acked_wall"] > 5.0:
-            self.passive = True
-            self.resume = None
-            self.event("failsafe_passive", reason=f"{self.guided.name} acknowledged but not reported by HEARTBEAT")
+        if r.acked_wall is None:
+            r.acked_wall = self.wall.now()
+        elif self.wall.now() - r.acked_wall > 5.0:
+            self._passive(f"{self.guided.name} acknowledged but not reported by HEARTBEAT")
 
     def _pilot_override(self, why: str) -> None:
-        self.controlled = False
-        self.flying = False
-        self.passive = True
-        self.override = True
+        self.control.go(State.PASSIVE, why, cause="pilot_override")
         self.stream_sp = None
-        self.resume = None
         self.event("pilot_override", reason=why, detail="stopped streaming; will not switch the mode back")

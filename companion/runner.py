@@ -4,9 +4,9 @@ Single-threaded: every wait is a loop of :meth:`Companion.spin`, which reads bot
 the 1 Hz HEARTBEAT and the setpoint stream going, retries pending commands, watches the
 failsafes and takes due decisions. So nothing ever blocks the stream or the failsafes.
 
-Phases: CONNECT (heartbeats only) -> PREPARE (intervals, arm, takeoff, OFFBOARD/GUIDED) ->
-TO_START (fly to the start cell) -> MISSION (a decision every T s of vehicle time) -> END
-(land/hold) -> DONE. After a pilot takeover the companion is PASSIVE: it never commands again.
+Its control state (CONNECT, PREPARE, TO_START, MISSION, LINK_LOST, RESUMING, PASSIVE, ENDING,
+DONE) is one :class:`companion.control_state.ControlState`, changed only by its transition
+functions; docs/companion.md has the table.
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ from __future__ import annotations
 import gc
 import math
 import select
-import time
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
 from companion import grid
-from companion.clock import VehicleClock
+from companion.clock import VehicleClock, WallClock
 from companion.commands import CommandsMixin, Pending
+from companion.control_state import ControlState, State
 from companion.decision import DecisionTable
 from companion.errors import UserError
 from companion.flight_log import FlightLog
@@ -82,8 +82,9 @@ class Vehicle:
     custom_mode: int = 0
     armed: bool = False
     hb_v: float | None = None  # vehicle time of the latest autopilot HEARTBEAT
-    hb_wall: float = 0.0  # perf_counter of its receipt
+    hb_wall: float = 0.0  # wall-clock time of its receipt
     hb_count: int = 0
+    hb_lost: bool = False  # no HEARTBEAT for failsafe.heartbeat_timeout_s (observed; the state says what we do)
     pos: tuple[float, float, float] | None = None
     vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
     pos_ms: int = 0
@@ -96,8 +97,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
     failsafes (companion.link_failsafe) are mixins on the same state."""
 
     def __init__(self, mission, policy, ap_link: Link, ruav_link: Link | None, log: FlightLog,
-                 opts: Options | None = None, say=None):
+                 opts: Options | None = None, say=None, wall: WallClock | None = None):
         self.m = mission
+        self.wall = wall or WallClock()  # the one wall clock (tests pass a ManualClock)
         self.opts = opts or Options()
         self.ap_link = ap_link
         self.ruav_link = ruav_link
@@ -105,21 +107,16 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.say = say or (lambda s: None)
         self.fence = Geofence.for_mission(mission)
         self.table = DecisionTable(mission, policy.q, self.fence)
-        self.clock = VehicleClock(self.opts.speedup_hint)
+        self.clock = VehicleClock(self.opts.speedup_hint, wall=self.wall.now)
         self.v = Vehicle()
         f = mission.failsafe
         self.ruavs = RuavTracker(mission.deployment.ruav_system_ids, mission.battery.capacity_wh,
                                  mission.battery.reserve_wh, f.ruav_telemetry_timeout_s)
         self.ruav_ids = set(mission.deployment.ruav_system_ids)
-        self.phase = "CONNECT"
         self.stop_signal: str | None = None
-        # commanding state
-        self.controlled = False  # the vehicle is in OFFBOARD/GUIDED under our control (HEARTBEAT-confirmed)
-        self.passive = False  # pilot took over or we gave up: never command again
-        self.link_lost = False
+        self._event_counts: dict[str, int] = {}
+        self.control = ControlState(log=self.event)
         self.fallback_watch: dict | None = None  # a mode change may still be PX4's fallback (link_failsafe)
-        self.flying = False  # in the air under our command (set with the first OFFBOARD/GUIDED)
-        self.resume: dict | None = None  # re-entering the mode after a link loss
         self.guided = None  # ModeSpec, once the flavour is known
         self.stream_sp: tuple[float, float, float] | None = None
         self.next_sp_v = 0.0
@@ -145,11 +142,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.decisions = 0
         self.completed = False
         self.failure: str | None = None
-        self.override = False
         # counters of ignored input
         self.ignored = {"unknown_system": 0, "second_autopilot": 0, "invalid_battery": 0, "stale_timestamp": 0,
                         "other_system": 0}
-        self._event_counts: dict[str, int] = {}
         self._seen_unknown: set[int] = set()
         self._seen_second_ap: set[int] = set()
         self._last_bad_frames = 0
@@ -159,8 +154,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
     def event(self, kind: str, **detail) -> None:
         n = self._event_counts.get(kind, 0) + 1
         self._event_counts[kind] = n
-        if n > MAX_EVENTS_PER_KIND:
-            return  # counted, but hostile input must not flood the log
+        if n > MAX_EVENTS_PER_KIND and kind != "control_state":
+            return  # counted, but hostile input must not flood the log (every transition is logged)
         t = self.clock.now() if self.clock.valid else None
         self.log.event(kind, t, **detail)
         if kind not in ("ruav_invalid_battery", "unknown_system", "bad_frames"):
@@ -168,13 +163,13 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
 
     # ------------------------------------------------------------------ receive
 
-    def _handle_ap(self, msg, wall: float) -> None:
+    def on_autopilot_message(self, msg, wall: float) -> None:
         src = msg.get_srcSystem()
         mtype = msg.get_type()
         if src == self.opts.sysid:
             return
         if src in self.ruav_ids:
-            self._handle_ruav(msg, wall)
+            self.on_ruav_message(msg, wall)
             return
         if self.v.sysid is None:
             if mtype == "HEARTBEAT" and ap.flavour_of(msg) is not None:
@@ -228,30 +223,30 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         v.custom_mode = hb.custom_mode
         if not self.clock.valid:
             return  # no vehicle time yet: loss detection starts with the first timestamp
-        now, wall = self.clock.now(), time.perf_counter()
+        now, wall = self.clock.now(), self.wall.now()
         prev_v, prev_wall = v.hb_v, v.hb_wall
         v.hb_v, v.hb_wall = now, wall
         f = self.m.failsafe
         # the link was silent longer than the heartbeat timeout (we may not have ticked meanwhile)
         gap = (prev_v is not None and now - prev_v > f.heartbeat_timeout_s
                and wall - prev_wall > self.opts.failsafe_wall_floor_s)
-        if self.link_lost:
-            self.link_lost = False
+        if v.hb_lost:
+            v.hb_lost = False
             self._watch_for_fallback(now, wall)
             self._link_regained()
             return
-        if not self.flying or self.passive:
+        if not self.control.flying:
             return
         if not v.armed:
             self._pilot_override("disarmed")
         elif not ap.in_mode(v.flavour, v.custom_mode, self.guided):
-            if self.controlled:
+            if self.control.in_control:
                 self._mode_changed(now, wall, gap)
         else:
             # sent after the newest vehicle timestamp received before it (in-order delivery)
             self._saw_in_control(self.clock.last_vehicle_s)
 
-    def _handle_ruav(self, msg, wall: float) -> None:
+    def on_ruav_message(self, msg, wall: float) -> None:
         src = msg.get_srcSystem()
         mtype = msg.get_type()
         if src not in self.ruav_ids:
@@ -272,7 +267,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                            t_episode_s=None if self.t0_v is None else round(now - self.t0_v, 3))
             elif ev == "ruav_telemetry_restored":
                 self.event(ev, sysid=src)
-            if self.phase == "MISSION" and ev is None:
+            if self.control.stage is State.MISSION and ev is None:
                 self._decision_tick(now, wall)  # this may be the report a due decision waits for
         elif mtype == "NAMED_VALUE_FLOAT" and msg.name == "LEFT_S":
             r = self.ruavs.left_time(src, msg.value)
@@ -296,9 +291,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             self.ruav_link.send(hb)
 
     def may_command(self) -> bool:
-        return not self.passive and not self.link_lost and self.v.sysid is not None
+        return self.control.may_command and self.v.sysid is not None
 
-    def _send_setpoint(self, sp, now_v: float) -> None:
+    def send_setpoint(self, sp, now_v: float) -> None:
         if not self.fence.contains(*sp):
             safe, _ = self.fence.clamp(*sp)
             self.event("geofence_clamp", requested=list(sp), sent=list(safe))
@@ -308,31 +303,29 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             POSITION_ONLY_MASK, sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, 0, 0)
         self._send_ap(msg)
         self.sp_sent += 1
-        w = time.perf_counter()
-        pause_s = self._stream_pause_s(now_v, w) if self.flying else None
+        w = self.wall.now()
+        pause_s = self._stream_pause_s(now_v, w) if self.control.flying else None
         if pause_s is not None:
             # our own stream paused (this process was not scheduled, or we stopped during a link
             # loss): long enough for PX4's COM_OF_LOSS_T fallback
             self._watch_for_fallback(now_v, w)
             self.event("setpoint_stream_paused", pause_s=round(pause_s, 3))
         self.last_sp_wall = w
-        if self.phase == "MISSION":
+        if self.control.stage is State.MISSION:
             # the rate is measured over the mission (from the first decision's setpoint on)
             if self.sp_first_v is None:
-                self.sp_first_v, self.sp_first_wall = now_v, time.perf_counter()
+                self.sp_first_v, self.sp_first_wall = now_v, self.wall.now()
             else:
                 self.max_sp_gap_v = max(self.max_sp_gap_v, now_v - self.last_sp_v)
             self.mission_sp += 1
-            self.sp_last_v, self.sp_last_wall = now_v, time.perf_counter()
+            self.sp_last_v, self.sp_last_wall = now_v, self.wall.now()
         self.last_sp_v = now_v
 
-    def _stream(self, now_v: float) -> None:
-        if self.stream_sp is None or not self.may_command():
-            return
-        if self.resume is None and self.phase not in ("PREPARE", "TO_START", "MISSION"):
+    def stream(self, now_v: float) -> None:
+        if self.stream_sp is None or not self.control.streams or self.v.sysid is None:
             return
         if now_v >= self.next_sp_v:
-            self._send_setpoint(self.stream_sp, now_v)
+            self.send_setpoint(self.stream_sp, now_v)
             period = 1.0 / self.opts.setpoint_rate_hz
             # Stay on a fixed vehicle-time grid: late sends are made up by the next ones (so the
             # average rate holds when the process is scheduled late, as on a loaded machine at a
@@ -354,7 +347,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         if self.stop_signal:
             raise Interrupted(self.stop_signal)
         timeout = max_wall_s
-        if self.stream_sp is not None and self.clock.valid:
+        if self.stream_sp is not None and self.control.streams and self.clock.valid:
             timeout = min(timeout, max(0.0, self.clock.wall_for(self.next_sp_v - self.clock.now())))
         fds = [x for x in (self.ap_link.fileno(), self.ruav_link.fileno() if self.ruav_link else None)
                if x is not None]
@@ -363,23 +356,23 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                 if fds:
                     select.select(fds, [], [], timeout)
                 else:
-                    time.sleep(min(timeout, 0.002))
+                    self.wall.sleep(min(timeout, 0.002))
             except (InterruptedError, ValueError, OSError):
                 pass
-        clock = time.perf_counter
+        clock = self.wall.now
         # A due setpoint goes out before a backlog of input is worked through (after this process
         # was not scheduled for a while, the input waiting can take milliseconds to parse), and the
         # reads per pass are bounded so that streaming and input interleave.
-        self._stream(self.clock.now())
+        self.stream(self.clock.now())
         for msg in self.ap_link.poll(POLL_READS):
-            self._handle_ap(msg, clock())
+            self.on_autopilot_message(msg, clock())
         if self.ruav_link is not None:
             for msg in self.ruav_link.poll(POLL_READS):
-                self._handle_ruav(msg, clock())  # stamped when parsed: the latency starts here
-        self._tick(clock())
+                self.on_ruav_message(msg, clock())  # stamped when parsed: the latency starts here
+        self.tick(clock())
 
-    def _tick(self, wall: float) -> None:
-        mono = time.monotonic()
+    def tick(self, wall: float) -> None:
+        mono = self.wall.now()
         self._heartbeat_out(mono)
         now = self.clock.now()
         self._check_link(now)
@@ -396,22 +389,22 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                            silent_s=None if r.last_report_v is None else round(now - r.last_report_v, 3),
                            detail="counts as gone (level 0)")
             self._send_ep_start(now)
-        if self.resume is not None:
+        if self.control.state is State.RESUMING:
             self._resume_tick(now)
-        if self.phase == "MISSION":
+        if self.control.stage is State.MISSION:
             self._decision_tick(now, wall)
-        self._stream(now)
+        self.stream(now)
 
     def wait_for(self, pred, what: str, wall_s: float | None = None, vehicle_s: float | None = None) -> None:
-        w0 = time.monotonic()
+        w0 = self.wall.now()
         v0 = self.clock.now()
         while not pred():
             self.spin()
-            if wall_s is not None and time.monotonic() - w0 > wall_s:
+            if wall_s is not None and self.wall.now() - w0 > wall_s:
                 raise ap.FlightError(f"timed out after {wall_s:g} s (wall) waiting for {what}")
             if vehicle_s is not None and self.clock.valid and self.clock.now() - v0 > vehicle_s:
                 raise ap.FlightError(f"timed out after {vehicle_s:g} s (vehicle time) waiting for {what}")
-            if self.passive and self.phase != "CONNECT":
+            if self.control.passive:
                 raise ap.FlightError(f"gave up waiting for {what}: the companion is passive")
 
     # ------------------------------------------------------------------ failsafes
@@ -436,12 +429,12 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         rs = self.ruavs.ruavs
         levels = [self.table.level(r.battery_wh, self.ruavs.live(r)) for r in rs]
         d = self.table.decide(self.cell, levels)
-        sending = self.may_command() and (self.controlled or self.resume is not None)
+        sending = self.control.sends_decisions and self.v.sysid is not None
         if sending:
             self.stream_sp = d.setpoint_ned
             self.next_sp_v = now
-            self._stream(now)
-            latency_us = (time.perf_counter() - trigger_wall) * 1e6
+            self.stream(now)
+            latency_us = (self.wall.now() - trigger_wall) * 1e6
             self.latencies_us.append(latency_us)
         else:
             latency_us = None
@@ -467,18 +460,18 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         gc.freeze()
         url = self.ap_link.url
         self.say(f"waiting for an autopilot HEARTBEAT on {url} ...")
-        w0 = time.monotonic()
+        w0 = self.wall.now()
         while self.v.sysid is None:
             self.spin()
-            if time.monotonic() - w0 > self.opts.connect_timeout_s:
+            if self.wall.now() - w0 > self.opts.connect_timeout_s:
                 raise UserError(f"--autopilot {url}: no PX4/ArduPilot HEARTBEAT within {self.opts.connect_timeout_s:g} s "
                                 f"(check the URL: udpin:0.0.0.0:14540 for PX4 SITL, tcp:127.0.0.1:5760 for ArduPilot SITL)")
         self.say(f"autopilot: {self.v.flavour} (system {self.v.sysid}), mode "
                  f"{ap.mode_name(self.v.flavour, self.v.custom_mode)}; waiting for the rUAVs' BATTERY_STATUS ...")
-        w0 = time.monotonic()
+        w0 = self.wall.now()
         while not self.ruavs.all_reported():
             self.spin()
-            if time.monotonic() - w0 > self.opts.ruav_wait_s:
+            if self.wall.now() - w0 > self.opts.ruav_wait_s:
                 missing = [r.sysid for r in self.ruavs.ruavs if r.battery_wh is None]
                 where = self.ruav_link.url if self.ruav_link else url
                 raise UserError(f"no BATTERY_STATUS from rUAV system(s) {missing} on {where} within "
@@ -488,7 +481,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
 
     def prepare(self) -> None:
         """Streams, arm, take off, OFFBOARD/GUIDED; ends with the vehicle under our control."""
-        self.phase = "PREPARE"
+        self.control.advance(State.PREPARE)
         fl = self.v.flavour
         for msg_id, rate in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.opts.position_rate_hz),
                              (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0)):
@@ -519,22 +512,28 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         x, y, _ = self.v.pos
         if self.m.deployment.start_cell is not None:
             r, c = self.m.deployment.start_cell
-            self.start_cell = grid.cell_index(r, c, self.m.grid.cols)
+            self.start_streaming(grid.cell_index(r, c, self.m.grid.cols))
         else:
-            self.start_cell = grid.nearest_cell(self.m, x, y)
-        self.cell = self.start_cell
-        self.stream_sp = self.table.setpoints[self.start_cell]
-        self.next_sp_v = self.clock.now()
+            self.start_streaming(grid.nearest_cell(self.m, x, y))
         if fl == ap.PX4:
             v0 = self.clock.now()
-            w0 = time.monotonic()
+            w0 = self.wall.now()
             self.wait_for(lambda: (self.clock.now() - v0 >= self.opts.prestream_s
-                                   and time.monotonic() - w0 >= self.opts.prestream_wall_s),
+                                   and self.wall.now() - w0 >= self.opts.prestream_wall_s),
                           "setpoint pre-stream", wall_s=30.0)
         if not ap.in_mode(fl, self.v.custom_mode, self.guided):
             self.set_mode(self.guided)
-        self.controlled = True
-        self.flying = True
+        self.enter_control()
+
+    def start_streaming(self, start_cell: int) -> None:
+        """Stream the start cell's setpoint from now on (PX4 wants the stream before OFFBOARD)."""
+        self.start_cell = self.cell = start_cell
+        self.stream_sp = self.table.setpoints[start_cell]
+        self.next_sp_v = self.clock.now()
+
+    def enter_control(self) -> None:
+        """OFFBOARD/GUIDED is confirmed: the vehicle is ours (TO_START)."""
+        self.control.advance(State.TO_START)
         self.event("in_control", mode=self.guided.name, start_cell=self.start_cell)
 
     def _check_not_taken_over(self) -> None:
@@ -545,10 +544,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
               else ap.in_mode(fl, mode, ap.px4_mode("AUTO", "LOITER"))
               or ap.in_mode(fl, mode, ap.px4_mode("AUTO", "TAKEOFF")) or ap.in_mode(fl, mode, self.guided))
         if not ok or not self.v.armed:
-            self.override = True
-            self.passive = True
-            self.stream_sp = None
             name = ap.mode_name(fl, mode) if self.v.armed else "disarmed"
+            self.control.go(State.PASSIVE, f"{name} during the takeoff", cause="pilot_override")
+            self.stream_sp = None
             self.event("pilot_override", reason=f"{name} during the takeoff", detail="not taking the vehicle back")
             raise ap.FlightError(f"the vehicle was taken over during the takeoff ({name}); not switching back")
 
@@ -580,7 +578,6 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.wait_for(done, f"takeoff to {alt:g} m", vehicle_s=120.0, wall_s=60.0)
 
     def fly_to_start(self) -> None:
-        self.phase = "TO_START"
         sp = self.table.setpoints[self.start_cell]
         tol = self.opts.arrive_tol_m
 
@@ -590,14 +587,18 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         x, y, z = self.v.pos
         dist = math.dist((x, y, z), sp)
         budget_v = 30.0 + 3.0 * dist / self.m.deployment.max_speed_m_s
-        self.wait_for(lambda: self.passive or arrived(), f"the charger to reach start cell {self.start_cell}",
+        self.wait_for(lambda: self.control.passive or arrived(), f"the charger to reach start cell {self.start_cell}",
                       vehicle_s=budget_v + 60.0, wall_s=budget_v + 60.0)
-        if self.passive:
+        if self.control.passive:
             raise ap.FlightError("pilot took over before the start cell was reached")
         # t0 = the next whole vehicle second: the rUAVs report at whole seconds, so with a whole T
         # every decision time t0 + k*T coincides with a report (same batteries as offline).
-        self.t0_ms = int(math.ceil(self.v.pos_ms / 1000.0) * 1000)
-        self.t0_v = self.t0_ms / 1000.0
+        self.start_episode(int(math.ceil(self.v.pos_ms / 1000.0) * 1000))
+
+    def start_episode(self, t0_ms: int) -> None:
+        """The episode's time origin: the batteries now are the initial ones; EP_START tells the rUAVs."""
+        self.t0_ms = t0_ms
+        self.t0_v = t0_ms / 1000.0
         self.event("episode_start", t0_ms=self.t0_ms, start_cell=self.start_cell,
                    batteries_wh=[round(r.battery_wh, 3) for r in self.ruavs.ruavs])
         for r in self.ruavs.ruavs:
@@ -605,22 +606,23 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.next_ep_start_v = 0.0
         self._send_ep_start(self.clock.now())
 
+    def start_mission(self) -> None:
+        """Decisions from now on, decision 0 due at t0 (MISSION)."""
+        self.control.advance(State.MISSION)
+        self.k = 0
+
     def fly_mission(self) -> None:
-        self.phase = "MISSION"
-        self.k = 0  # decision 0 is due at t0 (_decision_tick)
+        self.start_mission()
         gc.freeze()  # O(1): what exists now lives all flight; keep it out of the collector's scans
-        while not self.ruavs.all_left(self.clock.now(), time.perf_counter(), END_SILENCE_FACTOR, END_SILENCE_WALL_S):
+        while not self.ruavs.all_left(self.clock.now(), self.wall.now(), END_SILENCE_FACTOR, END_SILENCE_WALL_S):
             self.spin()
-        self.completed = not self.passive and not self.override
+        self.completed = not self.control.passive
         self.event("mission_over", completed=self.completed)
 
     def end(self) -> None:
-        self.phase = "END"
+        in_control = self.control.in_control and self.may_command()
+        self.control.advance(State.ENDING)  # our own mode change below is no pilot override
         self.stream_sp = None
-        in_control = self.may_command() and self.controlled
-        self.controlled = False  # our own mode change below is no pilot override
-        self.flying = False
-        self.resume = None
         if not in_control:
             self.event("end_without_control", detail="not commanding the vehicle (passive, link lost or resuming)")
             return
@@ -649,7 +651,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.fly_to_start()
         self.fly_mission()
         self.end()
-        self.phase = "DONE"
+        self.control.advance(State.DONE)
 
     # ------------------------------------------------------------------ results
 
@@ -690,7 +692,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             links["ruav"] = vars(self.ruav_link.counters) | {"signing": self.ruav_link.signing()}
         return {
             "mission": m.name, "flavour": self.v.flavour, "completed": self.completed,
-            "failure": self.failure, "pilot_override": self.override,
+            "failure": self.failure, "pilot_override": self.control.taken_over,
             "flying_time_min": times, "flying_time_source": sources,
             "harvested_wh": round(harvested, 4) if harvested_ok else None,
             "initial_batteries_wh": [None if r.initial_wh is None else round(r.initial_wh, 3) for r in self.ruavs.ruavs],

@@ -1,15 +1,17 @@
-"""Companion failsafes, driven in-process with fake links and a fake vehicle clock (deterministic):
-pilot takeover, heartbeat loss and return, resume after link loss (on/off), second autopilot,
-unknown systems, command retries, refused mode change, geofence clamp, stale rUAV telemetry."""
+"""Companion failsafes, driven in-process with fake links and a hand-driven wall clock (deterministic,
+no real sleep): pilot takeover, heartbeat loss and return, resume after link loss (on/off), second
+autopilot, unknown systems, command retries, refused mode change, geofence clamp, stale rUAV
+telemetry. Only the companion's public interface: its message handlers, tick, stream, and its
+control state (companion.control_state)."""
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import pytest
 
 from companion import autopilot as ap
+from companion.clock import ManualClock
+from companion.control_state import State
 from companion.flight_log import FlightLog
 from companion.link import LinkCounters
 from companion.mavlink import mavlink
@@ -92,32 +94,46 @@ class Rig:
         q = np.zeros((m.n_states, 9))
         self.ap, self.ru = FakeLink(), FakeLink("ruav")
         self.log = FlightLog(tmp_path / "log")
-        self.wall = 1000.0
+        self.clock = ManualClock(1000.0)
         self.c = Companion(m, Policy(q, {}, "fake.npz"), self.ap, self.ru, self.log,
                            Options(speedup_hint=SPEEDUP, failsafe_wall_floor_s=0.0, prestream_wall_s=0.0,
-                                   ruav_stale_wall_floor_s=0.0))
-        self.c.clock._wall = lambda: self.wall
+                                   ruav_stale_wall_floor_s=0.0), wall=self.clock)
         self.t_ms = 10_000
         self.mode = ap.guided_mode(flavour)
         self.autopilot = mavlink.MAV_AUTOPILOT_PX4 if flavour == ap.PX4 else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
         self.feed(heartbeat(self.mode, autopilot=self.autopilot), position(self.t_ms),
                   heartbeat(self.mode, autopilot=self.autopilot))  # lock, clock, hb time
-        c = self.c
-        c.phase, c.controlled, c.flying, c.cell, c.start_cell = "MISSION", True, True, 4, 4
-        c.t0_ms, c.t0_v = self.t_ms, self.t_ms / 1000.0
-        c.stream_sp = c.table.setpoints[4]
         for s in m.deployment.ruav_system_ids:
             self.feed_ruav(battery(s, 80.0))
+        c = self.c  # prepared, in control over cell 4, the episode starting now
+        c.control.advance(State.PREPARE)
+        c.start_streaming(4)
+        c.enter_control()
+        c.start_episode(self.t_ms)
+        c.start_mission()
+        assert c.control.state is State.MISSION
+
+    @property
+    def wall(self) -> float:
+        return self.clock.now()
+
+    @wall.setter
+    def wall(self, t: float) -> None:
+        self.clock.advance(t - self.clock.now())
+
+    @property
+    def state(self) -> State:
+        return self.c.control.state
 
     def feed(self, *msgs):
         for msg in msgs:
-            self.c._handle_ap(msg, self.wall)
-        self.c._tick(self.wall)
+            self.c.on_autopilot_message(msg, self.wall)
+        self.c.tick(self.wall)
 
     def feed_ruav(self, *msgs):
         for msg in msgs:
-            self.c._handle_ruav(msg, self.wall)
-        self.c._tick(self.wall)
+            self.c.on_ruav_message(msg, self.wall)
+        self.c.tick(self.wall)
 
     def advance(self, vehicle_s, step_s=0.05, hb=True, pos=True, mode=None, armed=True, ruavs=True):
         """Let vehicle time pass; the vehicle sends 20 Hz positions and 1 Hz heartbeats, the rUAVs
@@ -160,7 +176,7 @@ def test_pilot_override_stops_streaming_and_never_switches_back(tmp_path):
     r.feed(heartbeat(posctl))
     r.advance(10.0, mode=posctl)
     assert "pilot_override" in r.events()
-    assert r.c.passive and r.c.override and not r.c.controlled
+    assert r.state is State.PASSIVE and r.c.control.taken_over
     assert setpoints(r.ap) == []
     assert "COMMAND_LONG" not in r.ap.types()  # no attempt to take the mode back
     r.advance(5.0, mode=r.mode)  # even if the vehicle comes back to OFFBOARD by itself
@@ -172,7 +188,7 @@ def test_disarm_is_a_takeover(tmp_path):
     r.ap.clear()
     r.feed(heartbeat(r.mode, armed=False))
     r.advance(2.0, armed=False)
-    assert r.c.passive and setpoints(r.ap) == [] and "pilot_override" in r.events()
+    assert r.state is State.PASSIVE and setpoints(r.ap) == [] and "pilot_override" in r.events()
 
 
 def test_heartbeat_loss_stops_commanding_then_goes_on_if_still_offboard(tmp_path):
@@ -180,16 +196,16 @@ def test_heartbeat_loss_stops_commanding_then_goes_on_if_still_offboard(tmp_path
     r.advance(1.0)
     r.ap.clear()
     r.advance(1.4, hb=False, pos=False)  # blackout, shorter than the timeout: nothing happens
-    assert not r.c.link_lost
+    assert r.state is State.MISSION
     r.advance(0.6, hb=False, pos=False)  # now 2 s without a heartbeat
-    assert r.c.link_lost and "failsafe_heartbeat_lost" in r.events()
+    assert r.state is State.LINK_LOST and "failsafe_heartbeat_lost" in r.events()
     ev = next(e for e in r.log.events if e["event"] == "failsafe_heartbeat_lost")
     assert 1.5 <= ev["heartbeat_age_s"] < 1.6  # fired within the timeout's resolution
     r.ap.clear()
     r.advance(1.0, hb=False, pos=False)
     assert setpoints(r.ap) == []  # stopped commanding
     r.feed(heartbeat(r.mode), position(r.t_ms))
-    assert not r.c.link_lost and r.c.controlled and "failsafe_cleared" in r.events()
+    assert r.state is State.MISSION and "failsafe_cleared" in r.events()
     r.advance(1.0)
     assert len(setpoints(r.ap)) >= 10
 
@@ -198,10 +214,10 @@ def test_resume_after_link_loss_reenters_offboard_after_link_stable(tmp_path):
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(3.0, hb=False, pos=False)
-    assert r.c.link_lost
+    assert r.state is State.LINK_LOST
     r.ap.clear()
     r.feed(heartbeat(posctl), position(r.t_ms))  # PX4 fell back during the loss
-    assert "failsafe_resume_wait" in r.events() and not r.c.passive
+    assert "failsafe_resume_wait" in r.events() and r.state is State.RESUMING
     r.advance(1.9, mode=posctl)
     assert "COMMAND_LONG" not in r.ap.types()  # waits for link_stable_s = 2 s
     assert len(setpoints(r.ap)) > 10  # pre-streams meanwhile (PX4 needs > 1 s before OFFBOARD)
@@ -210,7 +226,7 @@ def test_resume_after_link_loss_reenters_offboard_after_link_stable(tmp_path):
     assert len(cmds) == 1 and cmds[0].command == mavlink.MAV_CMD_DO_SET_MODE and cmds[0].param2 == 6
     r.feed(wire(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED)))
     r.feed(heartbeat(r.mode))
-    assert r.c.controlled and not r.c.passive
+    assert r.state is State.MISSION
     assert r.events().count("failsafe_cleared") == 1
 
 
@@ -224,8 +240,8 @@ def test_mode_left_right_after_a_silent_gap_is_the_autopilots_failsafe_not_a_pil
     r.wall += 3.0 / SPEEDUP
     r.t_ms += 3000
     r.feed(position(r.t_ms), heartbeat(posctl))
-    assert "pilot_override" not in r.events() and not r.c.passive
-    assert "failsafe_mode_lost" in r.events() and r.c.resume is not None
+    assert "pilot_override" not in r.events() and r.state is State.RESUMING
+    assert "failsafe_mode_lost" in r.events() and r.state is State.RESUMING
     r.advance(2.5, mode=posctl)
     cmds = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
     assert cmds and cmds[-1].command == mavlink.MAV_CMD_DO_SET_MODE
@@ -242,14 +258,14 @@ def test_mode_left_after_our_own_stall_is_the_autopilots_failsafe(tmp_path):
     r.wall += 3.0 / SPEEDUP
     r.feed(*burst)
     assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
-    assert r.c.resume is not None and not r.c.passive
+    assert r.state is State.RESUMING
 
 
 def _stall_then_resume(r, vehicle_s=3.0):
     """This process is not scheduled for ``vehicle_s``: when it runs again its first setpoint goes
     out (the stream resumes, stamped by the extrapolated clock) before the queued input is read."""
     r.wall += vehicle_s / SPEEDUP
-    r.c._stream(r.c.clock.now())  # Companion.spin streams first, then reads, then ticks
+    r.c.stream(r.c.clock.now())  # Companion.spin streams first, then reads, then ticks
     assert "setpoint_stream_paused" in r.events()
 
 
@@ -265,7 +281,7 @@ def test_fallback_in_the_backlog_read_after_our_stream_resumed_is_the_autopilots
     r.t_ms = t0 + 3000
     r.feed(*burst)
     assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
-    assert r.c.resume is not None and not r.c.passive
+    assert r.state is State.RESUMING
 
 
 def test_pilot_two_heartbeats_after_our_stream_resumed_is_a_pilot(tmp_path):
@@ -282,7 +298,7 @@ def test_pilot_two_heartbeats_after_our_stream_resumed_is_a_pilot(tmp_path):
     r.ap.clear()
     r.feed(heartbeat(posctl))
     assert "pilot_override" in r.events() and "failsafe_mode_lost" not in r.events()
-    assert r.c.passive and r.c.resume is None
+    assert r.state is State.PASSIVE
     r.advance(5.0, mode=posctl)
     assert setpoints(r.ap) == [] and "COMMAND_LONG" not in r.ap.types()
 
@@ -295,14 +311,14 @@ def test_stall_hidden_from_our_clock_by_queued_timestamps_still_counts_as_a_paus
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(1.0)
-    time.sleep(0.12)  # real wall time: the stream's wall clock (x20: 2.4 vehicle s)
+    r.wall += 0.12  # wall time only: the stream's wall clock (x20: 2.4 vehicle s)
     r.t_ms += 300
     r.feed(position(r.t_ms))  # our clock moves 0.3 vehicle s; then a setpoint goes out
     assert "setpoint_stream_paused" in r.events()
     r.t_ms += 700
     r.feed(position(r.t_ms), heartbeat(posctl))
     assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
-    assert r.c.resume is not None and not r.c.passive
+    assert r.state is State.RESUMING
 
 
 @pytest.mark.parametrize("flavour, mode", [(ap.PX4, ap.px4_mode("AUTO", "RTL")),
@@ -318,7 +334,7 @@ def test_other_mode_right_after_our_stream_resumed_is_a_takeover(tmp_path, flavo
     r.t_ms = t0 + 3000
     r.feed(position(r.t_ms), heartbeat(mode, autopilot=r.autopilot))  # still in the backlog, or just after
     assert "pilot_override" in r.events() and "failsafe_mode_lost" not in r.events()
-    assert r.c.passive and r.c.override
+    assert r.state is State.PASSIVE and r.c.control.taken_over
 
 
 def test_fallback_right_after_the_link_returned_is_the_autopilots(tmp_path):
@@ -327,12 +343,12 @@ def test_fallback_right_after_the_link_returned_is_the_autopilots(tmp_path):
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(3.0, hb=False, pos=False)
-    assert r.c.link_lost
+    assert r.state is State.LINK_LOST
     r.feed(position(r.t_ms), heartbeat(r.mode))
-    assert not r.c.link_lost and r.c.controlled
+    assert r.state is State.MISSION
     r.advance(1.0, mode=posctl)
     assert "failsafe_mode_lost" in r.events() and "pilot_override" not in r.events()
-    assert r.c.resume is not None
+    assert r.state is State.RESUMING
 
 
 def test_link_lost_again_while_resuming(tmp_path):
@@ -340,13 +356,13 @@ def test_link_lost_again_while_resuming(tmp_path):
     posctl = ap.px4_mode("POSCTL")
     r.advance(3.0, hb=False, pos=False)
     r.feed(heartbeat(posctl), position(r.t_ms))
-    assert r.c.resume is not None
+    assert r.state is State.RESUMING
     r.advance(1.0, mode=posctl)
     r.advance(3.0, hb=False, pos=False)  # lost again before re-entering
-    assert r.c.link_lost and r.c.resume is None
+    assert r.state is State.LINK_LOST
     r.ap.clear()
     r.feed(heartbeat(posctl), position(r.t_ms))
-    assert r.c.resume is not None and not r.c.passive  # waits for a stable link again
+    assert r.state is State.RESUMING  # waits for a stable link again
     r.advance(2.2, mode=posctl)
     assert any(m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE for m in r.ap.sent)
 
@@ -358,11 +374,11 @@ def test_no_resume_from_a_mode_that_is_not_the_setpoint_loss_fallback(tmp_path, 
     someone else has it, even with resume_after_link_loss on; the companion never switches back."""
     r = Rig(tmp_path)
     r.advance(3.0, hb=False, pos=False)
-    assert r.c.link_lost
+    assert r.state is State.LINK_LOST
     r.ap.clear()
     r.feed(heartbeat(mode), position(r.t_ms))
     r.advance(5.0, mode=mode)
-    assert r.c.passive and r.c.resume is None and "failsafe_passive" in r.events()
+    assert r.state is State.PASSIVE and "failsafe_passive" in r.events()
     assert set(r.ap.types()) <= {"HEARTBEAT"}  # no setpoint, no DO_SET_MODE
 
 
@@ -372,21 +388,21 @@ def test_ardupilot_mode_change_during_the_link_loss_is_never_undone(tmp_path):
     r = Rig(tmp_path, flavour=ap.ARDUPILOT)
     loiter = ap.copter_mode("LOITER")
     r.advance(3.0, hb=False, pos=False)
-    assert r.c.link_lost
+    assert r.state is State.LINK_LOST
     r.ap.clear()
     r.feed(heartbeat(loiter, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA), position(r.t_ms))
     r.advance(5.0, mode=loiter)
-    assert r.c.passive and "failsafe_passive" in r.events() and "failsafe_resume_wait" not in r.events()
+    assert r.state is State.PASSIVE and "failsafe_passive" in r.events() and "failsafe_resume_wait" not in r.events()
     assert set(r.ap.types()) <= {"HEARTBEAT"}
 
 
 def test_ardupilot_still_guided_after_the_link_loss_goes_on(tmp_path):
     r = Rig(tmp_path, flavour=ap.ARDUPILOT)
     r.advance(3.0, hb=False, pos=False)
-    assert r.c.link_lost
+    assert r.state is State.LINK_LOST
     r.ap.clear()
     r.feed(heartbeat(r.mode, autopilot=r.autopilot), position(r.t_ms))  # still GUIDED, armed
-    assert r.c.controlled and not r.c.passive and "failsafe_cleared" in r.events()
+    assert r.state is State.MISSION and "failsafe_cleared" in r.events()
     r.advance(1.0)
     assert len(setpoints(r.ap)) >= 10
 
@@ -398,14 +414,14 @@ def test_no_resume_when_not_configured(tmp_path):
     r.ap.clear()
     r.feed(heartbeat(posctl), position(r.t_ms))
     r.advance(5.0, mode=posctl)
-    assert r.c.passive and "failsafe_passive" in r.events()
+    assert r.state is State.PASSIVE and "failsafe_passive" in r.events()
     assert r.ap.sent == [] or set(r.ap.types()) <= {"HEARTBEAT"}
 
 
 def test_second_autopilot_and_unknown_systems_are_ignored(tmp_path):
     r = Rig(tmp_path)
     r.feed(heartbeat(ap.px4_mode("POSCTL"), sysid=7), heartbeat(ap.px4_mode("POSCTL"), armed=False, sysid=7))
-    assert not r.c.passive and r.c.controlled
+    assert r.state is State.MISSION
     assert r.events().count("second_autopilot_ignored") == 1 and r.c.ignored["second_autopilot"] == 2
     before = [x.battery_wh for x in r.c.ruavs.ruavs]
     r.feed_ruav(battery(99, 30.0), battery(99, 10.0, gone=True))
@@ -431,7 +447,7 @@ def test_stale_ruav_counts_as_level_zero(tmp_path):
 def test_geofence_clamp_is_logged_and_never_sent_outside(tmp_path):
     r = Rig(tmp_path)
     r.ap.clear()
-    r.c._send_setpoint((500.0, -3.0, -200.0), r.c.clock.now())
+    r.c.send_setpoint((500.0, -3.0, -200.0), r.c.clock.now())
     sp = setpoints(r.ap)[-1]
     assert r.c.fence.contains(sp.x, sp.y, sp.z)
     assert "geofence_clamp" in r.events()
@@ -439,7 +455,6 @@ def test_geofence_clamp_is_logged_and_never_sent_outside(tmp_path):
 
 def test_command_without_ack_is_retried_then_fails_clearly(tmp_path):
     r = Rig(tmp_path, command_timeout_s=0.02, command_retries=2)
-    r.c.controlled = False
     r.ap.clear()
     with pytest.raises(ap.CommandTimeout, match="no COMMAND_ACK.*3 attempts"):
         r.c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
@@ -449,12 +464,11 @@ def test_command_without_ack_is_retried_then_fails_clearly(tmp_path):
 
 def test_refused_mode_change_is_reported_not_looped(tmp_path):
     r = Rig(tmp_path)
-    r.c.controlled = False
     r.ap.clear()
     p = r.c.start_command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
     r.feed(wire(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_DENIED)))
     assert p.done and p.result == mavlink.MAV_RESULT_DENIED
     with pytest.raises(ap.CommandRefused, match="DENIED"):
-        r.c._check_result(p, "mode change to OFFBOARD")
+        r.c.check_result(p, "mode change to OFFBOARD")
     r.advance(5.0)
     assert [m.get_type() for m in r.ap.sent].count("COMMAND_LONG") == 1
