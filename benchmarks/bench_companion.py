@@ -74,7 +74,7 @@ def run() -> dict:
         for r in c.ruavs.ruavs:
             r.battery_wh = 90.0
             r.last_report_v = t_ms / 1000.0
-        c.control.advance(State.PREPARE)  # in control over cell 4, the episode starting now
+        c.control.go(State.PREPARE)  # in control over cell 4, the episode starting now
         c.start_streaming(4)
         c.enter_control()
         c.start_episode(t_ms)

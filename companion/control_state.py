@@ -2,9 +2,8 @@
 
 Every state the companion can be in is a :class:`State`; every way between them is a row of
 :data:`CONTROL_MOVES` or a step along :data:`STAGES` (docs/companion.md shows the same table).
-:meth:`ControlState.go` and :meth:`ControlState.advance` are the only places the state changes:
-they refuse a move the table does not list, keep the invariants, and log every transition with its
-reason (a ``control_state`` event).
+:meth:`ControlState.go` is the only place the state changes: it refuses a move the table does not
+list, keeps the invariants, and logs every transition with its reason (a ``control_state`` event).
 
 Beside the state the machine remembers the *stage*: how far the flight has got (CONNECT, PREPARE,
 TO_START, MISSION, ENDING, DONE). While the state is LINK_LOST, RESUMING or PASSIVE the stage
@@ -41,7 +40,7 @@ class State(enum.Enum):
     DONE = "DONE"
 
 
-# The flight's progress, in order; advance() moves along it, one way.
+# The flight's progress, in order; go() moves along it, one way.
 STAGES: tuple[State, ...] = (State.CONNECT, State.PREPARE, State.TO_START, State.MISSION, State.ENDING,
                              State.DONE)
 STAGE_REASONS: dict[State, str] = {
@@ -150,9 +149,19 @@ class ControlState:
 
     # ------------------------------------------------------------------ the transitions
 
-    def go(self, to: State | str, reason: str, *, resume: Resume | None = None, cause: str | None = None) -> None:
-        """A control move of :data:`CONTROL_MOVES` (``BACK_TO_STAGE``: back to the stage), logged
-        with ``reason``. ``resume`` comes with a move into RESUMING, ``cause`` with one into PASSIVE."""
+    def go(self, to: State | str, reason: str | None = None, *, resume: Resume | None = None,
+           cause: str | None = None) -> None:
+        """The one transition function, logged with ``reason``.
+
+        ``to`` a stage (:data:`STAGES`): the flight moves on to it (the next one; see
+        :meth:`_advance`). Otherwise a control move of :data:`CONTROL_MOVES`, ``BACK_TO_STAGE``
+        meaning back to the stage. ``resume`` comes with a move into RESUMING, ``cause`` with one
+        into PASSIVE."""
+        if to in STAGES:
+            self._advance(to, reason)
+            return
+        if reason is None:
+            raise TransitionError(f"a move to {getattr(to, 'name', to)} needs its reason")
         frm = self._state
         if frm is State.PASSIVE:
             raise TransitionError(f"PASSIVE is for ever: refused {getattr(to, 'name', to)} ({reason})")
@@ -169,11 +178,11 @@ class ControlState:
             self._passive_cause = cause or "failsafe_passive"
         self._log("control_state", **{"from": frm.name, "to": target.name, "reason": reason})
 
-    def advance(self, stage: State, reason: str | None = None) -> None:
-        """The flight moves on to ``stage`` (forward only). A state that was the old stage follows;
+    def _advance(self, stage: State, reason: str | None) -> None:
+        """The flight moves on to the next stage, ``stage``. A state that was the old stage follows;
         LINK_LOST and PASSIVE stay (LINK_LOST returns to the new stage later); RESUMING stays while
         flying and gives way to ENDING (the resume is dropped)."""
-        if stage not in STAGES or STAGES.index(stage) <= STAGES.index(self._stage):
+        if STAGES.index(stage) != STAGES.index(self._stage) + 1:
             raise TransitionError(f"the flight cannot go from stage {self._stage.name} to {stage.name}")
         frm, old_stage = self._state, self._stage
         self._stage = stage

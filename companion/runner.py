@@ -481,7 +481,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
 
     def prepare(self) -> None:
         """Streams, arm, take off, OFFBOARD/GUIDED; ends with the vehicle under our control."""
-        self.control.advance(State.PREPARE)
+        self.control.go(State.PREPARE)
         fl = self.v.flavour
         for msg_id, rate in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.opts.position_rate_hz),
                              (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0)):
@@ -533,7 +533,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
 
     def enter_control(self) -> None:
         """OFFBOARD/GUIDED is confirmed: the vehicle is ours (TO_START)."""
-        self.control.advance(State.TO_START)
+        self.control.go(State.TO_START)
         self.event("in_control", mode=self.guided.name, start_cell=self.start_cell)
 
     def _check_not_taken_over(self) -> None:
@@ -608,7 +608,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
 
     def start_mission(self) -> None:
         """Decisions from now on, decision 0 due at t0 (MISSION)."""
-        self.control.advance(State.MISSION)
+        self.control.go(State.MISSION)
         self.k = 0
 
     def fly_mission(self) -> None:
@@ -621,7 +621,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
 
     def end(self) -> None:
         in_control = self.control.in_control and self.may_command()
-        self.control.advance(State.ENDING)  # our own mode change below is no pilot override
+        self.control.go(State.ENDING)  # our own mode change below is no pilot override
         self.stream_sp = None
         if not in_control:
             self.event("end_without_control", detail="not commanding the vehicle (passive, link lost or resuming)")
@@ -651,7 +651,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.fly_to_start()
         self.fly_mission()
         self.end()
-        self.control.advance(State.DONE)
+        self.control.go(State.DONE)
 
     # ------------------------------------------------------------------ results
 

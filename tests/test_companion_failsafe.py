@@ -106,7 +106,7 @@ class Rig:
         for s in m.deployment.ruav_system_ids:
             self.feed_ruav(battery(s, 80.0))
         c = self.c  # prepared, in control over cell 4, the episode starting now
-        c.control.advance(State.PREPARE)
+        c.control.go(State.PREPARE)
         c.start_streaming(4)
         c.enter_control()
         c.start_episode(self.t_ms)

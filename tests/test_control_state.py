@@ -28,7 +28,7 @@ def run(steps):
     m = ControlState(log=lambda kind, **d: logged.append((kind, d)))
     for kind, target in steps:
         if kind == "advance":
-            m.advance(target, "test")
+            m.go(target, "test")
         else:
             m.go(target, "test", resume=RESUME if target is S.RESUMING else None,
                  cause="pilot_override" if kind == "takeover" else None)
@@ -82,7 +82,7 @@ REFUSED = [
     ("no resume before flying", [("advance", S.PREPARE), ("go", S.LINK_LOST)], ("go", S.RESUMING)),
     ("no resume without a link loss or a pause (from PREPARE)", [("advance", S.PREPARE)], ("go", S.RESUMING)),
     ("the stage never goes back", [*TO_MISSION], ("advance", S.TO_START)),
-    ("the stage never skips to a state that is not a stage", [], ("advance", S.LINK_LOST)),
+    ("no stage is skipped", [("advance", S.PREPARE)], ("advance", S.MISSION)),
     ("no return to the stage from the stage", [*TO_MISSION], ("go", BACK_TO_STAGE)),
     ("no link loss once DONE", [*TO_MISSION, ("advance", S.ENDING), ("advance", S.DONE)], ("go", S.LINK_LOST)),
 ]
