@@ -128,15 +128,6 @@ def is_armed(heartbeat) -> bool:
     return bool(heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-def command_name(cmd: int) -> str:
-    e = mavlink.enums["MAV_CMD"].get(cmd)
-    return e.name if e is not None else f"MAV_CMD {cmd}"
-
-
-def result_name(result: int) -> str:
-    e = mavlink.enums["MAV_RESULT"].get(result)
-    return e.name if e is not None else f"MAV_RESULT {result}"
-
 
 def takeoff_altitude_param(flavour: str, rel_alt_m: float) -> float:
     """MAV_CMD_NAV_TAKEOFF param 7.

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from companion import autopilot as ap
-from companion.mavlink import mavlink
+from companion.mavlink import command_name, mavlink, result_name
 
 MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
 
@@ -77,13 +77,13 @@ class CommandsMixin:
         return self.check_result(p, what)
 
     def check_result(self, p: Pending, what: str) -> int:
-        name = what or ap.command_name(p.cmd)
+        name = what or command_name(p.cmd)
         if p.timed_out:
             f = self.m.failsafe
             raise ap.CommandTimeout(f"{name}: no COMMAND_ACK from the autopilot after {p.attempts} attempts "
                                     f"({f.command_timeout_s} s each; failsafe.command_retries={f.command_retries})")
         if p.result != mavlink.MAV_RESULT_ACCEPTED:
-            raise ap.CommandRefused(f"{name}: refused by the autopilot ({ap.result_name(p.result)})")
+            raise ap.CommandRefused(f"{name}: refused by the autopilot ({result_name(p.result)})")
         return p.result
 
     def set_mode(self, spec: ap.ModeSpec, confirm_wall_s: float = 5.0) -> None:

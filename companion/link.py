@@ -10,38 +10,51 @@ inside the parser is counted and its buffer dropped; every receive call is bound
 
 from __future__ import annotations
 
+import re
 import struct
 import time
 from dataclasses import dataclass, field
 
 from companion.errors import UserError
+from companion.framing import reset_parser, single_frame_id
 from companion.mavlink import mavlink, mavutil
 from companion.signing import enable_signing, signing_counts
 
 NET_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "udpbcast:")
+DEFAULT_BAUD = 57600
+_SERIAL = re.compile(r"^(/|COM\d+)")  # a device path (/dev/ttyUSB0, a pty) or a Windows COM port
+_EXAMPLES = "udpin:127.0.0.1:14540, udpout:127.0.0.1:14550, tcp:127.0.0.1:5760 or /dev/ttyUSB0,57600"
 
 
-def split_device(url: str, baud: int | None) -> tuple[str, int]:
-    """``/dev/ttyACM0,57600`` -> (device, 57600); network URLs pass through."""
+def split_device(url: str, baud: int | None, where: str | None = None) -> tuple[str, int]:
+    """``/dev/ttyACM0,57600`` -> (device, 57600); network URLs pass through (baud unused)."""
     if url.startswith(NET_PREFIXES):
-        return url, baud or 57600
+        return url, baud or DEFAULT_BAUD
     if "," in url:
         dev, _, b = url.rpartition(",")
         try:
             return dev, int(b)
         except ValueError:
-            raise UserError(f"link {url!r}: baud after ',' must be an integer, got {b!r}") from None
-    return url, baud or 57600
+            raise UserError(f"{where or f'link {url!r}'}: baud after ',' must be an integer, got {b!r}") from None
+    return url, baud or DEFAULT_BAUD
 
 
-def check_url(url: str) -> None:
-    """Refuse a network URL whose HOST:PORT part is malformed, with a clear message."""
+def check_url(url: str, where: str | None = None) -> None:
+    """Refuse a link URL pymavlink cannot open as meant (``where`` names it in the message, e.g.
+    ``--link 'x'``): a network URL with a malformed HOST:PORT, or neither a network URL nor a
+    serial device."""
+    where = where or f"link {url!r}"
+    if not url:
+        raise UserError(f"{where}: empty link URL (expected e.g. {_EXAMPLES})")
     for p in NET_PREFIXES:
         if url.startswith(p):
             host, sep, port = url[len(p):].rpartition(":")
             if not sep or not host or not port.isdigit() or not (0 < int(port) < 65536):
-                raise UserError(f"link {url!r}: expected {p}HOST:PORT with a port in 1..65535")
+                raise UserError(f"{where}: expected {p}HOST:PORT with a port in 1..65535")
             return
+    if not _SERIAL.match(url):
+        raise UserError(f"{where}: unknown link URL (expected udpin:/udpout:/udp:/tcpin:/tcp:HOST:PORT or a serial "
+                        f"device such as /dev/ttyUSB0,57600)")
 
 
 class TlogWriter:
@@ -114,14 +127,11 @@ class Link:
         if not data:
             msgs = mav.parse_buffer(b"") if mav.buf_len() else None
             return msgs or None
-        if self.skip_ids and len(data) >= 12 and data[0] == 0xFD and mav.buf_len() == 0:
-            signed = data[2] & 0x01
-            if len(data) == 12 + data[1] + (13 if signed else 0) and \
-                    (data[7] | data[8] << 8 | data[9] << 16) in self.skip_ids:
-                self.counters.skipped += 1
-                if self.tlog is not None:
-                    self.tlog.write(data)
-                return []
+        if self.skip_ids and mav.buf_len() == 0 and single_frame_id(data) in self.skip_ids:
+            self.counters.skipped += 1
+            if self.tlog is not None:
+                self.tlog.write(data)
+            return []
         return mav.parse_buffer(data) or []
 
     def poll(self, max_messages: int = 200) -> list:
@@ -138,7 +148,7 @@ class Link:
             except Exception as e:  # noqa: BLE001 - a parser bug on hostile bytes must not kill the loop
                 c.parser_errors += 1
                 c.bad_reasons[type(e).__name__] = c.bad_reasons.get(type(e).__name__, 0) + 1
-                self._reset_parser()
+                reset_parser(self.conn.mav)
                 continue
             if msgs is None:
                 break
@@ -162,12 +172,6 @@ class Link:
                         pass
                 out.append(msg)
         return out
-
-    def _reset_parser(self) -> None:
-        mav = self.conn.mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
 
     def send(self, msg) -> bool:
         try:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from companion import autopilot as ap
 from companion.control_state import BACK_TO_STAGE, Resume, State
-from companion.mavlink import mavlink
+from companion.mavlink import mavlink, result_name
 
 STREAM_PAUSE_S = 1.0  # vehicle: a setpoint pause this long lets PX4 leave OFFBOARD (COM_OF_LOSS_T default)
 # (D) After our stream resumes (from a pause or a link loss) PX4 may still report a fallback it
@@ -148,7 +148,7 @@ class LinkFailsafeMixin:
             return
         if p.timed_out or p.result != mavlink.MAV_RESULT_ACCEPTED:
             self._passive(f"re-entering {self.guided.name} failed: "
-                          f"{'no ACK' if p.timed_out else ap.result_name(p.result)}")
+                          f"{'no ACK' if p.timed_out else result_name(p.result)}")
             return
         if ap.in_mode(self.v.flavour, self.v.custom_mode, self.guided) and self.v.armed:
             self.control.go(BACK_TO_STAGE, f"{self.guided.name} re-entered")

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from companion.errors import UserError
 
 ENV_VAR = "TUAV_SIGNING_KEY"
 KEY_FILE_OPTION = "--signing-key-file"
+SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 us units since 2015-01-01
 
 
 def derive_secret(raw: bytes) -> bytes:
@@ -75,6 +77,31 @@ def enable_signing(conn, secret: bytes, link_id: int | None = None) -> None:
     if len(secret) != 32:
         raise ValueError("a MAVLink signing secret is 32 bytes")
     conn.setup_signing(secret, sign_outgoing=True, allow_unsigned_callback=_reject_unsigned, link_id=link_id)
+
+
+def signing_timestamp_now() -> int:
+    """The current MAVLink signing timestamp (10 us units since 2015-01-01 UTC)."""
+    return int((max(time.time(), SIGNING_EPOCH_UNIX_S) - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+def sign_encoder(mav, secret: bytes, link_id: int) -> None:
+    """Sign what a bare pymavlink encoder (``mavlink.MAVLink``, no connection) sends on ``link_id``;
+    what it receives is checked by the connection it writes to (:func:`enable_signing`)."""
+    if len(secret) != 32:
+        raise ValueError("a MAVLink signing secret is 32 bytes")
+    s = mav.signing
+    s.secret_key = secret
+    s.sign_outgoing = True
+    s.link_id = link_id
+    s.timestamp = signing_timestamp_now()
+
+
+def keep_signing_clock(mav) -> None:
+    """Before sending: the signing timestamp never lags real time (pymavlink only counts it up by
+    one per message, and a receiver refuses timestamps more than a minute old)."""
+    s = mav.signing
+    if s.sign_outgoing:
+        s.timestamp = max(s.timestamp, signing_timestamp_now())
 
 
 def signing_enabled(conn) -> bool:

@@ -28,7 +28,7 @@ import math
 from dataclasses import asdict, dataclass
 
 from companion.errors import UserError
-from companion.mavlink import mavlink
+from companion.mavlink import command_name, mavlink
 
 REORDER_HOLD_S = 0.05  # vehicle seconds a reordered frame is held back
 MAX_GARBAGE_BYTES = 32
@@ -77,11 +77,6 @@ class FaultSpec:
         d = asdict(self)
         d["nak_commands"] = [command_name(c) for c in self.nak_commands]
         return d
-
-
-def command_name(command: int) -> str:
-    e = mavlink.enums["MAV_CMD"].get(command)
-    return e.name if e is not None and not e.name.endswith("ENUM_END") else str(command)
 
 
 def _bad(item: str, expected: str) -> UserError:

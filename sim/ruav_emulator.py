@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion import grid
-from companion.mavlink import mavlink, mavutil
+from companion.framing import split_frames
+from companion.mavlink import mavlink, mavutil, text_field
 from companion.power import received_power_w
 from companion.ruav_telemetry import battery_status_fields
 
@@ -295,12 +296,12 @@ class RuavEmulator:
         for r in self.reporters:
             r.mav.robust_parsing = True
         if cfg.signing_key is not None:
-            from companion.signing import enable_signing
+            from companion.signing import enable_signing, sign_encoder
 
             enable_signing(self.vehicle, cfg.signing_key)
             enable_signing(self.link, cfg.signing_key)
             for r in self.reporters:
-                _sign_mav(r.mav, cfg.signing_key, self.link.mav.signing.link_id)
+                sign_encoder(r.mav, cfg.signing_key, self.link.mav.signing.link_id)
 
     # -- logging
 
@@ -389,7 +390,7 @@ class RuavEmulator:
             self.counters.bad_data += 1
             return
         self.counters.link_messages += 1
-        if (mtype == "NAMED_VALUE_INT" and _name(msg) == "EP_START" and msg.value == 1
+        if (mtype == "NAMED_VALUE_INT" and text_field(msg.name) == "EP_START" and msg.value == 1
                 and not self.integrator.started):
             t0 = msg.time_boot_ms / 1000.0
             self.integrator.start(t0)
@@ -534,47 +535,3 @@ class RuavEmulator:
 
 VEHICLE_MSG_IDS = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                              mavlink.MAVLINK_MSG_ID_COMMAND_ACK})
-
-
-def split_frames(data: bytes):
-    """(msgid, frame) for each whole MAVLink 1/2 frame in a datagram; (None, bytes) for junk or a
-    truncated frame (one such item per run of junk)."""
-    i, n = 0, len(data)
-    while i < n:
-        b = data[i]
-        if b == 0xFD and i + 10 <= n:
-            total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-            if i + total > n:
-                yield None, data[i:]
-                return
-            yield data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16), data[i:i + total]
-            i += total
-        elif b == 0xFE and i + 6 <= n:
-            total = 8 + data[i + 1]
-            if i + total > n:
-                yield None, data[i:]
-                return
-            yield data[i + 5], data[i:i + total]
-            i += total
-        else:
-            j = i + 1
-            while j < n and data[j] not in (0xFD, 0xFE):
-                j += 1
-            yield None, data[i:j]
-            i = j
-
-
-def _name(msg) -> str:
-    n = msg.name
-    if isinstance(n, bytes):
-        n = n.decode("ascii", "replace")
-    return n.rstrip("\x00")
-
-
-def _sign_mav(mav, secret: bytes, link_id: int) -> None:
-    """Sign what one rUAV's MAVLink encoder sends (the link's receive side is set up separately)."""
-    mav.signing.secret_key = secret
-    mav.signing.sign_outgoing = True
-    mav.signing.link_id = link_id
-    epoch_offset = 1420070400  # MAVLink signing timestamps count 10 us since 2015-01-01
-    mav.signing.timestamp = int((max(time.time(), epoch_offset) - epoch_offset) * 100_000)

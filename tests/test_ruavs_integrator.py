@@ -152,8 +152,8 @@ def test_power_never_exceeds_the_overhead_maximum(mission):
 
 
 def test_split_frames_finds_whole_frames_and_flags_junk():
+    from companion.framing import split_frames
     from companion.mavlink import mavlink
-    from sim.ruav_emulator import split_frames
 
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     hb = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav)

@@ -54,10 +54,10 @@ def parse_home(text: str | None) -> tuple[float, float]:
 
 def build_config(args: argparse.Namespace):
     """Validate the arguments (UserError on anything wrong) and build the server config."""
+    from companion.link import check_url
     from companion.mission import load_mission
     from sim.faults import parse_faults
     from sim.mock_vehicle import FLAVOURS, ServerConfig, VehicleConfig
-    from sim.mock_vehicle.links import check_url
 
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1000):
         raise UserError(f"--speedup: expected a number in (0, 1000], got {args.speedup}")
@@ -69,7 +69,7 @@ def build_config(args: argparse.Namespace):
         raise UserError(f"--loss-wall-floor-s: expected 0..10 seconds, got {args.loss_wall_floor_s}")
     links = args.link or [DEFAULT_LINK]
     for url in links:
-        check_url(url)
+        check_url(url, f"--link {url!r}")
     speed = accel = None
     if args.mission is not None:
         dep = load_mission(args.mission).deployment

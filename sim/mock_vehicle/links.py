@@ -7,50 +7,24 @@ port goes back to listening, so a reconnecting client (e.g. a second MAVProxy) i
 
 from __future__ import annotations
 
-import re
 import socket
 
 from companion.errors import UserError
+from companion.framing import reset_parser
+from companion.link import check_url, split_device
 from companion.mavlink import mavlink, mavutil
 
 MAX_READS_PER_POLL = 256   # bounded work per poll, whatever arrives
 TCP_READ_BYTES = 65536
 TCP_TX_LIMIT_BYTES = 1 << 20  # a tcpin client that reads nothing for ~1 MB loses frames
 
-_HOSTPORT = re.compile(r"^(?P<host>[^:]+):(?P<port>\d+)$")
-_NET_PREFIXES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcpin:", "tcp:")
-
-
-def check_url(url: str) -> None:
-    """Raise UserError unless ``url`` looks like a pymavlink connection string this mock can open."""
-    where = f"--link {url!r}"
-    if not url:
-        raise UserError(f"{where}: empty link URL (expected e.g. udpout:127.0.0.1:14540, udpin:127.0.0.1:14550, "
-                        "tcpin:127.0.0.1:5760 or /dev/ttyUSB0,57600)")
-    for prefix in _NET_PREFIXES:
-        if url.startswith(prefix):
-            m = _HOSTPORT.match(url[len(prefix):])
-            if not m or not 0 < int(m.group("port")) < 65536:
-                raise UserError(f"{where}: expected {prefix}HOST:PORT with a port in 1..65535")
-            return
-    if url.startswith("/dev/") or re.match(r"^COM\d+", url):
-        return  # a serial device, optionally ",BAUD"
-    raise UserError(f"{where}: unknown link URL (expected udpin:/udpout:/udp:/tcpin:/tcp:HOST:PORT or a serial "
-                    "device such as /dev/ttyUSB0,57600)")
-
-
 class Link:
     """One MAVLink port. ``parser`` is its own pymavlink parser (with its own signing state)."""
 
     def __init__(self, url: str, sysid: int, compid: int):
-        check_url(url)
+        check_url(url, f"--link {url!r}")
         self.url = url
-        device, baud = url, 115200
-        if url.startswith(("/dev/", "COM")) and "," in url:
-            device, b = url.rsplit(",", 1)
-            if not b.isdigit():
-                raise UserError(f"--link {url!r}: baud rate {b!r} is not a number")
-            baud = int(b)
+        device, baud = split_device(url, None, f"--link {url!r}")
         try:
             self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=sysid, source_component=compid,
                                                    autoreconnect=False, retries=1)
@@ -98,9 +72,7 @@ class Link:
             c.port.setsockopt(socket.SOL_TCP, socket.TCP_NODELAY, 1)
             c.port.setblocking(False)
             c.fd = c.port.fileno()
-            self.parser.buf = bytearray()  # a new client: no leftovers from the last one
-            self.parser.buf_index = 0
-            self.parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+            reset_parser(self.parser)  # a new client: no leftovers from the last one
         try:
             data = c.port.recv(TCP_READ_BYTES)
         except (BlockingIOError, InterruptedError):

@@ -17,9 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.mavlink import mavlink
-from companion.signing import enable_signing, signing_counts
-from sim.faults import FaultSpec, command_name
+from companion.framing import reset_parser
+from companion.mavlink import command_name, mavlink
+from companion.signing import enable_signing, keep_signing_clock, sign_encoder, signing_counts
+from sim.faults import FaultSpec
 from sim.mock_vehicle.events import EventLog
 from sim.mock_vehicle.link_faults import LinkFaults
 from sim.mock_vehicle.links import Link
@@ -30,7 +31,6 @@ MAX_SLEEP_WALL_S = 0.02
 CATCH_UP_MAX_STEPS = 200   # physics steps per loop iteration when far behind (e.g. after a pause)
 SUMMARY_EVERY_S = 10.0     # vehicle seconds between bad-input summaries
 LATE_LOOP_MS = 50.0        # a loop iteration this late (wall) is counted: the machine is overloaded
-SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 us units since 2015-01-01
 
 
 @dataclass
@@ -52,10 +52,6 @@ class _Capture:
 
     def write(self, buf) -> None:
         self.buf = bytes(buf)
-
-
-def _signing_now() -> int:
-    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
 class MockVehicleServer:
@@ -104,11 +100,7 @@ class MockVehicleServer:
             self.close()
             raise
         if self.cfg.signing_key is not None:
-            s = self.encoder.signing
-            s.secret_key = self.cfg.signing_key
-            s.sign_outgoing = True
-            s.link_id = 0
-            s.timestamp = _signing_now()
+            sign_encoder(self.encoder, self.cfg.signing_key, link_id=0)
         v = self.vehicle
         self.events("start", 0.0, flavour=v.fl.name, sysid=v.cfg.sysid, links=list(self.cfg.links),
                     speedup=self.cfg.speedup, home_ned_m=list(v.home[:2]), signing=self.cfg.signing_key is not None,
@@ -209,8 +201,7 @@ class MockVehicleServer:
         """Pack once (signed if a key is set) and write to every link, through the fault layer."""
         if msg is None:
             return
-        if self.encoder.signing.sign_outgoing:
-            self.encoder.signing.timestamp = max(self.encoder.signing.timestamp, _signing_now())
+        keep_signing_clock(self.encoder)
         try:
             self.encoder.send(msg)
         except (struct.error, TypeError, ValueError, OverflowError) as e:
@@ -251,14 +242,14 @@ class MockVehicleServer:
             msgs = link.parser.parse_buffer(chunk) or []
         except Exception as e:  # noqa: BLE001 - robust parsing should never raise; if it does, resync
             self.counters["parser_errors"] += 1
-            _reset_parser(link.parser)
+            reset_parser(link.parser)
             self._bad("parser_exception", now_v, link, detail=type(e).__name__)
             return []
         if link.is_udp and link.parser.buf_len() > 0:
             # A datagram carries whole frames: leftovers are a truncated frame. Dropping them here
             # keeps a fragment from swallowing the next datagram's good frames.
             self._bad("truncated_frame", now_v, link)
-            _reset_parser(link.parser)
+            reset_parser(link.parser)
         good = []
         for m in msgs:
             t = m.get_type()
@@ -313,12 +304,6 @@ class MockVehicleServer:
         if self.vehicle.cfg.faults.nak_commands:
             s["nak_commands"] = [command_name(c) for c in self.vehicle.cfg.faults.nak_commands]
         return s
-
-
-def _reset_parser(parser) -> None:
-    parser.buf = bytearray()
-    parser.buf_index = 0
-    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
 
 
 def _classify(reason: str) -> str:

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from companion.mavlink import mavlink
+from companion.mavlink import command_name, mavlink, result_name, text_field
 from sim.mock_vehicle.flavours import Flavour
 from sim.mock_vehicle.kinematics import Kinematics, Limits
 from sim.mock_vehicle.params import ParamTable
@@ -365,7 +365,7 @@ class MockVehicle:
         self.counters["commands"] += 1
         if command in self.cfg.faults.nak_commands:
             self.counters["naks_withheld"] += 1
-            self.events("fault_nak", now_s, command=_cmd_name(command))
+            self.events("fault_nak", now_s, command=command_name(command))
             return []  # the fault: as if the command was lost: no ACK, no effect
         handler = self._commands.get(command)
         if handler is None:
@@ -374,7 +374,7 @@ class MockVehicle:
         else:
             result, extra = handler(self, p, now_s, frame)
         if command not in QUIET_COMMANDS or result != mavlink.MAV_RESULT_ACCEPTED:
-            self.events("command", now_s, command=_cmd_name(command), result=_result_name(result),
+            self.events("command", now_s, command=command_name(command), result=result_name(result, short=True),
                         sender=[msg.get_srcSystem(), msg.get_srcComponent()])
         return [self._ack(command, result, msg)] + extra
 
@@ -582,7 +582,7 @@ class MockVehicle:
         if msg.param_index >= 0:
             name = self.params.name_at(msg.param_index)
         else:
-            name = _param_name(msg.param_id)
+            name = text_field(msg.param_id, 16)
         if name is None or name not in self.params:
             return []  # as PX4/ArduPilot: no answer for an unknown parameter
         return [self.params.value_message(name)]
@@ -590,7 +590,7 @@ class MockVehicle:
     def _on_param_set(self, msg, now_s):
         if not self.for_me(msg.target_system):
             return []
-        name = _param_name(msg.param_id)
+        name = text_field(msg.param_id, 16)
         if name not in self.params:
             self.events("param_unknown", now_s, name=name[:16])
             return []
@@ -732,18 +732,3 @@ def _int_param(x: float, default: int = 0) -> int:
     """A command parameter as an integer; NaN ("unset", as MAVSDK sends) and inf give ``default``."""
     return int(round(x)) if math.isfinite(x) else default  # noqa: RUF046 - round(float) is int, explicit
 
-
-def _param_name(raw) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", errors="replace")
-    return str(raw).rstrip("\x00")[:16]
-
-
-def _result_name(result: int) -> str:
-    e = mavlink.enums["MAV_RESULT"].get(result)
-    return e.name.removeprefix("MAV_RESULT_") if e else str(result)
-
-
-def _cmd_name(command: int) -> str:
-    e = mavlink.enums["MAV_CMD"].get(command)
-    return e.name if e else str(command)
