@@ -1,9 +1,10 @@
-"""The companion's commands to the autopilot: COMMAND_LONG with bounded retries, COMMAND_ACK, mode changes.
+"""The companion's requests to the autopilot, each resent a bounded number of times until answered:
+COMMAND_LONG (answered by COMMAND_ACK), PARAM_SET (answered by PARAM_VALUE); mode changes.
 
 A mixin of :class:`companion.runner.Companion`: it uses the companion's vehicle (``self.v``), mission
-(``self.m``), loop (``self.spin``, ``self.wait_for``) and event log, and keeps the commands awaiting
-an ACK in ``self.pending``. Nothing blocks: a wait is a loop of ``spin``, which calls
-``_retry_commands``.
+(``self.m``), loop (``self.spin``, ``self.wait_for``) and event log, and keeps the requests awaiting
+an answer in ``self.pending``. Nothing blocks: a wait is a loop of ``spin``, which calls
+``_retry_commands``, the one retry loop.
 """
 
 from __future__ import annotations
@@ -18,9 +19,10 @@ MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer coun
 
 @dataclass
 class Pending:
-    """A COMMAND_LONG awaiting its COMMAND_ACK (times are self.wall.now())."""
+    """A request awaiting its answer (times are the companion's wall clock): a COMMAND_LONG (``cmd``
+    its MAV_CMD) or a PARAM_SET (``cmd`` = ``("PARAM_SET", name)``)."""
 
-    cmd: int
+    cmd: int | tuple[str, str]
     params: tuple[float, ...]
     attempts: int = 0
     sent_wall: float = 0.0
@@ -51,8 +53,26 @@ class CommandsMixin:
         self._send_command(p, self.wall.now())
         return p
 
+    def start_param_set(self, name: str, value: float) -> Pending:
+        """PARAM_SET ``name`` (REAL32), resent like a command until a PARAM_VALUE of it arrives."""
+        p = Pending(("PARAM_SET", name), (float(value),), first_wall=self.wall.now())
+        self.pending[p.cmd] = p
+        self._send_command(p, self.wall.now())
+        return p
+
+    def _param_value(self, msg) -> None:
+        p = self.pending.get(("PARAM_SET", msg.param_id))
+        if p is not None and not p.done:
+            p.result = mavlink.MAV_RESULT_ACCEPTED
+            p.done = True
+
     def _send_command(self, p: Pending, wall: float) -> None:
-        msg = mavlink.MAVLink_command_long_message(self.v.sysid, self.v.compid, p.cmd, min(p.attempts, 255), *p.params)
+        if isinstance(p.cmd, tuple):
+            msg = mavlink.MAVLink_param_set_message(self.v.sysid, self.v.compid, p.cmd[1].encode(), p.params[0],
+                                                    mavlink.MAV_PARAM_TYPE_REAL32)
+        else:
+            msg = mavlink.MAVLink_command_long_message(self.v.sysid, self.v.compid, p.cmd, min(p.attempts, 255),
+                                                       *p.params)
         p.attempts += 1
         p.sent_wall = wall
         self._send_ap(msg)

@@ -12,13 +12,13 @@ sent (both links), for MAVExplorer / QGroundControl. ``DIR/summary.json``: the o
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from pathlib import Path
 from typing import Any
 
 from companion.errors import UserError
+from companion.jsonlog import JsonLinesLog, json_safe
 
 LOG_NAME = "flight_log.jsonl"
 TLOG_NAME = "flight.tlog"
@@ -44,45 +44,31 @@ def check_log_dir(path: str | os.PathLike | None) -> Path:
     return p
 
 
-def json_safe(x):
-    """JSON-safe: NaN/inf become null (strict JSON readers refuse NaN)."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [json_safe(v) for v in x]
-    return x
-
-
 class FlightLog:
     def __init__(self, directory: Path):
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         if (self.dir / LOG_NAME).exists():  # raced with someone: still never overwrite
             raise UserError(f"{self.dir / LOG_NAME}: exists; refusing to overwrite")
-        self._f = open(self.dir / LOG_NAME, "x", encoding="utf-8")  # noqa: SIM115 - lives as long as the flight
+        self._lines: JsonLinesLog | None = JsonLinesLog(path=self.dir / LOG_NAME, mode="x", name="tuav.flight_log")
         self.events: list[dict[str, Any]] = []
         self.tlog_path = self.dir / TLOG_NAME
 
-    def _write(self, rec: dict[str, Any], flush: bool) -> None:
-        if self._f is None:
-            return
-        self._f.write(json.dumps(json_safe(rec), separators=(",", ":")) + "\n")
-        if flush:
-            self._f.flush()
+    def _write(self, rec: dict[str, Any]) -> None:
+        if self._lines is not None:
+            self._lines.write(rec)
 
     def decision(self, rec: dict[str, Any]) -> None:
-        self._write({"type": "decision", **rec}, flush=True)
+        self._write({"type": "decision", **rec})
 
     def event(self, kind: str, t_vehicle_s: float | None, **detail) -> dict[str, Any]:
         ev = {"event": kind, "t_vehicle_s": None if t_vehicle_s is None else round(float(t_vehicle_s), 3), **detail}
         self.events.append(ev)
-        self._write({"type": "event", **ev}, flush=True)
+        self._write({"type": "event", **ev})
         return ev
 
     def record(self, kind: str, **data) -> None:
-        self._write({"type": kind, **data}, flush=True)
+        self._write({"type": kind, **data})
 
     def write_summary(self, summary: dict[str, Any]) -> Path:
         p = self.dir / SUMMARY_NAME
@@ -92,6 +78,6 @@ class FlightLog:
         return p
 
     def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-            self._f = None
+        if self._lines is not None:
+            self._lines.close()
+            self._lines = None

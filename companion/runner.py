@@ -205,6 +205,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             self.v.landed_state = msg.landed_state
         elif mtype == "PARAM_VALUE":
             self.v.params[msg.param_id] = msg.param_value
+            self._param_value(msg)
         elif mtype == "STATUSTEXT":
             self.event("autopilot_text", severity=int(msg.severity), text=str(msg.text)[:50])
 
@@ -551,16 +552,12 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             raise ap.FlightError(f"the vehicle was taken over during the takeoff ({name}); not switching back")
 
     def _set_param(self, name: str, value: float) -> None:
-        for _ in range(self.m.failsafe.command_retries + 1):
-            self._send_ap(mavlink.MAVLink_param_set_message(self.v.sysid, self.v.compid, name.encode(), float(value),
-                                                            mavlink.MAV_PARAM_TYPE_REAL32))
-            try:
-                self.wait_for(lambda: name in self.v.params, f"PARAM_VALUE {name}",
-                              wall_s=self.m.failsafe.command_timeout_s)
-                return
-            except ap.FlightError:
-                continue
-        self.event("param_set_unconfirmed", param=name)
+        """PARAM_SET, resent until PARAM_VALUE confirms it; unconfirmed is logged, not fatal."""
+        p = self.start_param_set(name, value)
+        while not p.done:
+            self.spin()
+        if p.timed_out:
+            self.event("param_set_unconfirmed", param=name)
 
     def _wait_takeoff(self, alt: float) -> None:
         state = {"still_v": None}

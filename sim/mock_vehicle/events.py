@@ -1,25 +1,21 @@
 """Vehicle events (mode changes, arming, faults, bad input) as JSON lines with vehicle times.
 
 One object per line: ``{"t": <vehicle s>, "src": "mock_vehicle", "event": <kind>, ...}``. Written
-to stderr by default or to ``--events FILE``; the demo reads them to report what happened.
-Never contains a signing key.
+(through companion.jsonlog, the standard logging module) to stderr by default or to
+``--events FILE``; the demo reads them to report what happened. Never contains a signing key.
 """
 
 from __future__ import annotations
 
-import json
-import sys
 import threading
 from typing import IO
+
+from companion.jsonlog import JsonLinesLog
 
 
 class EventLog:
     def __init__(self, stream: IO[str] | None = None, path: str | None = None, keep: bool = True):
-        self._own = None
-        if path is not None:
-            self._own = open(path, "a", encoding="utf-8", buffering=1)  # noqa: SIM115 - held until close()
-            stream = self._own
-        self._stream = stream if stream is not None else sys.stderr
+        self._lines = JsonLinesLog(stream=stream, path=path, mode="a", name="tuav.mock_vehicle")
         self._lock = threading.Lock()
         self.keep = keep
         self.records: list[dict] = []  # kept in memory too, for tests and summaries
@@ -27,24 +23,17 @@ class EventLog:
     def __call__(self, kind: str, t_s: float, /, **fields) -> None:
         rec = {"t": round(float(t_s), 4), "src": "mock_vehicle", "event": kind}
         rec.update((k, v) for k, v in fields.items() if k not in rec)  # the three keys above always win
-        line = json.dumps(rec, separators=(",", ":"), default=str)
         with self._lock:
             if self.keep:
                 self.records.append(rec)
-            try:
-                self._stream.write(line + "\n")
-                self._stream.flush()
-            except (OSError, ValueError):
-                pass  # a closed stderr/pipe must not stop the vehicle
+            self._lines.write(rec)
 
     def of_kind(self, kind: str) -> list[dict]:
         with self._lock:
             return [r for r in self.records if r["event"] == kind]
 
     def close(self) -> None:
-        if self._own is not None:
-            self._own.close()
-            self._own = None
+        self._lines.close()
 
 
 class NullLog(EventLog):
