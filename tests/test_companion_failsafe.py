@@ -472,3 +472,17 @@ def test_refused_mode_change_is_reported_not_looped(tmp_path):
         r.c.check_result(p, "mode change to OFFBOARD")
     r.advance(5.0)
     assert [m.get_type() for m in r.ap.sent].count("COMMAND_LONG") == 1
+
+
+def test_param_set_is_resent_like_a_command_until_param_value(tmp_path):
+    r = Rig(tmp_path, command_timeout_s=0.02, command_retries=2)
+    r.ap.clear()
+    p = r.c.start_param_set("MIS_TAKEOFF_ALT", 11.0)
+    r.advance(0.5)  # 25 ms of wall time: the first resend is due
+    r.feed(wire(mavlink.MAVLink_param_value_message(b"MIS_TAKEOFF_ALT", 11.0, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0)))
+    sets = [m for m in r.ap.sent if m.get_type() == "PARAM_SET"]
+    assert p.done and not p.timed_out and len(sets) == 2 and sets[0].param_value == 11.0
+    q = r.c.start_param_set("MPC_XY_VEL_MAX", 12.0)  # never answered
+    r.advance(3.0)
+    assert q.done and q.timed_out and q.attempts == 3
+    assert [m.param_id for m in r.ap.sent if m.get_type() == "PARAM_SET"].count("MPC_XY_VEL_MAX") == 3
