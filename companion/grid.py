@@ -11,14 +11,28 @@ import numpy as np
 N_ACTIONS = 9
 HOVER = 4
 
-# Action a = 3*(dr+1) + (dc+1), dr/dc in {-1, 0, 1}; row = north, col = east.
-ACTION_DELTAS: tuple[tuple[int, int], ...] = tuple((dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1))
+
+
+def action_of(dr: int, dc: int) -> int:
+    """The action moving (dr, dc), each in {-1, 0, 1}: a = 3*(dr+1) + (dc+1); row = north, col = east.
+    (Plain arithmetic, so the numba engine compiles this very function.)"""
+    return 3 * (dr + 1) + (dc + 1)
+
+
+ACTION_DELTAS: tuple[tuple[int, int], ...] = tuple(
+    sorted(((dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)), key=lambda d: action_of(*d)))
 ACTION_NAMES: tuple[str, ...] = ("SW", "S", "SE", "W", "hover", "E", "NW", "N", "NE")
+assert ACTION_DELTAS[HOVER] == (0, 0) and len(ACTION_DELTAS) == N_ACTIONS
 
 
 def cell_index(row: int, col: int, cols: int) -> int:
-    """Cell (row, col) -> k = row*cols + col."""
+    """Cell (row, col) -> k = row*cols + col (plain arithmetic: the numba engine compiles it too)."""
     return row * cols + col
+
+
+def centre_cell(rows: int, cols: int) -> int:
+    """The grid's centre cell (the static baseline's), rounding towards the north-east on even sides."""
+    return cell_index(rows // 2, cols // 2, cols)
 
 
 def cell_rowcol(cell: int, cols: int) -> tuple[int, int]:
@@ -38,7 +52,7 @@ def apply_action(cell: int, action: int, rows: int, cols: int) -> int:
     nr, nc = r + dr, c + dc
     if not (0 <= nr < rows and 0 <= nc < cols):
         raise ValueError(f"action {action} ({ACTION_NAMES[action]}) leaves the grid from cell {cell}")
-    return nr * cols + nc
+    return cell_index(nr, nc, cols)
 
 
 def transition_table(rows: int, cols: int) -> np.ndarray:
@@ -48,7 +62,7 @@ def transition_table(rows: int, cols: int) -> np.ndarray:
         r, c = divmod(cell, cols)
         for a, (dr, dc) in enumerate(ACTION_DELTAS):
             if 0 <= r + dr < rows and 0 <= c + dc < cols:
-                table[cell, a] = (r + dr) * cols + (c + dc)
+                table[cell, a] = cell_index(r + dr, c + dc, cols)
     return table
 
 
@@ -111,4 +125,4 @@ def nearest_cell(mission, x_m: float, y_m: float) -> int:
     g, d = mission.grid, mission.deployment
     r = int(np.clip(np.floor((x_m - d.origin_ned_m[0]) / g.cell_size_m), 0, g.rows - 1))
     c = int(np.clip(np.floor((y_m - d.origin_ned_m[1]) / g.cell_size_m), 0, g.cols - 1))
-    return r * g.cols + c
+    return cell_index(r, c, g.cols)

@@ -16,6 +16,7 @@ from typing import Any
 
 import yaml
 
+from companion import grid
 from companion.errors import UserError
 
 # ---------------------------------------------------------------- typed view of a mission
@@ -111,11 +112,11 @@ class Mission:
 
     @property
     def ruav_cell_indices(self) -> tuple[int, ...]:
-        return tuple(r * self.grid.cols + c for r, c in self.ruav_cells)
+        return tuple(grid.cell_index(r, c, self.grid.cols) for r, c in self.ruav_cells)
 
     @property
     def n_states(self) -> int:
-        return self.grid.n_cells * self.battery.levels**self.n_ruavs
+        return grid.n_states(self.grid.n_cells, self.n_ruavs, self.battery.levels)
 
     def fingerprint(self) -> dict[str, Any]:
         """What a policy depends on: a policy trained for another fingerprint is refused."""

@@ -172,13 +172,10 @@ class DemoOptions:
 
 
 def longest_episode_s(mission) -> float:
-    """Vehicle seconds of the longest episode the model allows: a full battery, the charger over
-    that rUAV all along."""
-    from companion.power import received_power_w
+    """Vehicle seconds of the longest episode the model allows (sim.model.longest_episode_s)."""
+    from sim import model
 
-    b = mission.battery
-    slowest_w = b.consumption_w - float(received_power_w(mission, mission.radio.separation_m))
-    return (b.capacity_wh - b.reserve_wh) / slowest_w * 3600.0
+    return model.longest_episode_s(model.model_arrays(mission))
 
 
 def default_timeout_s(mission, speedup: float) -> float:

@@ -22,7 +22,7 @@ from companion.errors import UserError
 from companion.policy_file import load_policy
 from sim import model
 
-POLICY_NAMES = ("random", "static", "oracle", "no-charge")
+POLICY_NAMES = model.POLICY_NAMES
 
 # (arrays, state, rng) -> action
 ActionFn = Callable[[model.ModelArrays, model.EpisodeState, np.random.Generator], int]
@@ -90,7 +90,7 @@ def parse_start_cell(mission, start_cell) -> int:
         r, c = (int(x) for x in start_cell)
         if not (0 <= r < g.rows and 0 <= c < g.cols):
             raise UserError(f"start cell: ({r}, {c}) is outside the {g.rows} x {g.cols} grid of {mission.source}")
-        return r * g.cols + c
+        return grid.cell_index(r, c, g.cols)
     k = int(start_cell)
     if not 0 <= k < g.n_cells:
         raise UserError(f"start cell: index {k} is outside 0..{g.n_cells - 1} ({mission.source})")
@@ -111,9 +111,8 @@ def check_batteries(mission, battery_wh) -> np.ndarray:
 
 
 def max_steps(m: model.ModelArrays) -> int:
-    """An upper bound on an episode's length: the slowest drain, from full to the reserve."""
-    slowest_w = m.consumption_w - float(m.harvest_w.max())
-    return math.ceil((m.capacity_wh - m.reserve_wh) / slowest_w * 3600.0 / m.step_s) + 2
+    """An upper bound on an episode's length in steps (model.longest_episode_s)."""
+    return math.ceil(model.longest_episode_s(m) / m.step_s) + 2
 
 
 def simulate_episode(mission, policy, battery_wh, start_cell, seed: int = 0) -> dict[str, Any]:

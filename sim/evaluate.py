@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.errors import UserError
-from sim import engine
+from sim import engine, model
 from sim.train import STREAM_CONDITIONS, STREAM_RANDOM_POLICY, stream
 
-POLICY_NAMES = ("random", "static", "oracle", "no-charge")
+POLICY_NAMES = model.POLICY_NAMES
 _KINDS = {"random": engine.KIND_RANDOM, "static": engine.KIND_STATIC, "oracle": engine.KIND_ORACLE}
 SIGNIFICANCE_SE = 3.0  # "better" only beyond 3 paired standard errors
 

@@ -127,7 +127,7 @@ class ChargingGridEnv(gym.Env):
         for r in reversed(range(m.rows)):  # north at the top
             row = ""
             for c in range(m.cols):
-                k = r * m.cols + c
+                k = grid.cell_index(r, c, m.cols)
                 mark = "T" if k == s.cell else "."
                 if k in m.ruav_cells:
                     i = int(np.flatnonzero(m.ruav_cells == k)[0])

@@ -13,6 +13,9 @@ import numpy as np
 from companion import grid
 from companion.power import harvest_power_table
 
+# The reference policies (docs/model.md, "Reference policies"), by the names the CLI and the evaluator take.
+POLICY_NAMES = ("random", "static", "oracle", "no-charge")
+
 
 @dataclass(frozen=True)
 class ModelArrays:
@@ -41,7 +44,14 @@ class ModelArrays:
 
     @property
     def n_states(self) -> int:
-        return self.n_cells * self.levels**self.n_ruavs
+        return grid.n_states(self.n_cells, self.n_ruavs, self.levels)
+
+
+def longest_episode_s(m: ModelArrays) -> float:
+    """Vehicle seconds of the longest episode the model allows (the slowest drain): a full battery,
+    the charger over that rUAV all along."""
+    slowest_w = m.consumption_w - float(m.harvest_w.max())
+    return (m.capacity_wh - m.reserve_wh) / slowest_w * 3600.0
 
 
 def model_arrays(mission) -> ModelArrays:
@@ -53,7 +63,7 @@ def model_arrays(mission) -> ModelArrays:
         capacity_wh=b.capacity_wh, consumption_w=b.consumption_w, reserve_wh=b.reserve_wh,
         init_lo_wh=b.init_range_wh[0], init_hi_wh=b.init_range_wh[1],
         step_s=mission.step_s, mu=mission.reward.mu, nu=mission.reward.nu,
-        centre_cell=(g.rows // 2) * g.cols + g.cols // 2,
+        centre_cell=grid.centre_cell(g.rows, g.cols),
         ruav_cells=np.array(mission.ruav_cell_indices, dtype=np.int64),
     )
 
