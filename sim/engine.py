@@ -19,6 +19,12 @@ from numba import njit
 from companion import grid
 from sim.model import ModelArrays, model_arrays
 
+# The grid's constants and its action rule, as numba sees them: module globals are folded into
+# the compiled code as constants, and grid.action_of is plain arithmetic, compiled as it is.
+HOVER = grid.HOVER
+N_ACTIONS = grid.N_ACTIONS
+_action_of = njit(cache=True, inline="always")(grid.action_of)
+
 # Policy kinds understood by ``evaluate_kernel`` (no-charge needs no kernel: closed form).
 KIND_GREEDY = 0
 KIND_RANDOM = 1
@@ -96,7 +102,7 @@ def _init_levels(battery, n, level_wh, levels, level_pow, lvl, thr):
 def _max_q(q, s):
     """Max of a masked Q row (unavailable actions hold -inf): nine branch-free maxima."""
     best = q[s, 0]
-    for a in range(1, 9):
+    for a in range(1, N_ACTIONS):
         best = max(best, q[s, a])
     return best
 
@@ -105,12 +111,12 @@ def _max_q(q, s):
 def _greedy(q, s):
     """Argmax over available actions of a masked Q row; ties to hover when available, else the lowest index."""
     best = _max_q(q, s)
-    if q[s, 4] == best:  # hover is -inf (never best) where it is unavailable
-        return 4
-    for a in range(9):
+    if q[s, HOVER] == best:  # hover is -inf (never best) where it is unavailable
+        return HOVER
+    for a in range(N_ACTIONS):
         if q[s, a] == best:
             return a
-    return 4  # unreachable: some action is available in every cell
+    return HOVER  # unreachable: some action is available in every cell
 
 
 @njit(cache=True, inline="always")
@@ -264,7 +270,7 @@ def evaluate_kernel(kind, q, battery0, start_cell, rng,
             elif kind == KIND_RANDOM:
                 a = avail[cell, _pick(rng.random(), n_avail[cell])]
             elif kind == KIND_STATIC:
-                a = 4
+                a = HOVER
             else:
                 # One step towards the live rUAV with the most battery (lowest index on ties).
                 target = -1
@@ -276,7 +282,7 @@ def evaluate_kernel(kind, q, battery0, start_cell, rng,
                 tc = ruav_cells[target]
                 dr = np.sign(tc // cols - cell // cols)
                 dc = np.sign(tc % cols - cell % cols)
-                a = 3 * (dr + 1) + (dc + 1)
+                a = _action_of(dr, dc)
             cell = next_cell[cell, a]
             harvested, n_left, dsum = _move(cell, battery, live, t_s, n, harvest_w, delta_wh, step_harvest_wh,
                                             capacity_wh, consumption_w, reserve_wh, ft, level_wh, levels,
