@@ -45,6 +45,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--failsafe-wall-floor", type=float, default=0.1, metavar="S",
                    help="(D) a vehicle-time failsafe timeout also waits this many wall seconds (default 0.1; "
                         "matters only at high speed-ups, where 1.5 vehicle s are a few ms)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="answer the (simulated) vehicle's TIMESYNC ticks: vehicle time advances only when the "
+                        "companion has handled each tick (tuav mock-vehicle --lockstep); the wall-clock floors "
+                        "are off and the flight log is the same byte for byte at any machine load")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
@@ -98,9 +102,10 @@ def run(args) -> int:
     _check_args(args, mission)
     secret = load_signing_key(args.signing_key_file)
     log_dir = check_log_dir(args.log)
-    opts = Options(sysid=args.sysid, speedup_hint=args.speedup_hint, setpoint_rate_hz=args.setpoint_rate_hz,
-                   connect_timeout_s=args.connect_timeout, ruav_wait_s=args.ruav_wait,
-                   failsafe_wall_floor_s=args.failsafe_wall_floor)
+    common = {"sysid": args.sysid, "speedup_hint": args.speedup_hint, "setpoint_rate_hz": args.setpoint_rate_hz,
+              "connect_timeout_s": args.connect_timeout, "ruav_wait_s": args.ruav_wait}
+    opts = (Options.for_lockstep(**common) if args.lockstep
+            else Options(failsafe_wall_floor_s=args.failsafe_wall_floor, **common))
     ap_link = open_link(args.autopilot, "autopilot", opts.sysid, opts.compid, args.baud, secret)
     ruav_link = None
     try:
@@ -122,8 +127,9 @@ def run(args) -> int:
             print(f"tuav companion: {text}", file=sys.stderr, flush=True)
 
     comp = Companion(mission, policy, ap_link, ruav_link, log, opts, say)
-    log.record("start", mission=mission.name, policy=policy.path, autopilot=args.autopilot,
-               ruav_link=args.ruav_link, signing=secret is not None, sysid=opts.sysid)
+    # (the links' URLs are in the summary: the log of a lockstep flight is the same from run to run)
+    log.record("start", mission=mission.name, policy=policy.path, signing=secret is not None, sysid=opts.sysid,
+               lockstep=opts.lockstep)
     say(f"log: {log.dir}; signing {'on' if secret is not None else 'off'}")
 
     def on_signal(signum, _frame):

@@ -50,8 +50,12 @@ class ManualClock(WallClock):
 
 
 class VehicleClock:
-    def __init__(self, speedup_hint: float | None = None, wall=time.perf_counter):
+    """``extrapolate=False`` (lockstep): vehicle time is the newest timestamp, nothing between; a
+    vehicle in lockstep does not move on while we have not answered its tick."""
+
+    def __init__(self, speedup_hint: float | None = None, wall=time.perf_counter, extrapolate: bool = True):
         self._wall = wall
+        self.extrapolate = extrapolate
         self.hint = speedup_hint
         self.speedup = float(speedup_hint) if speedup_hint else 1.0
         self.last_vehicle_s: float | None = None
@@ -94,6 +98,8 @@ class VehicleClock:
         """Best estimate of the current vehicle time in seconds (0 before any timestamp)."""
         if self.last_vehicle_s is None:
             return 0.0
+        if not self.extrapolate:
+            return self.last_vehicle_s
         w = self._wall() if wall_s is None else wall_s
         t = self.last_vehicle_s + max(0.0, w - self.last_wall_s) * self.speedup
         # never backwards: a fresh timestamp may land a little behind the extrapolation

@@ -54,6 +54,8 @@ class LinkFailsafeMixin:
         if self.last_sp_v is None:
             return None
         wall_gap = wall - self.last_sp_wall
+        if self.opts.lockstep:  # vehicle time stood still while we were not scheduled
+            return now - self.last_sp_v if now - self.last_sp_v > STREAM_PAUSE_S else None
         gap = max(now - self.last_sp_v, wall_gap * self.clock.speedup)
         return gap if gap > STREAM_PAUSE_S and wall_gap > self.opts.failsafe_wall_floor_s else None
 

@@ -17,7 +17,7 @@ import select
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
-from companion import grid
+from companion import grid, lockstep
 from companion.clock import VehicleClock, WallClock
 from companion.commands import CommandsMixin, Pending
 from companion.control_state import ControlState, State
@@ -40,10 +40,11 @@ FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision ti
 MAX_EVENTS_PER_KIND = 50
 CATCH_UP_PERIODS = 3  # setpoint periods a late stream may make up at once
 POLL_READS = 40  # socket reads per link per loop pass
+LOCKSTEP_IDLE_WALL_S = 0.1  # lockstep: the periodic work runs after this long without a tick ...
+LOCKSTEP_TICK_WALL_S = 5.0  # ... or, once a tick has begun, only after this long without its end
 # (D) The mission ends on silence only after 3 telemetry timeouts and 1 s of wall time; a stale rUAV
 # counts as level 0 (docs/model.md) from the first timeout, but a silent fleet may come back.
 END_SILENCE_FACTOR = 3.0
-END_SILENCE_WALL_S = 1.0
 
 
 class Interrupted(Exception):
@@ -72,6 +73,15 @@ class Options:
     # speed-up 1.5 vehicle s are a few ms, less than a process may go unscheduled. No effect at 1x.
     failsafe_wall_floor_s: float = 0.1
     ruav_stale_wall_floor_s: float = 0.5  # (D) the same for rUAV silence: an emulator stall is not a departure
+    end_silence_wall_s: float = 1.0  # (D) and for the end of the mission on silence
+    # Lockstep (companion.lockstep): answer the vehicle's TIMESYNC ticks, read the rUAV link only
+    # at a tick, no extrapolated vehicle time; the wall floors above then have nothing to do.
+    lockstep: bool = False
+
+    @classmethod
+    def for_lockstep(cls, **kw) -> Options:
+        return cls(lockstep=True, prestream_wall_s=0.0, failsafe_wall_floor_s=0.0, ruav_stale_wall_floor_s=0.0,
+                   end_silence_wall_s=0.0, **kw)
 
 
 @dataclass
@@ -107,7 +117,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.say = say or (lambda s: None)
         self.fence = Geofence.for_mission(mission)
         self.table = DecisionTable(mission, policy.q, self.fence)
-        self.clock = VehicleClock(self.opts.speedup_hint, wall=self.wall.now)
+        self.clock = VehicleClock(self.opts.speedup_hint, wall=self.wall.now, extrapolate=not self.opts.lockstep)
+        self._tick_request = None  # lockstep: the vehicle's TIMESYNC request not answered yet
+        self._last_tick_ns: int | None = None  # ... and the last one answered
         self.v = Vehicle()
         f = mission.failsafe
         self.ruavs = RuavTracker(mission.deployment.ruav_system_ids, mission.battery.capacity_wh,
@@ -167,6 +179,14 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         src = msg.get_srcSystem()
         mtype = msg.get_type()
         if src == self.opts.sysid:
+            return
+        if self.opts.lockstep and lockstep.is_request(msg):
+            if msg.ts1 == self._last_tick_ns:  # asked again (our answer was late or lost): answer, nothing else
+                self.ap_link.send(lockstep.reply(msg, lockstep.tick_ns(self.clock.now())))
+                return
+            self._tick_request = msg  # answered at the end of this pass (spin)
+            if msg.ts1 >= 0 and self.clock.update_ms(msg.ts1 // 1_000_000, wall):
+                pass  # the tick's time is vehicle time too (it still moves in a telemetry blackout)
             return
         if src in self.ruav_ids:
             self.on_ruav_message(msg, wall)
@@ -347,6 +367,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
     def spin(self, max_wall_s: float = 0.01) -> None:
         if self.stop_signal:
             raise Interrupted(self.stop_signal)
+        if self.opts.lockstep:
+            self._spin_tick()
+            return
         timeout = max_wall_s
         if self.stream_sp is not None and self.control.streams and self.clock.valid:
             timeout = min(timeout, max(0.0, self.clock.wall_for(self.next_sp_v - self.clock.now())))
@@ -371,6 +394,46 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             for msg in self.ruav_link.poll(POLL_READS):
                 self.on_ruav_message(msg, clock())  # stamped when parsed: the latency starts here
         self.tick(clock())
+
+    def _spin_tick(self) -> None:
+        """Lockstep: one whole tick of the vehicle per call. The tick's telemetry as it comes, up to
+        its TIMESYNC request; then every rUAV report waiting (the emulator answered this tick before
+        we were asked); then the periodic work; then the answer. So every wait's condition is looked
+        at between ticks only, and a run is the same whatever the machine's load. Without a tick for
+        LOCKSTEP_IDLE_WALL_S (a vehicle not started yet) the periodic work runs anyway (our
+        HEARTBEAT, the wall-clock timeouts), but never in the middle of a tick."""
+        clock = self.wall.now
+        fd = self.ap_link.fileno()
+        start, handled = clock(), 0
+        while self._tick_request is None:
+            if self.stop_signal:
+                raise Interrupted(self.stop_signal)
+            idle_s = LOCKSTEP_IDLE_WALL_S if handled == 0 else LOCKSTEP_TICK_WALL_S
+            if clock() - start > idle_s:
+                break
+            try:
+                if fd is not None:
+                    select.select([fd], [], [], 0.01)
+                else:
+                    self.wall.sleep(0.002)
+            except (InterruptedError, ValueError, OSError):
+                pass
+            for msg in self.ap_link.poll(POLL_READS):
+                handled += 1
+                self.on_autopilot_message(msg, clock())
+        if self._tick_request is not None and self.ruav_link is not None:
+            for _ in range(1000):
+                msgs = self.ruav_link.poll(POLL_READS)
+                for msg in msgs:
+                    self.on_ruav_message(msg, clock())
+                if not msgs:
+                    break
+        self.stream(self.clock.now())
+        self.tick(clock())
+        if self._tick_request is not None:
+            self.ap_link.send(lockstep.reply(self._tick_request, lockstep.tick_ns(self.clock.now())))
+            self._last_tick_ns = self._tick_request.ts1
+            self._tick_request = None
 
     def tick(self, wall: float) -> None:
         mono = self.wall.now()
@@ -447,7 +510,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             "setpoint_ned": [round(x, 3) for x in d.setpoint_ned], "sent": sending,
             "batteries_wh": [None if r.battery_wh is None else round(r.battery_wh, 3) for r in rs],
             "live": [self.ruavs.live(r) for r in rs], "trigger": how,
-            "latency_us": None if latency_us is None else round(latency_us, 1),
+            # wall time: not in a lockstep log, which is the same byte for byte at any machine load
+            **({} if self.opts.lockstep else {"latency_us": None if latency_us is None else round(latency_us, 1)}),
             "bad_frames": self._last_bad_frames,
         })
         self.decisions += 1
@@ -611,7 +675,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
     def fly_mission(self) -> None:
         self.start_mission()
         gc.freeze()  # O(1): what exists now lives all flight; keep it out of the collector's scans
-        while not self.ruavs.all_left(self.clock.now(), self.wall.now(), END_SILENCE_FACTOR, END_SILENCE_WALL_S):
+        while not self.ruavs.all_left(self.clock.now(), self.wall.now(), END_SILENCE_FACTOR,
+                                      self.opts.end_silence_wall_s):
             self.spin()
         self.completed = not self.control.passive
         self.event("mission_over", completed=self.completed)
@@ -684,9 +749,11 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             dw = self.sp_last_wall - self.sp_first_wall
             sp_rate_v = round((self.mission_sp - 1) / dv, 2) if dv > 0 else None
             sp_rate_wall = round((self.mission_sp - 1) / dw, 2) if dw > 0 else None
-        links = {"autopilot": vars(self.ap_link.counters) | {"signing": self.ap_link.signing()}}
+        links = {"autopilot": {"url": self.ap_link.url} | vars(self.ap_link.counters)
+                 | {"signing": self.ap_link.signing()}}
         if self.ruav_link is not None:
-            links["ruav"] = vars(self.ruav_link.counters) | {"signing": self.ruav_link.signing()}
+            links["ruav"] = ({"url": self.ruav_link.url} | vars(self.ruav_link.counters)
+                             | {"signing": self.ruav_link.signing()})
         return {
             "mission": m.name, "flavour": self.v.flavour, "completed": self.completed,
             "failure": self.failure, "pilot_override": self.control.taken_over,

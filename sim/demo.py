@@ -169,6 +169,11 @@ class DemoOptions:
     verbose: bool = False
     injector: str | None = None  # "unsigned": an unsigned intruder on the companion's autopilot link
     attack_from_s: float = 60.0  # vehicle time the intruder starts
+    # Lockstep (companion.lockstep): vehicle time advances only when the emulator and then the
+    # companion have handled each tick: deterministic (same seed, same flight log, byte for byte),
+    # as fast as the CPUs allow. False: free-running at ``speedup``.
+    lockstep: bool = True
+    lockstep_step_s: float = 0.1  # vehicle seconds per tick (each costs two round trips between processes)
 
 
 def longest_episode_s(mission) -> float:
@@ -300,18 +305,22 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         companion = children.start("companion", _tuav(
             "companion", "--policy", str(policy), "--mission", str(opt.mission_path),
             "--autopilot", f"udpin:127.0.0.1:{p_comp}", "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
-            "--log", str(comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor), log_dir)
+            "--log", str(comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor,
+            *(["--lockstep"] if opt.lockstep else [])), log_dir)
         emulator = children.start("ruavs", _tuav(
             "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
             "--speedup", f"{speedup:g}", "--summary-json", str(emu_summary),
-            "--max-wall-s", f"{timeout_s + ORPHAN_GRACE_S:g}", *sign), log_dir)
+            "--max-wall-s", f"{timeout_s + ORPHAN_GRACE_S:g}", *sign, *(["--lockstep"] if opt.lockstep else [])),
+            log_dir)
         mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
                      "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
                      "--mission", str(opt.mission_path), "--events", str(mock_events),
                      "--max-vehicle-s", f"{(timeout_s + ORPHAN_GRACE_S) * speedup:g}", *sign]
         if opt.faults:
             mock_args += ["--faults", opt.faults]
+        if opt.lockstep:  # ask the emulator (link 1) first, then the companion (link 0), which reads the emulator
+            mock_args += ["--lockstep", "1,0", "--lockstep-step-s", f"{opt.lockstep_step_s:g}"]
         if opt.wall_floor_s is not None:
             mock_args += ["--loss-wall-floor-s", f"{opt.wall_floor_s:g}"]
         mock = children.start("mock", _tuav(*mock_args), log_dir)
@@ -366,7 +375,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         "run": {
             "mission": mission.name, "flavour": opt.flavour, "seed": opt.seed, "speedup": speedup,
             "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(policy),
-            "wall_floor_s": opt.wall_floor_s,
+            "wall_floor_s": opt.wall_floor_s, "lockstep": opt.lockstep,
             "battery_wh": [float(b) for b in batteries],
             "start_cell": list(grid.cell_rowcol(start_cell, mission.grid.cols)),
             "wall_s": round(wall_s, 2), "log_dir": str(log_dir),

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion import grid
+from companion import grid, lockstep
 from companion.framing import split_frames
 from companion.mavlink import mavlink, mavutil, text_field
 from companion.power import received_power_w
@@ -266,6 +266,7 @@ class EmulatorConfig:
     position_rate_hz: float = 25.0
     signing_key: bytes | None = None
     max_wall_s: float | None = None  # stop after this long (tests); None: until all rUAVs left
+    lockstep: bool = False  # answer the vehicle's TIMESYNC ticks; read the rUAV link only at a tick
     log: object = None  # a text stream for progress lines (None: stderr)
 
 
@@ -283,6 +284,8 @@ class RuavEmulator:
         self._last_own_heartbeat_wall = -1e9
         self._rate_ok = False
         self._first_sample_wall: float | None = None
+        self._tick_request = None  # lockstep: the vehicle's TIMESYNC request not answered yet
+        self._last_tick_ns: int | None = None  # ... and the last one answered
         self.events: list[dict] = []
         self.track = {"max_outside_grid_m": 0.0, "min_altitude_m": math.inf, "max_altitude_m": -math.inf}
         self._log = cfg.log if cfg.log is not None else sys.stderr
@@ -320,6 +323,12 @@ class RuavEmulator:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             self.counters.bad_data += 1
+            return
+        if self.cfg.lockstep and lockstep.is_request(msg):
+            if msg.ts1 == self._last_tick_ns:  # asked again (our answer was late or lost): answer, nothing else
+                self.vehicle.mav.send(lockstep.reply(msg, lockstep.tick_ns(self.vehicle_s or 0.0)))
+            else:
+                self._tick_request = msg  # answered once this tick's work is done (run)
             return
         self.counters.vehicle_messages += 1
         src = msg.get_srcSystem()
@@ -454,6 +463,8 @@ class RuavEmulator:
             except (OSError, ValueError):
                 time.sleep(0.01)
             for conn, handler in conns:
+                if conn is self.link and self.cfg.lockstep and self._tick_request is None:
+                    continue  # lockstep: the companion's messages are read at a tick, in one go
                 if conn is self.vehicle and isinstance(conn, mavutil.mavudp):
                     self._drain_udp_vehicle(handler)
                     continue
@@ -466,6 +477,12 @@ class RuavEmulator:
                     if msg is None:
                         break
                     self._dispatch(handler, msg)
+            if self._tick_request is not None:
+                self._own_heartbeat(time.monotonic())
+                self._maybe_request_rate(time.monotonic())
+                self.vehicle.mav.send(lockstep.reply(self._tick_request, lockstep.tick_ns(self.vehicle_s or 0.0)))
+                self._last_tick_ns = self._tick_request.ts1
+                self._tick_request = None
         if self.finished:
             self._event("all_left")
         return self.summary()
@@ -534,4 +551,4 @@ class RuavEmulator:
 
 
 VEHICLE_MSG_IDS = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                             mavlink.MAVLINK_MSG_ID_COMMAND_ACK})
+                             mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_TIMESYNC})

@@ -36,7 +36,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "wall seconds since the last setpoint, a pre-stream gap S/2, the preflight auto-disarm 10 S, "
                         "so scheduling hiccups at high speed-ups are no loss (default "
                         f"{DEFAULT_LOSS_WALL_FLOOR_S}; 0: pure vehicle time; no effect at speed-up <= 5)")
+    p.add_argument("--lockstep", default=None, metavar="I,J,...",
+                   help="lockstep: vehicle time advances by --lockstep-step-s only when the peers on these links "
+                        "(indices of --link, asked in this order each tick) have answered the tick's TIMESYNC; "
+                        "--speedup is then unused (as fast as the peers go)")
+    p.add_argument("--lockstep-step-s", type=float, default=0.05, metavar="S",
+                   help="vehicle seconds per lockstep tick (default 0.05)")
     add_signing_argument(p)
+
+
+def parse_lockstep(text: str | None, n_links: int) -> tuple[int, ...] | None:
+    if text is None:
+        return None
+    try:
+        order = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise UserError(f"--lockstep: expected link indices separated by commas, got {text!r}") from None
+    if not order or len(set(order)) != len(order) or not all(0 <= i < n_links for i in order):
+        raise UserError(f"--lockstep {text}: expected distinct indices of the {n_links} --link(s), 0..{n_links - 1}")
+    return order
 
 
 def parse_home(text: str | None) -> tuple[float, float]:
@@ -76,8 +94,11 @@ def build_config(args: argparse.Namespace):
         speed, accel = dep.max_speed_m_s, dep.max_accel_m_s2
     vehicle = VehicleConfig(flavour=FLAVOURS[args.flavour], sysid=args.sysid, home_ned_m=parse_home(args.home_ned),
                             max_speed_m_s=speed, max_accel_m_s2=accel, loss_wall_floor_s=args.loss_wall_floor_s)
+    if not (math.isfinite(args.lockstep_step_s) and 0.001 <= args.lockstep_step_s <= 1.0):
+        raise UserError(f"--lockstep-step-s: expected 0.001..1 vehicle seconds, got {args.lockstep_step_s}")
     return ServerConfig(links=links, vehicle=vehicle, speedup=args.speedup, faults=parse_faults(args.faults),
-                        seed=args.seed, signing_key=load_signing_key(args.signing_key_file))
+                        seed=args.seed, signing_key=load_signing_key(args.signing_key_file),
+                        lockstep=parse_lockstep(args.lockstep, len(links)), lockstep_step_s=args.lockstep_step_s)
 
 
 def run(args: argparse.Namespace) -> int:

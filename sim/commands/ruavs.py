@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--summary-json", default=None, metavar="FILE",
                    help="write the final summary (flying times, harvested energy, counters) here")
     p.add_argument("--max-wall-s", type=float, default=None, help="stop after this many wall seconds")
+    p.add_argument("--lockstep", action="store_true",
+                   help="answer the vehicle's TIMESYNC ticks (tuav mock-vehicle --lockstep); read --link only at a tick")
     add_signing_argument(p)
 
 
@@ -65,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         batteries = list(initial_batteries_from_seed(mission, 0 if args.seed is None else args.seed)[0])
     key = load_signing_key(args.signing_key_file)
     cfg = EmulatorConfig(vehicle_url=args.vehicle, link_url=args.link, speedup=args.speedup,
-                         position_rate_hz=args.position_rate_hz, signing_key=key, max_wall_s=args.max_wall_s)
+                         position_rate_hz=args.position_rate_hz, signing_key=key, max_wall_s=args.max_wall_s,
+                         lockstep=args.lockstep)
     try:
         emu = RuavEmulator(mission, batteries, cfg)
     except (OSError, ValueError) as e:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion import lockstep
 from companion.framing import reset_parser
 from companion.mavlink import command_name, mavlink
 from companion.signing import enable_signing, keep_signing_clock, sign_encoder, signing_counts
@@ -28,6 +29,7 @@ from sim.mock_vehicle.vehicle import Faults, MockVehicle, VehicleConfig
 
 MIN_SLEEP_WALL_S = 0.001   # batch work below this: no busy spinning at high speedups
 MAX_SLEEP_WALL_S = 0.02
+ASK_AGAIN_WALL_S = 0.05  # lockstep: repeat an unanswered tick request this often (wall)
 CATCH_UP_MAX_STEPS = 200   # physics steps per loop iteration when far behind (e.g. after a pause)
 SUMMARY_EVERY_S = 10.0     # vehicle seconds between bad-input summaries
 LATE_LOOP_MS = 50.0        # a loop iteration this late (wall) is counted: the machine is overloaded
@@ -42,6 +44,10 @@ class ServerConfig:
     seed: int = 0
     signing_key: bytes | None = None
     physics_step_s: float = 0.02
+    # Lockstep (companion.lockstep): the links whose peers must answer each tick, in asking order;
+    # None: free-running at ``speedup``.
+    lockstep: tuple[int, ...] | None = None
+    lockstep_step_s: float = 0.05
 
 
 class _Capture:
@@ -67,7 +73,7 @@ class MockVehicleServer:
         vcfg.faults = Faults(nak_commands=frozenset(spec.nak_commands), refuse_modes=frozenset(spec.refuse_modes))
         self.vehicle = MockVehicle(vcfg, self.events)
         self.vehicle.boot_unix_s = time.time()
-        self.vehicle.wall_clock = time.monotonic
+        self.vehicle.wall_clock = None if cfg.lockstep is not None else time.monotonic  # lockstep: vehicle time only
         self.links: list[Link] = []
         self._capture = _Capture()
         self.encoder = mavlink.MAVLink(self._capture, vcfg.sysid, vcfg.compid)
@@ -87,6 +93,7 @@ class MockVehicleServer:
         self.bad_frames: dict[str, int] = {}
         self.peers: set[tuple[int, int]] = set()
         self.ready = threading.Event()  # set once every link is open
+        self._tick_replies: set[tuple[int, int]] = set()  # lockstep: (link index, ts1) answered
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -115,6 +122,8 @@ class MockVehicleServer:
             link.close()
 
     def vehicle_time_s(self) -> float:
+        if self.cfg.lockstep is not None:
+            return self.sim_t
         if self._wall0 is None:
             return 0.0
         return (time.monotonic() - self._wall0) * self.cfg.speedup
@@ -123,6 +132,13 @@ class MockVehicleServer:
         """Run until request_stop() (or a signal handler calls it), or ``max_vehicle_s``."""
         if not self.links:
             self.open()
+        if self.cfg.lockstep is not None:
+            try:
+                self._serve_lockstep(max_vehicle_s)
+            finally:
+                self.events("stop", self.sim_t, **self.stats())
+                self.close()
+            return
         self._wall0 = time.monotonic()
         self._emit_due(0.0)
         last_wall = time.monotonic()
@@ -144,6 +160,53 @@ class MockVehicleServer:
         finally:
             self.events("stop", self.sim_t, **self.stats())
             self.close()
+
+    # ------------------------------------------------------------------ lockstep
+    def _serve_lockstep(self, max_vehicle_s: float | None) -> None:
+        """Each tick: ask the peers on the lockstep links, one after the other, to answer its
+        TIMESYNC; once the last has, advance by one tick (physics, telemetry, faults) and ask again.
+        Before the first tick a HELLO is asked, so nothing is sent before every peer listens. A
+        request not answered is repeated every ASK_AGAIN_WALL_S (a peer still starting, a lost
+        datagram); the barrier's own messages bypass the fault layer (a blackout must not stop
+        vehicle time)."""
+        order, step = self.cfg.lockstep, self.cfg.lockstep_step_s
+        k, asking, want, started = 0, 0, lockstep.HELLO_NS, False
+        next_ask_wall = 0.0
+        while not self._stop.is_set():
+            self._receive(self.sim_t)
+            if (order[asking], want) in self._tick_replies:
+                self._tick_replies.clear()
+                asking += 1
+                next_ask_wall = 0.0
+                if asking == len(order):
+                    asking = 0
+                    if started:
+                        k += 1
+                        t = k * step
+                        if max_vehicle_s is not None and t > max_vehicle_s:
+                            break
+                        self._advance(t)
+                        self._release_held(t)
+                    else:
+                        started = True
+                        self._emit_due(0.0)
+                    want = lockstep.tick_ns(self.sim_t)
+            wall = time.monotonic()
+            if wall >= next_ask_wall:
+                self._send_to(order[asking], lockstep.request(want))
+                next_ask_wall = wall + ASK_AGAIN_WALL_S
+            fds = [fd for fd in (link.fileno() for link in self.links) if fd is not None]
+            timeout = max(0.0, min(next_ask_wall - wall, MAX_SLEEP_WALL_S))
+            try:
+                select.select(fds, [], [], timeout)
+            except (OSError, ValueError):
+                time.sleep(MIN_SLEEP_WALL_S)
+
+    def _send_to(self, link_index: int, msg) -> None:
+        """One message to one link, past the fault layer (the lockstep barrier's own traffic)."""
+        keep_signing_clock(self.encoder)
+        self.encoder.send(msg)
+        self.links[link_index].write(self._capture.buf)
 
     # ------------------------------------------------------------------ time
     def _advance(self, now_v: float) -> None:
@@ -231,7 +294,9 @@ class MockVehicleServer:
         for i, link in enumerate(self.links):
             for chunk in link.read_chunks():
                 for msg in self._parse(link, chunk, now_v):
-                    if self.faults is None:
+                    if self.cfg.lockstep is not None and lockstep.is_reply(msg):
+                        self._tick_replies.add((i, msg.ts1))  # the barrier's, past the fault layer
+                    elif self.faults is None:
                         self._dispatch(msg, now_v)
                     else:
                         for m in self.faults.incoming(i, msg, now_v):
