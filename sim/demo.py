@@ -183,6 +183,11 @@ def longest_episode_s(mission) -> float:
     return model.longest_episode_s(model.model_arrays(mission))
 
 
+# Lockstep: the slowest pace (vehicle s per wall s) a demo is given before its timeout; measured on
+# the shared 2-core machine at a load average of 9: 14-32.
+LOCKSTEP_MIN_PACE = 5.0
+
+
 def default_timeout_s(mission, speedup: float) -> float:
     """Wall seconds the longest possible episode needs, plus takeoff, landing and start-up margin."""
     return 30.0 + 1.2 * (longest_episode_s(mission) + 120.0) / speedup
@@ -270,7 +275,10 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     # The offline simulation first: it is the comparison, and its length sets the automatic speed-up.
     sim = simulate_episode(mission, str(policy), batteries, start_cell, seed=opt.seed)
     speedup = opt.speedup if opt.speedup is not None else auto_speedup(60.0 * max(sim["flying_time_min"]))
-    timeout_s = opt.timeout_s if opt.timeout_s is not None else default_timeout_s(mission, speedup)
+    if opt.timeout_s is not None:
+        timeout_s = opt.timeout_s
+    else:  # lockstep runs as fast as the CPUs allow: the timeout only catches a hang
+        timeout_s = default_timeout_s(mission, LOCKSTEP_MIN_PACE if opt.lockstep else speedup)
     if opt.faults:
         _warn_if_blackout_hidden(opt, mission, speedup, say)
     home_n, home_e, _ = grid.cell_setpoint_ned(mission, start_cell)
@@ -286,7 +294,8 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     comp_floor = [] if opt.wall_floor_s is None else ["--failsafe-wall-floor", f"{opt.wall_floor_s:g}"]
     say(f"mission {mission.name}, {opt.flavour}, seed {opt.seed}: batteries "
         f"{[round(float(b), 2) for b in batteries]} Wh, start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
-        f"speedup {speedup:g}, logs in {log_dir}")
+        + (f"lockstep ({opt.lockstep_step_s:g} s ticks)" if opt.lockstep else f"speedup {speedup:g}")
+        + f", logs in {log_dir}")
 
     print_lock = threading.Lock()
 

@@ -61,7 +61,8 @@ def format_summary(out: dict) -> str:
             continue
         lines.append(f"  t={_fmt(t, 1)} s {ev.get('source')}: "
                      + ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("source", "t_vehicle_s")))
-    lines += [(f"mission {run['mission']} ({run['flavour']}, seed {run['seed']}, speedup {run['speedup']:g}), "
+    pace = "lockstep" if run.get("lockstep") else f"speedup {run['speedup']:g}"
+    lines += [(f"mission {run['mission']} ({run['flavour']}, seed {run['seed']}, {pace}), "
                f"batteries {[round(b, 2) for b in run['battery_wh']]} Wh, start cell {run['start_cell']}"),
               f"{'rUAV':>5} {'e2e min':>9} {'sim min':>9} {'diff':>7}"]
     for i, (a, b) in enumerate(zip(e2e["flying_time_min"], sim["flying_time_min"])):
