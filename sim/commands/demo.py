@@ -17,9 +17,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="mission config (default mission_configs/scenario-1.yaml)")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="mock autopilot flavour")
     p.add_argument("--seed", type=int, default=0, help="initial batteries and start cell (the evaluator's draw)")
+    p.add_argument("--free-running", action="store_true",
+                   help="run the vehicle at a fixed --speedup instead of in lockstep (the default: vehicle time "
+                        "advances only when the rUAV emulator and the companion have handled each tick, so a seed "
+                        "gives the same flight log, byte for byte, at any machine load)")
     p.add_argument("--speedup", type=float, default=None,
-                   help="vehicle time / wall time (default: 100, raised up to 120 for a long episode so the demo "
-                        "stays under a minute)")
+                   help="with --free-running: vehicle time / wall time (default: 100, raised up to 120 for a long "
+                        "episode so the demo stays under a minute)")
     p.add_argument("--policy", default=None, metavar="NPZ",
                    help="policy file (default: the mission's shipped policy under policies/)")
     p.add_argument("--faults", default=None, metavar="SPEC",
@@ -84,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
                       faults=args.faults, signing_key_file=args.signing_key_file,
                       policy_path=Path(args.policy) if args.policy else None,
                       log_dir=Path(args.log_dir) if args.log_dir else None, timeout_s=args.timeout,
-                      verbose=args.verbose, injector="unsigned" if args.intruder else None)
+                      verbose=args.verbose, injector="unsigned" if args.intruder else None,
+                      lockstep=not args.free_running)
     out = run_demo(opt)
     if args.json:
         print(json.dumps(out, sort_keys=True), flush=True)
