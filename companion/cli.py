@@ -154,6 +154,7 @@ def run(args) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        comp.leave_lockstep()
         summary = comp.summary()
         path = log.write_summary(summary)
         log.close()

@@ -6,7 +6,8 @@ The simulated vehicle (the tick's master) sends a tick's telemetry, then a TIMES
 answers it (``tc1`` = its own time, non-zero; ``ts1`` copied: MAVLink's TIMESYNC reply) once it
 has handled everything up to the request, and only then does the vehicle ask the next one, or
 advance. ``ts1 = HELLO_NS`` is asked before the first tick, so nothing is sent before every
-participant listens.
+participant listens; a participant that is done answers ``ts1 = BYE_NS`` once and is no longer
+asked (one that falls silent for PEER_SILENT_WALL_S, a crash, is dropped too).
 
 A participant follows one rule, which fixes the order in which it sees its links (and so makes a
 run deterministic, byte for byte, at any machine load): it handles the vehicle link's messages as
@@ -22,6 +23,7 @@ from __future__ import annotations
 from companion.mavlink import mavlink
 
 HELLO_NS = -1  # ts1 of the request sent before the first tick
+BYE_NS = -2  # ts1 of a participant's last answer: it leaves (the vehicle goes on without it)
 
 
 def is_request(msg) -> bool:
@@ -38,6 +40,10 @@ def tick_ns(t_s: float) -> int:
 
 def request(t_ns: int):
     return mavlink.MAVLink_timesync_message(0, t_ns)
+
+
+def goodbye():
+    return mavlink.MAVLink_timesync_message(1, BYE_NS)
 
 
 def reply(req, own_ns: int):

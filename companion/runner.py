@@ -435,6 +435,11 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             self._last_tick_ns = self._tick_request.ts1
             self._tick_request = None
 
+    def leave_lockstep(self) -> None:
+        """Tell a lockstep vehicle not to wait for us any more (we are exiting)."""
+        if self.opts.lockstep:
+            self.ap_link.send(lockstep.goodbye())
+
     def tick(self, wall: float) -> None:
         mono = self.wall.now()
         self._heartbeat_out(mono)

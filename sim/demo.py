@@ -432,7 +432,7 @@ def _e2e_figures(mission, comp: dict, emu: dict, status: dict) -> dict[str, Any]
 
 
 # Mock vehicle log lines that are bookkeeping, not failsafe or fault events.
-_MOCK_ROUTINE = ("message_interval", "peer", "param_set", "start", "stop")
+_MOCK_ROUTINE = ("message_interval", "peer", "param_set", "start", "stop", "lockstep_peer_left")
 
 
 def _mock_stop(mock_events: Path) -> dict | None:

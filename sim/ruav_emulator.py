@@ -485,6 +485,8 @@ class RuavEmulator:
                 self._tick_request = None
         if self.finished:
             self._event("all_left")
+        if self.cfg.lockstep:
+            self.vehicle.mav.send(lockstep.goodbye())  # the vehicle goes on (landing) without us
         return self.summary()
 
     def _error(self, text: str) -> None:

@@ -30,6 +30,7 @@ from sim.mock_vehicle.vehicle import Faults, MockVehicle, VehicleConfig
 MIN_SLEEP_WALL_S = 0.001   # batch work below this: no busy spinning at high speedups
 MAX_SLEEP_WALL_S = 0.02
 ASK_AGAIN_WALL_S = 0.05  # lockstep: repeat an unanswered tick request this often (wall)
+PEER_SILENT_WALL_S = 30.0  # lockstep: a peer that answers nothing this long has crashed; go on without it
 CATCH_UP_MAX_STEPS = 200   # physics steps per loop iteration when far behind (e.g. after a pause)
 SUMMARY_EVERY_S = 10.0     # vehicle seconds between bad-input summaries
 LATE_LOOP_MS = 50.0        # a loop iteration this late (wall) is counted: the machine is overloaded
@@ -169,16 +170,31 @@ class MockVehicleServer:
         request not answered is repeated every ASK_AGAIN_WALL_S (a peer still starting, a lost
         datagram); the barrier's own messages bypass the fault layer (a blackout must not stop
         vehicle time)."""
-        order, step = self.cfg.lockstep, self.cfg.lockstep_step_s
+        order, step = list(self.cfg.lockstep), self.cfg.lockstep_step_s
         k, asking, want, started = 0, 0, lockstep.HELLO_NS, False
         next_ask_wall = 0.0
+        asked_since = time.monotonic()
         while not self._stop.is_set():
             self._receive(self.sim_t)
-            if (order[asking], want) in self._tick_replies:
+            for i in [i for i in order if (i, lockstep.BYE_NS) in self._tick_replies
+                      or (time.monotonic() - asked_since > PEER_SILENT_WALL_S and i == order[asking])]:
+                why = "said goodbye" if (i, lockstep.BYE_NS) in self._tick_replies else "silent (crashed?)"
+                self.events("lockstep_peer_left", self.sim_t, link=self.links[i].url, reason=why)
+                pos = order.index(i)
+                order.remove(i)
+                if pos < asking:
+                    asking -= 1
+                self._tick_replies.discard((i, lockstep.BYE_NS))
+                asked_since = time.monotonic()
+            if not order:  # every peer left: free-run no further, stop
+                break
+            asking = min(asking, len(order))
+            if asking == len(order) or (order[asking], want) in self._tick_replies:
                 self._tick_replies.clear()
                 asking += 1
                 next_ask_wall = 0.0
-                if asking == len(order):
+                asked_since = time.monotonic()
+                if asking >= len(order):
                     asking = 0
                     if started:
                         k += 1
