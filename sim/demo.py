@@ -249,21 +249,71 @@ def _read_jsonl(path: Path) -> list[dict]:
     return out
 
 
+@dataclass
+class DemoPlan:
+    """What ``prepare`` decided before anything starts: the conditions, the comparison, the paths."""
+
+    opt: DemoOptions
+    mission: Any
+    policy: Path
+    batteries: Any
+    start_cell: int
+    sim: dict
+    speedup: float
+    timeout_s: float
+    log_dir: Path
+    ports: tuple[int, int, int]  # companion's autopilot link, emulator's vehicle link, companion's rUAV link
+    tap: LinkTap | None = None
+
+    @property
+    def comp_log(self) -> Path:
+        return self.log_dir / "companion"
+
+    @property
+    def emu_summary(self) -> Path:
+        return self.log_dir / "ruavs-summary.json"
+
+    @property
+    def mock_events(self) -> Path:
+        return self.log_dir / "mock-events.jsonl"
+
+
 def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     """Fly one mission end to end and simulate it offline from the same conditions; the --json object."""
+    say = say or (lambda text: print(f"[demo] {text}", file=sys.stderr, flush=True))
+    wall0 = time.monotonic()
+    plan = prepare(opt, say)
+    children = Children(_progress_printer(opt.verbose))
+    restore = _install_cleanup(children)
+    status: dict[str, Any] = {"timed_out": False}
+    try:
+        procs = spawn(plan, children)
+        say("mock vehicle, rUAV emulator and companion started")
+        supervise(plan, procs, status, wall0, say)
+    finally:
+        children.stop_all()
+        restore()
+        if plan.tap is not None:
+            plan.tap.close()
+    for c in children.children:
+        if c.thread is not None:
+            c.thread.join(2.0)
+    return collect(plan, children, status, time.monotonic() - wall0)
+
+
+def prepare(opt: DemoOptions, say) -> DemoPlan:
+    """Check everything a user can get wrong (before anything starts), draw the conditions,
+    simulate the episode offline (the comparison; its length sets the automatic speed-up)."""
+    from companion.policy_file import load_policy
     from sim.episode import simulate_episode
     from sim.ruav_emulator import initial_batteries_from_seed
 
-    say = say or (lambda text: print(f"[demo] {text}", file=sys.stderr, flush=True))
-    wall0 = time.monotonic()
     mission = load_mission(opt.mission_path)
     if opt.flavour not in ("px4", "ardupilot"):
         raise UserError(f"--flavour: expected px4 or ardupilot, got {opt.flavour!r}")
     if opt.speedup is not None and not opt.speedup > 0:
         raise UserError(f"--speedup: expected a positive number, got {opt.speedup}")
     policy = Path(opt.policy_path) if opt.policy_path else default_policy_path(mission)
-    from companion.policy_file import load_policy
-
     load_policy(policy, mission)  # refuse a mismatch here, before anything starts
     if opt.signing_key_file is not None:
         from companion.signing import load_signing_key
@@ -272,7 +322,6 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     batteries, start_cell = initial_batteries_from_seed(mission, opt.seed)
     if mission.deployment.start_cell is not None:  # the companion flies to a fixed start cell: so does the sim
         start_cell = grid.cell_index(*mission.deployment.start_cell, mission.grid.cols)
-    # The offline simulation first: it is the comparison, and its length sets the automatic speed-up.
     sim = simulate_episode(mission, str(policy), batteries, start_cell, seed=opt.seed)
     speedup = opt.speedup if opt.speedup is not None else auto_speedup(60.0 * max(sim["flying_time_min"]))
     if opt.timeout_s is not None:
@@ -281,118 +330,118 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         timeout_s = default_timeout_s(mission, LOCKSTEP_MIN_PACE if opt.lockstep else speedup)
     if opt.faults:
         _warn_if_blackout_hidden(opt, mission, speedup, say)
-    home_n, home_e, _ = grid.cell_setpoint_ned(mission, start_cell)
     log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
     log_dir.mkdir(parents=True, exist_ok=True)
-    comp_log = log_dir / "companion"
-    emu_summary = log_dir / "ruavs-summary.json"
-    mock_events = log_dir / "mock-events.jsonl"
-    p_comp, p_emu, p_ruav = free_udp_ports(3)
-    tap = LinkTap(p_comp, opt.attack_from_s, opt.flavour) if opt.injector == "unsigned" else None
-    p_mock_to_comp = tap.mock_port if tap is not None else p_comp
-    sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
-    comp_floor = [] if opt.wall_floor_s is None else ["--failsafe-wall-floor", f"{opt.wall_floor_s:g}"]
+    ports = tuple(free_udp_ports(3))
+    tap = LinkTap(ports[0], opt.attack_from_s, opt.flavour) if opt.injector == "unsigned" else None
     say(f"mission {mission.name}, {opt.flavour}, seed {opt.seed}: batteries "
         f"{[round(float(b), 2) for b in batteries]} Wh, start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
         + (f"lockstep ({opt.lockstep_step_s:g} s ticks)" if opt.lockstep else f"speedup {speedup:g}")
         + f", logs in {log_dir}")
+    return DemoPlan(opt, mission, policy, batteries, start_cell, sim, speedup, timeout_s, log_dir, ports, tap)
 
+
+def _progress_printer(verbose: bool):
     print_lock = threading.Lock()
 
     def progress(name: str, line: str) -> None:
         # called from each child's pump thread: one write per line, under a lock (print() writes
         # the text and its newline separately, so two children's lines ran together)
-        if opt.verbose or _interesting(name, line):
+        if verbose or _interesting(name, line):
             with print_lock:
                 sys.stderr.write(f"[{name}] {line}\n")
                 sys.stderr.flush()
+    return progress
 
-    children = Children(progress)
-    restore = _install_cleanup(children)
-    status: dict[str, Any] = {"timed_out": False}
+
+def spawn(plan: DemoPlan, children: Children) -> tuple[Child, Child, Child]:
+    """Start the companion, the rUAV emulator and the mock vehicle (in that order: listeners first)."""
+    opt, speedup = plan.opt, plan.speedup
+    p_comp, p_emu, p_ruav = plan.ports
+    p_mock_to_comp = plan.tap.mock_port if plan.tap is not None else p_comp
+    sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
+    comp_floor = [] if opt.wall_floor_s is None else ["--failsafe-wall-floor", f"{opt.wall_floor_s:g}"]
+    lockstep = ["--lockstep"] if opt.lockstep else []
+    companion = children.start("companion", _tuav(
+        "companion", "--policy", str(plan.policy), "--mission", str(opt.mission_path),
+        "--autopilot", f"udpin:127.0.0.1:{p_comp}", "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
+        "--log", str(plan.comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor, *lockstep), plan.log_dir)
+    emulator = children.start("ruavs", _tuav(
+        "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
+        "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in plan.batteries),
+        "--speedup", f"{speedup:g}", "--summary-json", str(plan.emu_summary),
+        "--max-wall-s", f"{plan.timeout_s + ORPHAN_GRACE_S:g}", *sign, *lockstep), plan.log_dir)
+    home_n, home_e, _ = grid.cell_setpoint_ned(plan.mission, plan.start_cell)
+    mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
+                 "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
+                 "--mission", str(opt.mission_path), "--events", str(plan.mock_events),
+                 "--max-vehicle-s", f"{(plan.timeout_s + ORPHAN_GRACE_S) * speedup:g}", *sign]
+    if opt.faults:
+        mock_args += ["--faults", opt.faults]
+    if opt.lockstep:  # ask the emulator (link 1) first, then the companion (link 0), which reads the emulator
+        mock_args += ["--lockstep", "1,0", "--lockstep-step-s", f"{opt.lockstep_step_s:g}"]
+    if opt.wall_floor_s is not None:
+        mock_args += ["--loss-wall-floor-s", f"{opt.wall_floor_s:g}"]
+    mock = children.start("mock", _tuav(*mock_args), plan.log_dir)
+    return companion, emulator, mock
+
+
+def supervise(plan: DemoPlan, procs: tuple[Child, Child, Child], status: dict, wall0: float, say) -> None:
+    """Wait for the companion to finish (or the timeout, or the mock to die); then give the emulator
+    a moment to write its summary. Fills ``status``."""
+    companion, emulator, mock = procs
+    deadline = wall0 + plan.timeout_s
+    while companion.proc.poll() is None:
+        if time.monotonic() > deadline:
+            status["timed_out"] = True
+            say(f"timeout: the companion did not finish within {plan.timeout_s:g} s wall")
+            break
+        for c in (mock, emulator):
+            if c.proc.poll() not in (None, 0) and "died" not in status:
+                status["died"] = c.name
+                say(f"{c.name} exited with code {c.proc.returncode}; see {c.stderr_path}")
+        if "died" in status and status["died"] == "mock":
+            break
+        time.sleep(0.05)
+    status["companion_rc"] = companion.proc.poll()
+    if plan.tap is not None:
+        plan.tap.stop_attack()
+    # Let the emulator finish its last reports and write its summary, then stop everyone.
     try:
-        companion = children.start("companion", _tuav(
-            "companion", "--policy", str(policy), "--mission", str(opt.mission_path),
-            "--autopilot", f"udpin:127.0.0.1:{p_comp}", "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
-            "--log", str(comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor,
-            *(["--lockstep"] if opt.lockstep else [])), log_dir)
-        emulator = children.start("ruavs", _tuav(
-            "ruavs", "--mission", str(opt.mission_path), "--vehicle", f"udpin:127.0.0.1:{p_emu}",
-            "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
-            "--speedup", f"{speedup:g}", "--summary-json", str(emu_summary),
-            "--max-wall-s", f"{timeout_s + ORPHAN_GRACE_S:g}", *sign, *(["--lockstep"] if opt.lockstep else [])),
-            log_dir)
-        mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}", "--link", f"udpout:127.0.0.1:{p_emu}",
-                     "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
-                     "--mission", str(opt.mission_path), "--events", str(mock_events),
-                     "--max-vehicle-s", f"{(timeout_s + ORPHAN_GRACE_S) * speedup:g}", *sign]
-        if opt.faults:
-            mock_args += ["--faults", opt.faults]
-        if opt.lockstep:  # ask the emulator (link 1) first, then the companion (link 0), which reads the emulator
-            mock_args += ["--lockstep", "1,0", "--lockstep-step-s", f"{opt.lockstep_step_s:g}"]
-        if opt.wall_floor_s is not None:
-            mock_args += ["--loss-wall-floor-s", f"{opt.wall_floor_s:g}"]
-        mock = children.start("mock", _tuav(*mock_args), log_dir)
-        say("mock vehicle, rUAV emulator and companion started")
-        deadline = wall0 + timeout_s
-        while companion.proc.poll() is None:
-            if time.monotonic() > deadline:
-                status["timed_out"] = True
-                say(f"timeout: the companion did not finish within {timeout_s:g} s wall")
-                break
-            for c in (mock, emulator):
-                if c.proc.poll() not in (None, 0) and "died" not in status:
-                    status["died"] = c.name
-                    say(f"{c.name} exited with code {c.proc.returncode}; see {c.stderr_path}")
-            if "died" in status and status["died"] == "mock":
-                break
-            time.sleep(0.05)
-        status["companion_rc"] = companion.proc.poll()
-        if tap is not None:
-            tap.stop_attack()
-        # Let the emulator finish its last reports and write its summary, then stop everyone.
-        try:
-            emulator.proc.wait(min(3.0, max(0.5, 5.0 * 3 / speedup)))
-        except subprocess.TimeoutExpired:
-            pass
-    finally:
-        children.stop_all()
-        restore()
-        if tap is not None:
-            tap.close()
-    for c in children.children:
-        if c.thread is not None:
-            c.thread.join(2.0)
-    wall_s = time.monotonic() - wall0
+        emulator.proc.wait(min(3.0, max(0.5, 5.0 * 3 / plan.speedup)))
+    except subprocess.TimeoutExpired:
+        pass
 
-    comp_summary = _read_json(comp_log / "summary.json") or {}
-    emu = _read_json(emu_summary) or {}
+
+def collect(plan: DemoPlan, children: Children, status: dict, wall_s: float) -> dict[str, Any]:
+    """The three processes' logs and summaries, beside the offline simulation: the --json object."""
+    opt, mission, sim = plan.opt, plan.mission, plan.sim
+    comp_summary = _read_json(plan.comp_log / "summary.json") or {}
+    emu = _read_json(plan.emu_summary) or {}
     if not emu:  # no summary file (killed?): the JSON line it prints on stdout, if any
         try:
-            emu = json.loads((log_dir / "ruavs.stdout.log").read_text(encoding="utf-8").strip().splitlines()[-1])
+            emu = json.loads((plan.log_dir / "ruavs.stdout.log").read_text(encoding="utf-8").strip().splitlines()[-1])
         except (OSError, ValueError, IndexError):
             emu = {}
-    if tap is not None:
-        status["injector"] = tap.result()
-
+    if plan.tap is not None:
+        status["injector"] = plan.tap.result()
     e2e = _e2e_figures(mission, comp_summary, emu, status)
-    e2e["events"] = _events(comp_log, comp_summary, mock_events, emu)
-    out = {
+    e2e["events"] = _events(plan.comp_log, comp_summary, plan.mock_events, emu)
+    return {
         "e2e": e2e,
         "sim": {"flying_time_min": sim["flying_time_min"], "harvested_wh": sim["harvested_wh_total"],
                 "n_steps": sim["n_steps"]},
         "run": {
-            "mission": mission.name, "flavour": opt.flavour, "seed": opt.seed, "speedup": speedup,
-            "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(policy),
+            "mission": mission.name, "flavour": opt.flavour, "seed": opt.seed, "speedup": plan.speedup,
+            "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(plan.policy),
             "wall_floor_s": opt.wall_floor_s, "lockstep": opt.lockstep,
-            "battery_wh": [float(b) for b in batteries],
-            "start_cell": list(grid.cell_rowcol(start_cell, mission.grid.cols)),
-            "wall_s": round(wall_s, 2), "log_dir": str(log_dir),
+            "battery_wh": [float(b) for b in plan.batteries],
+            "start_cell": list(grid.cell_rowcol(plan.start_cell, mission.grid.cols)),
+            "wall_s": round(wall_s, 2), "log_dir": str(plan.log_dir),
             "exit_codes": {c.name: c.proc.returncode for c in children.children},
-            "mock_stats": _mock_stop(mock_events), **status,
+            "mock_stats": _mock_stop(plan.mock_events), **status,
         },
     }
-    return out
 
 
 def _interesting(name: str, line: str) -> bool:
