@@ -89,12 +89,22 @@ def _print_summary(s: dict, out) -> None:
 
 
 def run(args) -> int:
-    from companion.autopilot import FlightError
-    from companion.flight_log import TLOG_NAME, FlightLog, check_log_dir, json_safe
-    from companion.link import TlogWriter, open_link
+    """``tuav companion``: prepare (every check, before any link opens), open the links, fly, finish."""
+    mission, policy, opts, secret, log_dir = prepare(args)
+    ap_link, ruav_link, log, tlog = open_links(args, opts, secret, log_dir)
+    comp, summary, path, code, user_error = fly(args, mission, policy, opts, secret, ap_link, ruav_link, log, tlog)
+    if user_error is not None:
+        raise user_error
+    return finish(args, comp, summary, path, code)
+
+
+def prepare(args):
+    """Mission, policy (against the mission), arguments, signing key, log directory: each refused
+    with one clear line (UserError) before anything is sent."""
+    from companion.flight_log import check_log_dir
     from companion.mission import load_mission
     from companion.policy_file import load_policy
-    from companion.runner import Companion, Interrupted, Options
+    from companion.runner import Options
     from companion.signing import load_signing_key
 
     mission = load_mission(args.mission)
@@ -106,6 +116,14 @@ def run(args) -> int:
               "connect_timeout_s": args.connect_timeout, "ruav_wait_s": args.ruav_wait}
     opts = (Options.for_lockstep(**common) if args.lockstep
             else Options(failsafe_wall_floor_s=args.failsafe_wall_floor, **common))
+    return mission, policy, opts, secret, log_dir
+
+
+def open_links(args, opts, secret, log_dir):
+    """The autopilot link, the rUAV link (if separate), the flight log and the .tlog both links write."""
+    from companion.flight_log import TLOG_NAME, FlightLog
+    from companion.link import TlogWriter, open_link
+
     ap_link = open_link(args.autopilot, "autopilot", opts.sysid, opts.compid, args.baud, secret)
     ruav_link = None
     try:
@@ -121,6 +139,14 @@ def run(args) -> int:
     ap_link.tlog = tlog
     if ruav_link is not None:
         ruav_link.tlog = tlog
+    return ap_link, ruav_link, log, tlog
+
+
+def fly(args, mission, policy, opts, secret, ap_link, ruav_link, log, tlog):
+    """Run the companion (SIGINT/SIGTERM stop it cleanly); write the summary and close everything,
+    whatever happened. Returns (companion, summary, its path, exit code, a UserError met in flight or None)."""
+    from companion.autopilot import FlightError
+    from companion.runner import Companion, Interrupted
 
     def say(text: str) -> None:
         if not args.quiet:
@@ -162,8 +188,13 @@ def run(args) -> int:
         ap_link.close()
         if ruav_link is not None:
             ruav_link.close()
-    if user_error is not None:
-        raise user_error
+    return comp, summary, path, code, user_error
+
+
+def finish(args, comp, summary: dict, path, code: int) -> int:
+    """Print the summary (text, or --json on stdout) and say where it is; the exit code."""
+    from companion.flight_log import json_safe
+
     if args.json:
         print(json.dumps(json_safe(summary), default=str))
     else:
@@ -171,7 +202,7 @@ def run(args) -> int:
     if not args.quiet:
         if args.json:
             _print_summary(summary, sys.stderr)
-        say(f"summary: {path}")
+        print(f"tuav companion: summary: {path}", file=sys.stderr, flush=True)
     if code == 1:
         print(f"tuav companion: flight failure: {comp.failure}", file=sys.stderr)
     return code
