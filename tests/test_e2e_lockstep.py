@@ -35,7 +35,7 @@ def test_same_seed_same_flight_log_byte_for_byte_under_load(tmp_path):
         for run in ("a", "b"):  # side by side: each is the other's load, and the hog is both's
             cmd = [sys.executable, "-m", "sim.cli", "demo", "--json", "--mission", str(mission), "--seed", "1",
                    "--flavour", "ardupilot", "--log-dir", str(tmp_path / run)]
-            demos.append(subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+            demos.append(subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
         outs = [json.loads(p.communicate(timeout=300)[0].strip().splitlines()[-1]) for p in demos]
     finally:
         for p in demos + hogs:
