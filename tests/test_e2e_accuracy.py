@@ -61,14 +61,8 @@ def run_demo_json(tmp_path: Path, *extra: str, timeout_s: float = 150.0) -> dict
 
 
 def run_until_complete(tmp_path: Path, *args: str) -> dict:
-    out = run_demo_json(tmp_path / "try1", *args)
-    if not out["e2e"]["completed"]:
-        # A clean run that ends early on a busy machine (at 40x one vehicle second is 25 ms: a process
-        # not scheduled for ~0.1-0.3 s trips a failsafe) is rerun once; the accuracy is what is tested.
-        # Two failures in a row fail the test.
-        print("first attempt did not complete; events:", [e.get("event") for e in out["e2e"]["events"]])
-        out = run_demo_json(tmp_path / "try2", *args)
-    return out
+    # Once: the demo runs in lockstep, so a busy machine slows it down but cannot change it (no rerun).
+    return run_demo_json(tmp_path / "try1", *args)
 
 
 def assert_matches_the_simulation(out: dict) -> None:

@@ -35,19 +35,11 @@ def mission_path(tmp_path) -> Path:
 
 
 def _run(mission_path, only, **kw):
-    """The fault runs; a run whose check fails is repeated once (a busy 2-core machine can stall a
-    process for 0.1-0.3 s, which at 40x is several vehicle seconds), so only two failures in a row
-    fail the test. The first attempt's outcome is printed."""
-    def once():
-        rows = fault_runs(mission_path, seed=SEED, speedup=SPEEDUP, blackout_at_s=40.0, override_at_s=60.0,
-                          attack_from_s=30.0, only=only, **kw)
-        return {r["name"]: r for r in rows}
-
-    rows = once()
-    if not all(r["ok"] for r in rows.values()):
-        print("first attempt:", {k: (r["ok"], r["detail"]) for k, r in rows.items()})
-        rows = once()
-    return rows
+    """The fault runs, once each: the demo runs in lockstep, so a busy machine slows a run down but
+    cannot change its outcome (no rerun)."""
+    rows = fault_runs(mission_path, seed=SEED, speedup=SPEEDUP, blackout_at_s=40.0, override_at_s=60.0,
+                      attack_from_s=30.0, only=only, **kw)
+    return {r["name"]: r for r in rows}
 
 
 def test_loss_and_latency_complete_close_to_the_clean_run(mission_path):
