@@ -19,7 +19,8 @@ MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer coun
 
 @dataclass
 class Pending:
-    """A request awaiting its answer (times are the companion's wall clock): a COMMAND_LONG (``cmd``
+    """A request awaiting its answer (times are the companion's timer: wall time, vehicle time in
+    lockstep): a COMMAND_LONG (``cmd``
     its MAV_CMD) or a PARAM_SET (``cmd`` = ``("PARAM_SET", name)``)."""
 
     cmd: int | tuple[str, str]
@@ -40,24 +41,24 @@ class CommandsMixin:
         if p is None or p.done:
             return
         if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
-            if self.wall.now() - p.first_wall < MAX_IN_PROGRESS_S:
-                p.sent_wall = self.wall.now()  # keep waiting (bounded)
+            if self.timer() - p.first_wall < MAX_IN_PROGRESS_S:
+                p.sent_wall = self.timer()  # keep waiting (bounded)
             return
         p.result = msg.result
         p.done = True
 
     def start_command(self, cmd: int, *params: float) -> Pending:
         p7 = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
-        p = Pending(cmd, p7, first_wall=self.wall.now())
+        p = Pending(cmd, p7, first_wall=self.timer())
         self.pending[cmd] = p
-        self._send_command(p, self.wall.now())
+        self._send_command(p, self.timer())
         return p
 
     def start_param_set(self, name: str, value: float) -> Pending:
         """PARAM_SET ``name`` (REAL32), resent like a command until a PARAM_VALUE of it arrives."""
-        p = Pending(("PARAM_SET", name), (float(value),), first_wall=self.wall.now())
+        p = Pending(("PARAM_SET", name), (float(value),), first_wall=self.timer())
         self.pending[p.cmd] = p
-        self._send_command(p, self.wall.now())
+        self._send_command(p, self.timer())
         return p
 
     def _param_value(self, msg) -> None:

@@ -122,7 +122,7 @@ class LinkFailsafeMixin:
             return
         if self.m.failsafe.resume_after_link_loss:
             self.control.go(State.RESUMING, f"{mode} is the autopilot's setpoint-loss fallback",
-                            resume=Resume(since_v=v.hb_v, since_wall=self.wall.now()))
+                            resume=Resume(since_v=v.hb_v, since_wall=self.timer()))
             self.event("failsafe_resume_wait", mode=mode, link_stable_s=self.m.failsafe.link_stable_s)
         else:
             self._passive(f"vehicle left {self.guided.name} during the link loss "
@@ -157,8 +157,8 @@ class LinkFailsafeMixin:
             self.event("failsafe_cleared", mode=self.guided.name, detail="re-entered after the link loss")
             return
         if r.acked_wall is None:
-            r.acked_wall = self.wall.now()
-        elif self.wall.now() - r.acked_wall > 5.0:
+            r.acked_wall = self.timer()
+        elif self.timer() - r.acked_wall > 5.0:
             self._passive(f"{self.guided.name} acknowledged but not reported by HEARTBEAT")
 
     def _pilot_override(self, why: str) -> None:

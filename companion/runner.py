@@ -115,6 +115,10 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
         self.fence = Geofence.for_mission(mission)
         self.table = DecisionTable(mission, policy.q, self.fence)
         self.clock = VehicleClock(self.opts.speedup_hint, wall=self.wall.now, extrapolate=not self.opts.lockstep)
+        # What our own HEARTBEAT, command retries and resume timeouts are timed by: wall time; in
+        # lockstep vehicle time, so that a run is the same whatever the machine's load.
+        self.timer = self.clock.now if self.opts.lockstep else self.wall.now
+        self._answer_due = None  # lockstep: the tick handled, answered at the next spin (after our reaction)
         self._tick_request = None  # lockstep: the vehicle's TIMESYNC request not answered yet
         self._last_tick_ns: int | None = None  # ... and the last one answered
         self.v = Vehicle()
@@ -181,7 +185,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
             if msg.ts1 == self._last_tick_ns:  # asked again (our answer was late or lost): answer, nothing else
                 self.ap_link.send(lockstep.reply(msg, lockstep.tick_ns(self.clock.now())))
                 return
-            self._tick_request = msg  # answered at the end of this pass (spin)
+            if self._answer_due is not None and msg.ts1 == self._answer_due.ts1:
+                return  # handled; the answer goes out once we have reacted to it
+            self._tick_request = msg  # answered by the next spin, after our reaction to this tick
             if msg.ts1 >= 0 and self.clock.update_ms(msg.ts1 // 1_000_000, wall):
                 pass  # the tick's time is vehicle time too (it still moves in a telemetry blackout)
             return
@@ -395,11 +401,14 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
     def _spin_tick(self) -> None:
         """Lockstep: one whole tick of the vehicle per call. The tick's telemetry as it comes, up to
         its TIMESYNC request; then every rUAV report waiting (the emulator answered this tick before
-        we were asked); then the periodic work; then the answer. So every wait's condition is looked
-        at between ticks only, and a run is the same whatever the machine's load. Without a tick for
+        we were asked); then the periodic work. The answer goes out at the next call, after whatever
+        the flight did about the tick (a command, a mode change), so the vehicle sees that within the
+        tick. So every wait's condition is looked at between ticks only, and a run is the same
+        whatever the machine's load. Without a tick for
         LOCKSTEP_IDLE_WALL_S (a vehicle not started yet) the periodic work runs anyway (our
         HEARTBEAT, the wall-clock timeouts), but never in the middle of a tick."""
         clock = self.wall.now
+        self._send_answer()  # the last tick's: whatever we did about it (a command, a setpoint) went first
         fd = self.ap_link.fileno()
         start, handled = clock(), 0
         while self._tick_request is None:
@@ -428,17 +437,22 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
         self.stream(self.clock.now())
         self.tick(clock())
         if self._tick_request is not None:
-            self.ap_link.send(lockstep.reply(self._tick_request, lockstep.tick_ns(self.clock.now())))
-            self._last_tick_ns = self._tick_request.ts1
-            self._tick_request = None
+            self._answer_due, self._tick_request = self._tick_request, None
+
+    def _send_answer(self) -> None:
+        if self._answer_due is not None:
+            self.ap_link.send(lockstep.reply(self._answer_due, lockstep.tick_ns(self.clock.now())))
+            self._last_tick_ns = self._answer_due.ts1
+            self._answer_due = None
 
     def leave_lockstep(self) -> None:
         """Tell a lockstep vehicle not to wait for us any more (we are exiting)."""
         if self.opts.lockstep:
+            self._send_answer()
             self.ap_link.send(lockstep.goodbye())
 
     def tick(self, wall: float) -> None:
-        mono = self.wall.now()
+        mono = self.timer()
         self._heartbeat_out(mono)
         now = self.clock.now()
         self._check_link(now)

@@ -455,8 +455,9 @@ class RuavEmulator:
             if self.cfg.max_wall_s is not None and now - wall0 > self.cfg.max_wall_s:
                 self._event("stopped", reason="max_wall_s")
                 break
-            self._own_heartbeat(now)
-            self._maybe_request_rate(now)
+            if not self.cfg.lockstep:  # (in lockstep: at each tick, timed by vehicle time)
+                self._own_heartbeat(now)
+                self._maybe_request_rate(now)
             fds = [c.fd for c, _ in conns if getattr(c, "fd", None) is not None]
             try:
                 select.select(fds, [], [], 0.05)
@@ -478,8 +479,8 @@ class RuavEmulator:
                         break
                     self._dispatch(handler, msg)
             if self._tick_request is not None:
-                self._own_heartbeat(time.monotonic())
-                self._maybe_request_rate(time.monotonic())
+                self._own_heartbeat(self.vehicle_s or 0.0)
+                self._maybe_request_rate(self.vehicle_s or 0.0)
                 self.vehicle.mav.send(lockstep.reply(self._tick_request, lockstep.tick_ns(self.vehicle_s or 0.0)))
                 self._last_tick_ns = self._tick_request.ts1
                 self._tick_request = None
