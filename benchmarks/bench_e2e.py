@@ -59,8 +59,10 @@ def _setpoint_rate_hz(out: dict) -> float | None:
 def one(flavour: str, seed: int = SEED) -> dict:
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="tuav-bench-e2e-") as tmp:
+        # free-running at SPEEDUP: this measures latency and setpoint rate under a wall-clock deadline
+        # (a lockstep run has neither: its vehicle waits for the companion)
         opt = DemoOptions(mission_path=DEFAULT_MISSION, flavour=flavour, seed=seed, speedup=SPEEDUP,
-                          log_dir=Path(tmp) / "run")
+                          log_dir=Path(tmp) / "run", lockstep=False)
         out = run_demo(opt)
         lat = _decision_latencies_us(Path(opt.log_dir))
         rate = _setpoint_rate_hz(out)
