@@ -1,27 +1,29 @@
-"""The companion's commands to the autopilot: COMMAND_LONG with bounded retries, COMMAND_ACK, mode changes.
+"""The companion's requests to the autopilot, each resent a bounded number of times until answered:
+COMMAND_LONG (answered by COMMAND_ACK), PARAM_SET (answered by PARAM_VALUE); mode changes.
 
 A mixin of :class:`companion.runner.Companion`: it uses the companion's vehicle (``self.v``), mission
-(``self.m``), loop (``self.spin``, ``self.wait_for``) and event log, and keeps the commands awaiting
-an ACK in ``self.pending``. Nothing blocks: a wait is a loop of ``spin``, which calls
-``_retry_commands``.
+(``self.m``), loop (``self.spin``, ``self.wait_for``) and event log, and keeps the requests awaiting
+an answer in ``self.pending``. Nothing blocks: a wait is a loop of ``spin``, which calls
+``_retry_commands``, the one retry loop.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 from companion import autopilot as ap
-from companion.mavlink import mavlink
+from companion.mavlink import command_name, mavlink, result_name
 
 MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
 
 
 @dataclass
 class Pending:
-    """A COMMAND_LONG awaiting its COMMAND_ACK (times are time.monotonic())."""
+    """A request awaiting its answer (times are the companion's timer: wall time, vehicle time in
+    lockstep): a COMMAND_LONG (``cmd``
+    its MAV_CMD) or a PARAM_SET (``cmd`` = ``("PARAM_SET", name)``)."""
 
-    cmd: int
+    cmd: int | tuple[str, str]
     params: tuple[float, ...]
     attempts: int = 0
     sent_wall: float = 0.0
@@ -39,21 +41,39 @@ class CommandsMixin:
         if p is None or p.done:
             return
         if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
-            if time.monotonic() - p.first_wall < MAX_IN_PROGRESS_S:
-                p.sent_wall = time.monotonic()  # keep waiting (bounded)
+            if self.timer() - p.first_wall < MAX_IN_PROGRESS_S:
+                p.sent_wall = self.timer()  # keep waiting (bounded)
             return
         p.result = msg.result
         p.done = True
 
     def start_command(self, cmd: int, *params: float) -> Pending:
         p7 = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
-        p = Pending(cmd, p7, first_wall=time.monotonic())
+        p = Pending(cmd, p7, first_wall=self.timer())
         self.pending[cmd] = p
-        self._send_command(p, time.monotonic())
+        self._send_command(p, self.timer())
         return p
 
+    def start_param_set(self, name: str, value: float) -> Pending:
+        """PARAM_SET ``name`` (REAL32), resent like a command until a PARAM_VALUE of it arrives."""
+        p = Pending(("PARAM_SET", name), (float(value),), first_wall=self.timer())
+        self.pending[p.cmd] = p
+        self._send_command(p, self.timer())
+        return p
+
+    def _param_value(self, msg) -> None:
+        p = self.pending.get(("PARAM_SET", msg.param_id))
+        if p is not None and not p.done:
+            p.result = mavlink.MAV_RESULT_ACCEPTED
+            p.done = True
+
     def _send_command(self, p: Pending, wall: float) -> None:
-        msg = mavlink.MAVLink_command_long_message(self.v.sysid, self.v.compid, p.cmd, min(p.attempts, 255), *p.params)
+        if isinstance(p.cmd, tuple):
+            msg = mavlink.MAVLink_param_set_message(self.v.sysid, self.v.compid, p.cmd[1].encode(), p.params[0],
+                                                    mavlink.MAV_PARAM_TYPE_REAL32)
+        else:
+            msg = mavlink.MAVLink_command_long_message(self.v.sysid, self.v.compid, p.cmd, min(p.attempts, 255),
+                                                       *p.params)
         p.attempts += 1
         p.sent_wall = wall
         self._send_ap(msg)
@@ -63,7 +83,7 @@ class CommandsMixin:
         for p in self.pending.values():
             if p.done or wall - p.sent_wall < f.command_timeout_s:
                 continue
-            if self.link_lost or self.passive:
+            if not self.control.may_command:
                 p.done = p.timed_out = True
             elif p.attempts <= f.command_retries:
                 self._send_command(p, wall)
@@ -75,16 +95,16 @@ class CommandsMixin:
         p = self.start_command(cmd, *params)
         while not p.done:
             self.spin()
-        return self._check_result(p, what)
+        return self.check_result(p, what)
 
-    def _check_result(self, p: Pending, what: str) -> int:
-        name = what or ap.command_name(p.cmd)
+    def check_result(self, p: Pending, what: str) -> int:
+        name = what or command_name(p.cmd)
         if p.timed_out:
             f = self.m.failsafe
             raise ap.CommandTimeout(f"{name}: no COMMAND_ACK from the autopilot after {p.attempts} attempts "
                                     f"({f.command_timeout_s} s each; failsafe.command_retries={f.command_retries})")
         if p.result != mavlink.MAV_RESULT_ACCEPTED:
-            raise ap.CommandRefused(f"{name}: refused by the autopilot ({ap.result_name(p.result)})")
+            raise ap.CommandRefused(f"{name}: refused by the autopilot ({result_name(p.result)})")
         return p.result
 
     def set_mode(self, spec: ap.ModeSpec, confirm_wall_s: float = 5.0) -> None:

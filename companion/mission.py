@@ -1,6 +1,6 @@
 """Mission config: the one loader and validator, and the mission fingerprint.
 
-A mission YAML holds the paper's Table I, the model's decisions (MODEL.md), the Q-learning
+A mission YAML holds the paper's Table I, the model's decisions (docs/model.md), the Q-learning
 protocol, the rUAV cells and the deployment/failsafe settings. Every error names the file and the
 dotted key and says what was expected; it is raised as ``UserError`` (exit code 2 at the CLI).
 """
@@ -16,6 +16,7 @@ from typing import Any
 
 import yaml
 
+from companion import grid
 from companion.errors import UserError
 
 # ---------------------------------------------------------------- typed view of a mission
@@ -111,11 +112,11 @@ class Mission:
 
     @property
     def ruav_cell_indices(self) -> tuple[int, ...]:
-        return tuple(r * self.grid.cols + c for r, c in self.ruav_cells)
+        return tuple(grid.cell_index(r, c, self.grid.cols) for r, c in self.ruav_cells)
 
     @property
     def n_states(self) -> int:
-        return self.grid.n_cells * self.battery.levels**self.n_ruavs
+        return grid.n_states(self.grid.n_cells, self.n_ruavs, self.battery.levels)
 
     def fingerprint(self) -> dict[str, Any]:
         """What a policy depends on: a policy trained for another fingerprint is refused."""

@@ -4,33 +4,33 @@ Single-threaded: every wait is a loop of :meth:`Companion.spin`, which reads bot
 the 1 Hz HEARTBEAT and the setpoint stream going, retries pending commands, watches the
 failsafes and takes due decisions. So nothing ever blocks the stream or the failsafes.
 
-Phases: CONNECT (heartbeats only) -> PREPARE (intervals, arm, takeoff, OFFBOARD/GUIDED) ->
-TO_START (fly to the start cell) -> MISSION (a decision every T s of vehicle time) -> END
-(land/hold) -> DONE. After a pilot takeover the companion is PASSIVE: it never commands again.
+Its control state (CONNECT, PREPARE, TO_START, MISSION, LINK_LOST, RESUMING, PASSIVE, ENDING,
+DONE) is one :class:`companion.control_state.ControlState`, changed only by its transition
+functions; docs/companion.md has the table.
 """
 
 from __future__ import annotations
 
-import gc
 import math
 import select
-import time
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
-from companion import episode_resume, failsafe_params, grid, speed_limits
-from companion.clock import VehicleClock
+from companion import grid, lockstep
+from companion.clock import VehicleClock, WallClock
 from companion.commands import CommandsMixin, Pending
+from companion.control_state import ControlState, State
 from companion.decision import DecisionTable
 from companion.episode_resume import EpisodeRecords
-from companion.errors import UserError
 from companion.flight_log import FlightLog
+from companion.flight_stages import FlightStagesMixin
+from companion.flight_summary import FlightSummaryMixin
 from companion.geofence import Geofence
 from companion.input_counters import InputCounters
 from companion.link import Link
 from companion.link_failsafe import LinkFailsafeMixin
 from companion.mavlink import mavlink
-from companion.readiness import Readiness, wait_until_ready
+from companion.readiness import Readiness
 from companion.ruav_state import RuavTracker
 
 POSITION_ONLY_MASK = (
@@ -43,10 +43,8 @@ FRESH_REPORT_WINDOW_S = 0.5  # a report received this close before a decision ti
 MAX_EVENTS_PER_KIND = 50
 CATCH_UP_PERIODS = 3  # setpoint periods a late stream may make up at once
 POLL_READS = 40  # socket reads per link per loop pass
-# (D) The mission ends on silence only after 3 telemetry timeouts and 1 s of wall time; a stale rUAV
-# counts as level 0 (MODEL.md) from the first timeout, but a silent fleet may come back.
-END_SILENCE_FACTOR = 3.0
-END_SILENCE_WALL_S = 1.0
+LOCKSTEP_IDLE_WALL_S = 0.1  # lockstep: the periodic work runs after this long without a tick ...
+LOCKSTEP_TICK_WALL_S = 5.0  # ... or, once a tick has begun, only after this long without its end
 
 
 class Interrupted(Exception):
@@ -75,6 +73,15 @@ class Options:
     # speed-up 1.5 vehicle s are a few ms, less than a process may go unscheduled. No effect at 1x.
     failsafe_wall_floor_s: float = 0.1
     ruav_stale_wall_floor_s: float = 0.5  # (D) the same for rUAV silence: an emulator stall is not a departure
+    end_silence_wall_s: float = 1.0  # (D) and for the end of the mission on silence
+    # Lockstep (companion.lockstep): answer the vehicle's TIMESYNC ticks, read the rUAV link only
+    # at a tick, no extrapolated vehicle time; the wall floors above then have nothing to do.
+    lockstep: bool = False
+
+    @classmethod
+    def for_lockstep(cls, **kw) -> Options:
+        return cls(lockstep=True, prestream_wall_s=0.0, failsafe_wall_floor_s=0.0, ruav_stale_wall_floor_s=0.0,
+                   end_silence_wall_s=0.0, **kw)
 
 
 @dataclass
@@ -85,8 +92,9 @@ class Vehicle:
     custom_mode: int = 0
     armed: bool = False
     hb_v: float | None = None  # vehicle time of the latest autopilot HEARTBEAT
-    hb_wall: float = 0.0  # perf_counter of its receipt
+    hb_wall: float = 0.0  # wall-clock time of its receipt
     hb_count: int = 0
+    hb_lost: bool = False  # no HEARTBEAT for failsafe.heartbeat_timeout_s (observed; the state says what we do)
     pos: tuple[float, float, float] | None = None
     vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
     pos_ms: int = 0
@@ -95,13 +103,14 @@ class Vehicle:
     param_types: dict = field(default_factory=dict)  # MAV_PARAM_TYPE of each (companion/autopilot_params)
 
 
-class Companion(CommandsMixin, LinkFailsafeMixin):
+class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSummaryMixin):
     """The companion process's state and loop; its commands (companion.commands) and link/takeover
     failsafes (companion.link_failsafe) are mixins on the same state."""
 
     def __init__(self, mission, policy, ap_link: Link, ruav_link: Link | None, log: FlightLog,
-                 opts: Options | None = None, say=None):
+                 opts: Options | None = None, say=None, wall: WallClock | None = None):
         self.m = mission
+        self.wall = wall or WallClock()  # the one wall clock (tests pass a ManualClock)
         self.opts = opts or Options()
         self.ap_link = ap_link
         self.ruav_link = ruav_link
@@ -109,21 +118,22 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.say = say or (lambda s: None)
         self.fence = Geofence.for_mission(mission)
         self.table = DecisionTable(mission, policy.q, self.fence)
-        self.clock = VehicleClock(self.opts.speedup_hint)
+        self.clock = VehicleClock(self.opts.speedup_hint, wall=self.wall.now, extrapolate=not self.opts.lockstep)
+        # What our own HEARTBEAT, command retries and resume timeouts are timed by: wall time; in
+        # lockstep vehicle time, so that a run is the same whatever the machine's load.
+        self.timer = self.clock.now if self.opts.lockstep else self.wall.now
+        self._answer_due = None  # lockstep: the tick handled, answered at the next spin (after our reaction)
+        self._tick_request = None  # lockstep: the vehicle's TIMESYNC request not answered yet
+        self._last_tick_ns: int | None = None  # ... and the last one answered
         self.v = Vehicle()
         f = mission.failsafe
         self.ruavs = RuavTracker(mission.deployment.ruav_system_ids, mission.battery.capacity_wh,
                                  mission.battery.reserve_wh, f.ruav_telemetry_timeout_s)
         self.ruav_ids = set(mission.deployment.ruav_system_ids)
-        self.phase = "CONNECT"
         self.stop_signal: str | None = None
-        # commanding state
-        self.controlled = False  # the vehicle is in OFFBOARD/GUIDED under our control (HEARTBEAT-confirmed)
-        self.passive = False  # pilot took over or we gave up: never command again
-        self.link_lost = False
+        self._event_counts: dict[str, int] = {}
+        self.control = ControlState(log=self.event)
         self.fallback_watch: dict | None = None  # a mode change may still be PX4's fallback (link_failsafe)
-        self.flying = False  # in the air under our command (set with the first OFFBOARD/GUIDED)
-        self.resume: dict | None = None  # re-entering the mode after a link loss
         self.guided = None  # ModeSpec, once the flavour is known
         self.stream_sp: tuple[float, float, float] | None = None
         self.next_sp_v = 0.0
@@ -149,11 +159,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         self.decisions = 0
         self.completed = False
         self.failure: str | None = None
-        self.override = False
         # counters of ignored input
         self.ignored = {"unknown_system": 0, "second_autopilot": 0, "invalid_battery": 0, "stale_timestamp": 0,
                         "other_system": 0}
-        self._event_counts: dict[str, int] = {}
         self._seen_unknown: set[int] = set()
         self._seen_second_ap: set[int] = set()
         self._last_bad_frames = 0  # malformed frames so far (companion/input_counters; unknown ids apart)
@@ -166,8 +174,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
     def event(self, kind: str, **detail) -> None:
         n = self._event_counts.get(kind, 0) + 1
         self._event_counts[kind] = n
-        if n > MAX_EVENTS_PER_KIND:
-            return  # counted, but hostile input must not flood the log
+        if n > MAX_EVENTS_PER_KIND and kind != "control_state":
+            return  # counted, but hostile input must not flood the log (every transition is logged)
         t = self.clock.now() if self.clock.valid else None
         self.log.event(kind, t, **detail)
         # (failsafe_params: the full list is for the log; each difference is said on its own)
@@ -176,13 +184,23 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
 
     # ------------------------------------------------------------------ receive
 
-    def _handle_ap(self, msg, wall: float) -> None:
+    def on_autopilot_message(self, msg, wall: float) -> None:
         src = msg.get_srcSystem()
         mtype = msg.get_type()
         if src == self.opts.sysid:
             return
+        if self.opts.lockstep and lockstep.is_request(msg):
+            if msg.ts1 == self._last_tick_ns:  # asked again (our answer was late or lost): answer, nothing else
+                self.ap_link.send(lockstep.reply(msg, lockstep.tick_ns(self.clock.now())))
+                return
+            if self._answer_due is not None and msg.ts1 == self._answer_due.ts1:
+                return  # handled; the answer goes out once we have reacted to it
+            self._tick_request = msg  # answered by the next spin, after our reaction to this tick
+            if msg.ts1 >= 0 and self.clock.update_ms(msg.ts1 // 1_000_000, wall):
+                pass  # the tick's time is vehicle time too (it still moves in a telemetry blackout)
+            return
         if src in self.ruav_ids:
-            self._handle_ruav(msg, wall)
+            self.on_ruav_message(msg, wall)
             return
         if self.v.sysid is None:
             if mtype == "HEARTBEAT" and ap.flavour_of(msg) is not None:
@@ -219,6 +237,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         elif mtype == "PARAM_VALUE":
             self.v.params[msg.param_id] = msg.param_value
             self.v.param_types[msg.param_id] = msg.param_type
+            self._param_value(msg)
         elif mtype == "SYS_STATUS":
             self.readiness.on_sys_status(msg)  # companion/readiness
         elif mtype == "STATUSTEXT":
@@ -240,30 +259,30 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         v.custom_mode = hb.custom_mode
         if not self.clock.valid:
             return  # no vehicle time yet: loss detection starts with the first timestamp
-        now, wall = self.clock.now(), time.perf_counter()
+        now, wall = self.clock.now(), self.wall.now()
         prev_v, prev_wall = v.hb_v, v.hb_wall
         v.hb_v, v.hb_wall = now, wall
         f = self.m.failsafe
         # the link was silent longer than the heartbeat timeout (we may not have ticked meanwhile)
         gap = (prev_v is not None and now - prev_v > f.heartbeat_timeout_s
                and wall - prev_wall > self.opts.failsafe_wall_floor_s)
-        if self.link_lost:
-            self.link_lost = False
+        if v.hb_lost:
+            v.hb_lost = False
             self._watch_for_fallback(now, wall)
             self._link_regained()
             return
-        if not self.flying or self.passive:
+        if not self.control.flying:
             return
         if not v.armed:
             self._pilot_override("disarmed")
         elif not ap.in_mode(v.flavour, v.custom_mode, self.guided):
-            if self.controlled:
+            if self.control.in_control:
                 self._mode_changed(now, wall, gap)
         else:
             # sent after the newest vehicle timestamp received before it (in-order delivery)
             self._saw_in_control(self.clock.last_vehicle_s)
 
-    def _handle_ruav(self, msg, wall: float) -> None:
+    def on_ruav_message(self, msg, wall: float) -> None:
         src = msg.get_srcSystem()
         mtype = msg.get_type()
         if src not in self.ruav_ids:
@@ -286,7 +305,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                            t_episode_s=None if self.t0_v is None else round(now - self.t0_v, 3))
             elif ev == "ruav_telemetry_restored":
                 self.event(ev, sysid=src)
-            if self.phase == "MISSION" and ev is None:
+            if self.control.stage is State.MISSION and ev is None:
                 self._decision_tick(now, wall)  # this may be the report a due decision waits for
         elif mtype == "NAMED_VALUE_FLOAT" and msg.name == "LEFT_S":
             r = self.ruavs.left_time(src, msg.value)
@@ -310,9 +329,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             self.ruav_link.send(hb)
 
     def may_command(self) -> bool:
-        return not self.passive and not self.link_lost and self.v.sysid is not None
+        return self.control.may_command and self.v.sysid is not None
 
-    def _send_setpoint(self, sp, now_v: float) -> None:
+    def send_setpoint(self, sp, now_v: float) -> None:
         if not self.fence.contains(*sp):
             safe, _ = self.fence.clamp(*sp)
             self.event("geofence_clamp", requested=list(sp), sent=list(safe))
@@ -322,31 +341,29 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             POSITION_ONLY_MASK, sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, 0, 0)
         self._send_ap(msg)
         self.sp_sent += 1
-        w = time.perf_counter()
-        pause_s = self._stream_pause_s(now_v, w) if self.flying else None
+        w = self.wall.now()
+        pause_s = self._stream_pause_s(now_v, w) if self.control.flying else None
         if pause_s is not None:
             # our own stream paused (this process was not scheduled, or we stopped during a link
             # loss): long enough for PX4's COM_OF_LOSS_T fallback
             self._watch_for_fallback(now_v, w)
             self.event("setpoint_stream_paused", pause_s=round(pause_s, 3))
         self.last_sp_wall = w
-        if self.phase == "MISSION":
+        if self.control.stage is State.MISSION:
             # the rate is measured over the mission (from the first decision's setpoint on)
             if self.sp_first_v is None:
-                self.sp_first_v, self.sp_first_wall = now_v, time.perf_counter()
+                self.sp_first_v, self.sp_first_wall = now_v, self.wall.now()
             else:
                 self.max_sp_gap_v = max(self.max_sp_gap_v, now_v - self.last_sp_v)
             self.mission_sp += 1
-            self.sp_last_v, self.sp_last_wall = now_v, time.perf_counter()
+            self.sp_last_v, self.sp_last_wall = now_v, self.wall.now()
         self.last_sp_v = now_v
 
-    def _stream(self, now_v: float) -> None:
-        if self.stream_sp is None or not self.may_command():
-            return
-        if self.resume is None and self.phase not in ("PREPARE", "TO_START", "MISSION"):
+    def stream(self, now_v: float) -> None:
+        if self.stream_sp is None or not self.control.streams or self.v.sysid is None:
             return
         if now_v >= self.next_sp_v:
-            self._send_setpoint(self.stream_sp, now_v)
+            self.send_setpoint(self.stream_sp, now_v)
             period = 1.0 / self.opts.setpoint_rate_hz
             # Stay on a fixed vehicle-time grid: late sends are made up by the next ones (so the
             # average rate holds when the process is scheduled late, as on a loaded machine at a
@@ -367,8 +384,11 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
     def spin(self, max_wall_s: float = 0.01) -> None:
         if self.stop_signal:
             raise Interrupted(self.stop_signal)
+        if self.opts.lockstep:
+            self._spin_tick()
+            return
         timeout = max_wall_s
-        if self.stream_sp is not None and self.clock.valid:
+        if self.stream_sp is not None and self.control.streams and self.clock.valid:
             timeout = min(timeout, max(0.0, self.clock.wall_for(self.next_sp_v - self.clock.now())))
         fds = [x for x in (self.ap_link.fileno(), self.ruav_link.fileno() if self.ruav_link else None)
                if x is not None]
@@ -377,23 +397,76 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                 if fds:
                     select.select(fds, [], [], timeout)
                 else:
-                    time.sleep(min(timeout, 0.002))
+                    self.wall.sleep(min(timeout, 0.002))
             except (InterruptedError, ValueError, OSError):
                 pass
-        clock = time.perf_counter
+        clock = self.wall.now
         # A due setpoint goes out before a backlog of input is worked through (after this process
         # was not scheduled for a while, the input waiting can take milliseconds to parse), and the
         # reads per pass are bounded so that streaming and input interleave.
-        self._stream(self.clock.now())
+        self.stream(self.clock.now())
         for msg in self.ap_link.poll(POLL_READS):
-            self._handle_ap(msg, clock())
+            self.on_autopilot_message(msg, clock())
         if self.ruav_link is not None:
             for msg in self.ruav_link.poll(POLL_READS):
-                self._handle_ruav(msg, clock())  # stamped when parsed: the latency starts here
-        self._tick(clock())
+                self.on_ruav_message(msg, clock())  # stamped when parsed: the latency starts here
+        self.tick(clock())
 
-    def _tick(self, wall: float) -> None:
-        mono = time.monotonic()
+    def _spin_tick(self) -> None:
+        """Lockstep: one whole tick of the vehicle per call. The tick's telemetry as it comes, up to
+        its TIMESYNC request; then every rUAV report waiting (the emulator answered this tick before
+        we were asked); then the periodic work. The answer goes out at the next call, after whatever
+        the flight did about the tick (a command, a mode change), so the vehicle sees that within the
+        tick. So every wait's condition is looked at between ticks only, and a run is the same
+        whatever the machine's load. Without a tick for
+        LOCKSTEP_IDLE_WALL_S (a vehicle not started yet) the periodic work runs anyway (our
+        HEARTBEAT, the wall-clock timeouts), but never in the middle of a tick."""
+        clock = self.wall.now
+        self._send_answer()  # the last tick's: whatever we did about it (a command, a setpoint) went first
+        fd = self.ap_link.fileno()
+        start, handled = clock(), 0
+        while self._tick_request is None:
+            if self.stop_signal:
+                raise Interrupted(self.stop_signal)
+            idle_s = LOCKSTEP_IDLE_WALL_S if handled == 0 else LOCKSTEP_TICK_WALL_S
+            if clock() - start > idle_s:
+                break
+            try:
+                if fd is not None:
+                    select.select([fd], [], [], 0.01)
+                else:
+                    self.wall.sleep(0.002)
+            except (InterruptedError, ValueError, OSError):
+                pass
+            for msg in self.ap_link.poll(POLL_READS):
+                handled += 1
+                self.on_autopilot_message(msg, clock())
+        if self._tick_request is not None and self.ruav_link is not None:
+            for _ in range(1000):
+                msgs = self.ruav_link.poll(POLL_READS)
+                for msg in msgs:
+                    self.on_ruav_message(msg, clock())
+                if not msgs:
+                    break
+        self.stream(self.clock.now())
+        self.tick(clock())
+        if self._tick_request is not None:
+            self._answer_due, self._tick_request = self._tick_request, None
+
+    def _send_answer(self) -> None:
+        if self._answer_due is not None:
+            self.ap_link.send(lockstep.reply(self._answer_due, lockstep.tick_ns(self.clock.now())))
+            self._last_tick_ns = self._answer_due.ts1
+            self._answer_due = None
+
+    def leave_lockstep(self) -> None:
+        """Tell a lockstep vehicle not to wait for us any more (we are exiting)."""
+        if self.opts.lockstep:
+            self._send_answer()
+            self.ap_link.send(lockstep.goodbye())
+
+    def tick(self, wall: float) -> None:
+        mono = self.timer()
         self._heartbeat_out(mono)
         now = self.clock.now()
         self._check_link(now)
@@ -407,22 +480,22 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
                            silent_s=None if r.last_report_v is None else round(now - r.last_report_v, 3),
                            detail="counts as gone (level 0)")
             self._send_ep_start(now)
-        if self.resume is not None:
+        if self.control.state is State.RESUMING:
             self._resume_tick(now)
-        if self.phase == "MISSION":
+        if self.control.stage is State.MISSION:
             self._decision_tick(now, wall)
-        self._stream(now)
+        self.stream(now)
 
     def wait_for(self, pred, what: str, wall_s: float | None = None, vehicle_s: float | None = None) -> None:
-        w0 = time.monotonic()
+        w0 = self.wall.now()
         v0 = self.clock.now()
         while not pred():
             self.spin()
-            if wall_s is not None and time.monotonic() - w0 > wall_s:
+            if wall_s is not None and self.wall.now() - w0 > wall_s:
                 raise ap.FlightError(f"timed out after {wall_s:g} s (wall) waiting for {what}")
             if vehicle_s is not None and self.clock.valid and self.clock.now() - v0 > vehicle_s:
                 raise ap.FlightError(f"timed out after {vehicle_s:g} s (vehicle time) waiting for {what}")
-            if self.passive and self.phase != "CONNECT":
+            if self.control.passive:
                 raise ap.FlightError(f"gave up waiting for {what}: the companion is passive")
 
     # ------------------------------------------------------------------ failsafes
@@ -447,12 +520,12 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
         rs = self.ruavs.ruavs
         levels = [self.table.level(r.battery_wh, self.ruavs.live(r)) for r in rs]
         d = self.table.decide(self.cell, levels)
-        sending = self.may_command() and (self.controlled or self.resume is not None)
+        sending = self.control.sends_decisions and self.v.sysid is not None
         if sending:
             self.stream_sp = d.setpoint_ned
             self.next_sp_v = now
-            self._stream(now)
-            latency_us = (time.perf_counter() - trigger_wall) * 1e6
+            self.stream(now)
+            latency_us = (self.wall.now() - trigger_wall) * 1e6
             self.latencies_us.append(latency_us)
         else:
             latency_us = None
@@ -464,283 +537,12 @@ class Companion(CommandsMixin, LinkFailsafeMixin):
             "setpoint_ned": [round(x, 3) for x in d.setpoint_ned], "sent": sending,
             "batteries_wh": [None if r.battery_wh is None else round(r.battery_wh, 3) for r in rs],
             "live": [self.ruavs.live(r) for r in rs], "trigger": how,
-            "latency_us": None if latency_us is None else round(latency_us, 1),
+            # wall time: not in a lockstep log, which is the same byte for byte at any machine load
+            **({} if self.opts.lockstep else {"latency_us": None if latency_us is None else round(latency_us, 1)}),
             "bad_frames": self._last_bad_frames,
         })
         self.decisions += 1
         self.k += 1
-
-    # ------------------------------------------------------------------ phases
-
-    def connect(self) -> None:
-        """Heartbeats only, until the autopilot's HEARTBEAT and every rUAV's first report arrive."""
-        gc.collect()  # the one full collection (~50 ms), while nothing is streaming yet
-        gc.freeze()
-        url = self.ap_link.url
-        self.say(f"waiting for an autopilot HEARTBEAT on {url} ...")
-        w0 = time.monotonic()
-        while self.v.sysid is None:
-            self.spin()
-            if time.monotonic() - w0 > self.opts.connect_timeout_s:
-                raise UserError(f"--autopilot {url}: no PX4/ArduPilot HEARTBEAT within "
-                                f"{self.opts.connect_timeout_s:g} s (check the URL: udpin:0.0.0.0:14540 for "
-                                f"PX4 SITL, tcp:127.0.0.1:5760 for ArduPilot SITL)")
-        self.say(f"autopilot: {self.v.flavour} (system {self.v.sysid}), mode "
-                 f"{ap.mode_name(self.v.flavour, self.v.custom_mode)}; waiting for the rUAVs' BATTERY_STATUS ...")
-        w0 = time.monotonic()
-        while not self.ruavs.all_reported():
-            self.spin()
-            if time.monotonic() - w0 > self.opts.ruav_wait_s:
-                missing = [r.sysid for r in self.ruavs.ruavs if r.battery_wh is None]
-                where = self.ruav_link.url if self.ruav_link else url
-                raise UserError(f"no BATTERY_STATUS from rUAV system(s) {missing} on {where} within "
-                                f"{self.opts.ruav_wait_s:g} s (deployment.ruav_system_ids, --ruav-link)")
-        self.event("vehicle_checked", flavour=self.v.flavour,
-                   batteries_wh=[None if r.battery_wh is None else round(r.battery_wh, 3) for r in self.ruavs.ruavs])
-
-    def prepare(self) -> None:
-        """Streams, arm, take off, OFFBOARD/GUIDED; ends with the vehicle under our control."""
-        self.phase = "PREPARE"
-        fl = self.v.flavour
-        for msg_id, rate in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.opts.position_rate_hz),
-                             (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
-                             (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0)):
-            try:
-                self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate,
-                             what=f"SET_MESSAGE_INTERVAL {msg_id}")
-            except ap.FlightError as e:
-                self.event("message_interval_failed", message_id=msg_id, detail=str(e))
-        if not self.v.armed:
-            wait_until_ready(self, self.opts.ready_timeout_s)  # SYS_STATUS pre-arm, a position
-        speed_limits.apply(self)  # the mission's speed/accel limits on the autopilot, read back
-        failsafe_params.check(self)  # the autopilot's failsafes against the mission's: reported
-        self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", wall_s=10.0)
-        alt = self.m.deployment.ruav_altitude_m + self.m.radio.separation_m
-        airborne = self.v.armed and -self.v.pos[2] > 1.0
-        if airborne:
-            self.event("already_airborne", altitude_m=round(-self.v.pos[2], 2))
-        episode_resume.listen(self)  # the rUAVs' running episode, if any
-        episode_resume.refuse_if_landed_mid_episode(self, airborne)
-        if fl == ap.ARDUPILOT and not ap.in_mode(fl, self.v.custom_mode, self.guided):
-            self.set_mode(self.guided)  # ArduCopter takes off in GUIDED
-        if fl == ap.PX4 and not airborne:
-            self._set_param("MIS_TAKEOFF_ALT", alt)
-        if not self.v.armed:
-            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
-            self.wait_for(lambda: self.v.armed, "HEARTBEAT to show armed", wall_s=5.0)
-            self.event("armed")
-        if not airborne:
-            self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
-                         ap.takeoff_altitude_param(fl, alt), what="takeoff")
-            self.event("takeoff", altitude_m=alt)
-            self._wait_takeoff(alt)
-            self._check_not_taken_over()
-        x, y, _ = self.v.pos
-        if self.m.deployment.start_cell is not None:
-            r, c = self.m.deployment.start_cell
-            self.start_cell = grid.cell_index(r, c, self.m.grid.cols)
-        else:
-            self.start_cell = grid.nearest_cell(self.m, x, y)
-        if self.episodes.running() is not None:  # resuming: the cell the vehicle is over
-            self.start_cell = grid.nearest_cell(self.m, x, y)
-        self.cell = self.start_cell
-        self.stream_sp = self.table.setpoints[self.start_cell]
-        self.next_sp_v = self.clock.now()
-        if fl == ap.PX4:
-            v0 = self.clock.now()
-            w0 = time.monotonic()
-            self.wait_for(lambda: (self.clock.now() - v0 >= self.opts.prestream_s
-                                   and time.monotonic() - w0 >= self.opts.prestream_wall_s),
-                          "setpoint pre-stream", wall_s=30.0)
-        if not ap.in_mode(fl, self.v.custom_mode, self.guided):
-            self.set_mode(self.guided)
-        self.controlled = True
-        self.flying = True
-        self.event("in_control", mode=self.guided.name, start_cell=self.start_cell)
-
-    def _check_not_taken_over(self) -> None:
-        """After our takeoff the vehicle is in GUIDED (ArduCopter) or AUTO.TAKEOFF/LOITER (PX4); any
-        other mode or a disarm means someone else took over: never switch back, give up."""
-        fl, mode = self.v.flavour, self.v.custom_mode
-        ok = (ap.in_mode(fl, mode, self.guided) if fl == ap.ARDUPILOT
-              else ap.in_mode(fl, mode, ap.px4_mode("AUTO", "LOITER"))
-              or ap.in_mode(fl, mode, ap.px4_mode("AUTO", "TAKEOFF")) or ap.in_mode(fl, mode, self.guided))
-        if not ok or not self.v.armed:
-            self.override = True
-            self.passive = True
-            self.stream_sp = None
-            name = ap.mode_name(fl, mode) if self.v.armed else "disarmed"
-            self.event("pilot_override", reason=f"{name} during the takeoff", detail="not taking the vehicle back")
-            raise ap.FlightError(f"the vehicle was taken over during the takeoff ({name}); not switching back")
-
-    def _set_param(self, name: str, value: float) -> None:
-        for _ in range(self.m.failsafe.command_retries + 1):
-            self._send_ap(mavlink.MAVLink_param_set_message(self.v.sysid, self.v.compid, name.encode(), float(value),
-                                                            mavlink.MAV_PARAM_TYPE_REAL32))
-            try:
-                self.wait_for(lambda: name in self.v.params, f"PARAM_VALUE {name}",
-                              wall_s=self.m.failsafe.command_timeout_s)
-                return
-            except ap.FlightError:
-                continue
-        self.event("param_set_unconfirmed", param=name)
-
-    def _wait_takeoff(self, alt: float) -> None:
-        state = {"still_v": None}
-
-        def done() -> bool:
-            z, vz = -self.v.pos[2], self.v.vel[2]
-            if z >= 0.9 * alt:
-                return True
-            if z >= 1.0 and abs(vz) < 0.1:  # takeoff finished at the autopilot's own altitude
-                if state["still_v"] is None:
-                    state["still_v"] = self.clock.now()
-                return self.clock.now() - state["still_v"] > 1.0
-            state["still_v"] = None
-            return False
-        self.wait_for(done, f"takeoff to {alt:g} m", vehicle_s=120.0, wall_s=60.0)
-
-    def fly_to_start(self) -> None:
-        self.phase = "TO_START"
-        sp = self.table.setpoints[self.start_cell]
-        tol = self.opts.arrive_tol_m
-
-        def arrived() -> bool:
-            x, y, z = self.v.pos
-            return math.hypot(x - sp[0], y - sp[1]) <= tol and abs(z - sp[2]) <= tol
-        x, y, z = self.v.pos
-        dist = math.dist((x, y, z), sp)
-        budget_v = 30.0 + 3.0 * dist / self.m.deployment.max_speed_m_s
-        self.wait_for(lambda: self.passive or arrived(), f"the charger to reach start cell {self.start_cell}",
-                      vehicle_s=budget_v + 60.0, wall_s=budget_v + 60.0)
-        if self.passive:
-            raise ap.FlightError("pilot took over before the start cell was reached")
-        t0_running = self.episodes.running()
-        if t0_running is not None:
-            episode_resume.resume(self, t0_running)  # same t0, same decision phase, batteries at t0
-            return
-        # t0 = the next whole vehicle second: the rUAVs report at whole seconds, so with a whole T
-        # every decision time t0 + k*T coincides with a report (same batteries as offline).
-        self.t0_ms = int(math.ceil(self.v.pos_ms / 1000.0) * 1000)
-        self.t0_v = self.t0_ms / 1000.0
-        self.event("episode_start", t0_ms=self.t0_ms, start_cell=self.start_cell,
-                   batteries_wh=[round(r.battery_wh, 3) for r in self.ruavs.ruavs])
-        for r in self.ruavs.ruavs:
-            r.initial_wh = r.battery_wh
-        self.next_ep_start_v = 0.0
-        self._send_ep_start(self.clock.now())
-
-    def fly_mission(self) -> None:
-        self.phase = "MISSION"
-        # self.k: 0 (decision 0 is due at t0, _decision_tick), or the next one of a resumed episode
-        gc.freeze()  # O(1): what exists now lives all flight; keep it out of the collector's scans
-        while not self.ruavs.all_left(self.clock.now(), time.perf_counter(), END_SILENCE_FACTOR, END_SILENCE_WALL_S):
-            self.spin()
-        self.completed = not self.passive and not self.override
-        self.event("mission_over", completed=self.completed)
-
-    def end(self) -> None:
-        self.phase = "END"
-        self.stream_sp = None
-        in_control = self.may_command() and self.controlled
-        self.controlled = False  # our own mode change below is no pilot override
-        self.flying = False
-        self.resume = None
-        if not in_control:
-            self.event("end_without_control", detail="not commanding the vehicle (passive, link lost or resuming)")
-            return
-        fl = self.v.flavour
-        if self.m.deployment.on_end == "hold":
-            if fl == ap.PX4:
-                self.set_mode(ap.hold_mode(fl))
-            self.event("holding",
-                       detail="ArduCopter GUIDED holds the last setpoint" if fl == ap.ARDUPILOT else "AUTO.LOITER")
-            return
-        if fl == ap.PX4:
-            self.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan"),
-                         what="land")
-        else:
-            self.set_mode(ap.land_mode(fl))
-        limit_v = self._land_limit_vehicle_s()  # companion/landing
-        self.event("landing", limit_vehicle_s=round(limit_v, 1))
-        try:
-            self.wait_for(lambda: not self.v.armed or self.v.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
-                          "the vehicle to land", vehicle_s=limit_v,
-                          wall_s=30.0 + 3.0 * limit_v / max(self.clock.speedup, 1e-3))
-            self.event("landed")
-        except ap.FlightError:
-            self.event("landing_unconfirmed", detail=f"not on the ground after {limit_v:.0f} vehicle s")
-
-    def _land_limit_vehicle_s(self) -> float:
-        from companion import autopilot_params, landing
-
-        name = landing.DESCENT_PARAM[self.v.flavour][0]
-        speed = landing.descent_speed_m_s(self.v.flavour, autopilot_params.read(self, [name]))
-        altitude = -self.v.pos[2] if self.v.pos is not None else 0.0
-        return landing.land_limit_vehicle_s(altitude, speed)
-
-    def run(self) -> None:
-        self.connect()
-        self.prepare()
-        self.fly_to_start()
-        self.fly_mission()
-        self.end()
-        self.phase = "DONE"
-
-    # ------------------------------------------------------------------ results
-
-    def summary(self) -> dict:
-        m = self.m
-        pc, reserve = m.battery.consumption_w, m.battery.reserve_wh
-        times, sources, harvested, harvested_ok = [], [], 0.0, True
-        for r in self.ruavs.ruavs:
-            if self.t0_v is None:
-                t, src = None, "no episode"
-            elif r.left_s is not None:
-                t, src = r.left_s, "LEFT_S"
-            elif r.gone_v is not None:
-                t, src = r.gone_v - self.t0_v, "gone report"
-            elif r.stale and r.last_report_v is not None:
-                t, src = max(0.0, r.last_report_v - self.t0_v), "last report (silent)"
-            else:
-                t, src = None, "still flying"
-            times.append(None if t is None else round(t / 60.0, 4))
-            sources.append(src)
-            if t is None or r.initial_wh is None:
-                harvested_ok = False
-            else:
-                # energy balance: B_leave = B0 + H - Pc*t, B_leave = reserve at the crossing
-                harvested += reserve - r.initial_wh + pc * t / 3600.0
-        lat = sorted(self.latencies_us)
-
-        def pct(q):
-            return None if not lat else round(lat[min(len(lat) - 1, int(q * (len(lat) - 1) + 0.5))], 1)
-        sp_rate_v = sp_rate_wall = None
-        if self.sp_first_v is not None and self.mission_sp > 1:
-            dv = self.sp_last_v - self.sp_first_v
-            dw = self.sp_last_wall - self.sp_first_wall
-            sp_rate_v = round((self.mission_sp - 1) / dv, 2) if dv > 0 else None
-            sp_rate_wall = round((self.mission_sp - 1) / dw, 2) if dw > 0 else None
-        links = {"autopilot": vars(self.ap_link.counters) | {"signing": self.ap_link.signing()}}
-        if self.ruav_link is not None:
-            links["ruav"] = vars(self.ruav_link.counters) | {"signing": self.ruav_link.signing()}
-        return {
-            "mission": m.name, "flavour": self.v.flavour, "completed": self.completed,
-            "failure": self.failure, "pilot_override": self.override,
-            "flying_time_min": times, "flying_time_source": sources,
-            "harvested_wh": round(harvested, 4) if harvested_ok else None,
-            "initial_batteries_wh": [None if r.initial_wh is None else round(r.initial_wh, 3)
-                                     for r in self.ruavs.ruavs],
-            "ruav_system_ids": list(m.deployment.ruav_system_ids),
-            "start_cell": self.start_cell, "t0_vehicle_s": self.t0_v, "decisions": self.decisions,
-            "decision_latency_us": {"p50": pct(0.5), "p99": pct(0.99), "max": lat[-1] if lat else None, "n": len(lat)},
-            "setpoints_sent": self.sp_sent, "setpoints_sent_mission": self.mission_sp,
-            "max_setpoint_gap_vehicle_s": round(self.max_sp_gap_v, 3),
-            "setpoint_rate_hz_vehicle": sp_rate_v, "setpoint_rate_hz_wall": sp_rate_wall,
-            "speedup_estimate": round(self.clock.speedup, 3),
-            "ignored": dict(self.ignored), "links": links,
-            "event_counts": dict(self._event_counts), "events": list(self.log.events),
-        }
 
 
 def _num(x):

@@ -167,6 +167,12 @@ class DemoOptions:
     verbose: bool = False
     injector: str | None = None  # "unsigned": an unsigned intruder on the companion's autopilot link
     attack_from_s: float = 60.0  # vehicle time the intruder starts
+    # Lockstep (companion.lockstep): vehicle time advances only when the emulator and then the
+    # companion have handled each tick: deterministic (same seed, same flight log, byte for byte),
+    # as fast as the CPUs allow. False: free-running at ``speedup``. A real autopilot (below) has a
+    # clock of its own: with one, the demo always runs free.
+    lockstep: bool = True
+    lockstep_step_s: float = 0.1  # vehicle seconds per tick (each costs two round trips between processes)
     # A real autopilot instead of the mock: "px4" (PX4 SIH) or "ardupilot" (ArduCopter SITL), from
     # sim/standins/sitl.py, in its own network namespace; the companion and the emulator join it.
     autopilot_sitl: str | None = None
@@ -179,13 +185,15 @@ SITL_RUAV_PORT = 14600  # the rUAV link inside the SITL's namespace (no SITL por
 
 
 def longest_episode_s(mission) -> float:
-    """Vehicle seconds of the longest episode the model allows: a full battery, the charger over
-    that rUAV all along."""
-    from companion.power import received_power_w
+    """Vehicle seconds of the longest episode the model allows (sim.model.longest_episode_s)."""
+    from sim import model
 
-    b = mission.battery
-    slowest_w = b.consumption_w - float(received_power_w(mission, mission.radio.separation_m))
-    return (b.capacity_wh - b.reserve_wh) / slowest_w * 3600.0
+    return model.longest_episode_s(model.model_arrays(mission))
+
+
+# Lockstep: the slowest pace (vehicle s per wall s) a demo is given before its timeout; measured on
+# the shared 2-core machine at a load average of 9: 14-32.
+LOCKSTEP_MIN_PACE = 5.0
 
 
 def default_timeout_s(mission, speedup: float) -> float:
@@ -249,25 +257,84 @@ def _read_jsonl(path: Path) -> list[dict]:
     return out
 
 
+@dataclass
+class DemoPlan:
+    """What ``prepare`` decided before anything starts: the conditions, the comparison, the paths."""
+
+    opt: DemoOptions
+    mission: Any
+    policy: Path
+    batteries: Any
+    start_cell: int
+    sim: dict
+    speedup: float
+    timeout_s: float
+    log_dir: Path
+    ports: tuple[int, int, int]  # companion's autopilot link, emulator's vehicle link, companion's rUAV link
+    tap: LinkTap | None = None
+
+    @property
+    def comp_log(self) -> Path:
+        return self.log_dir / "companion"
+
+    @property
+    def emu_summary(self) -> Path:
+        return self.log_dir / "ruavs-summary.json"
+
+    @property
+    def mock_events(self) -> Path:
+        return self.log_dir / "mock-events.jsonl"
+
+
 def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     """Fly one mission end to end and simulate it offline from the same conditions; the --json object."""
+    say = say or (lambda text: print(f"[demo] {text}", file=sys.stderr, flush=True))
+    wall0 = time.monotonic()
+    plan = prepare(opt, say)
+    children = Children(_progress_printer(opt.verbose))
+    restore = _install_cleanup(children)
+    status: dict[str, Any] = {"timed_out": False}
+    sitl = None
+    try:
+        sitl = start_sitl(plan, say)
+        if sitl is not None:
+            status["sitl"] = {"autopilot": opt.autopilot_sitl, "ready": sitl.ready_line}
+        procs = spawn(plan, children, sitl)
+        say(f"{'mock vehicle' if sitl is None else opt.flavour + ' SITL'}, rUAV emulator and companion started")
+        supervise(plan, procs, status, wall0, say, sitl)
+    finally:
+        children.stop_all()
+        restore()
+        if plan.tap is not None:
+            plan.tap.close()
+        if sitl is not None:
+            with contextlib.suppress(OSError):  # keep the autopilot's log beside the others
+                shutil.copyfile(sitl.log_path, plan.log_dir / f"{opt.flavour}-sitl.log")
+            sitl.stop()
+    for c in children.children:
+        if c.thread is not None:
+            c.thread.join(2.0)
+    return collect(plan, children, status, time.monotonic() - wall0)
+
+
+def prepare(opt: DemoOptions, say) -> DemoPlan:
+    """Check everything a user can get wrong (before anything starts), draw the conditions,
+    simulate the episode offline (the comparison; its length sets the automatic speed-up)."""
+    from companion.policy_file import load_policy
     from sim.episode import simulate_episode
     from sim.ruav_emulator import initial_batteries_from_seed
 
-    say = say or (lambda text: print(f"[demo] {text}", file=sys.stderr, flush=True))
-    wall0 = time.monotonic()
     mission = load_mission(opt.mission_path)
     if opt.autopilot_sitl is not None:
         if opt.faults or opt.injector:
             raise UserError("--autopilot-sitl: --faults and --intruder act on the mock vehicle; not with a SITL")
         opt.flavour = opt.autopilot_sitl
+        opt.lockstep = False  # a real autopilot keeps its own time
     if opt.flavour not in ("px4", "ardupilot"):
         raise UserError(f"--flavour: expected px4 or ardupilot, got {opt.flavour!r}")
     if opt.speedup is not None and not opt.speedup > 0:
         raise UserError(f"--speedup: expected a positive number, got {opt.speedup}")
     policy = Path(opt.policy_path) if opt.policy_path else default_policy_path(mission)
-    from companion.policy_file import load_policy
-
     load_policy(policy, mission)  # refuse a mismatch here, before anything starts
     if opt.signing_key_file is not None:
         from companion.signing import load_signing_key
@@ -285,7 +352,6 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         start_cell = grid.nearest_cell(mission, 0.0, 0.0)
     if mission.deployment.start_cell is not None:  # the companion flies to a fixed start cell: so does the sim
         start_cell = grid.cell_index(*mission.deployment.start_cell, mission.grid.cols)
-    # The offline simulation first: it is the comparison, and its length sets the automatic speed-up.
     sim = simulate_episode(mission, str(policy), batteries, start_cell, seed=opt.seed)
     if opt.autopilot_sitl is not None:
         speedup = opt.speedup if opt.speedup is not None else SITL_DEFAULT_SPEEDUP
@@ -295,140 +361,154 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
             60.0 + 2.0 * (60.0 * max(sim["flying_time_min"]) + 2 * TAKEOFF_AND_LANDING_S) / speedup)
     else:
         speedup = opt.speedup if opt.speedup is not None else auto_speedup(60.0 * max(sim["flying_time_min"]))
-        timeout_s = opt.timeout_s if opt.timeout_s is not None else default_timeout_s(mission, speedup)
+        if opt.timeout_s is not None:
+            timeout_s = opt.timeout_s
+        else:  # lockstep runs as fast as the CPUs allow: the timeout only catches a hang
+            timeout_s = default_timeout_s(mission, LOCKSTEP_MIN_PACE if opt.lockstep else speedup)
     if opt.faults:
         _warn_if_blackout_hidden(opt, mission, speedup, say)
-    home_n, home_e, _ = grid.cell_setpoint_ned(mission, start_cell)
     log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
     log_dir.mkdir(parents=True, exist_ok=True)
-    comp_log = log_dir / "companion"
-    emu_summary = log_dir / "ruavs-summary.json"
-    mock_events = log_dir / "mock-events.jsonl"
-    p_comp, p_emu, p_ruav = free_udp_ports(3)
-    tap = LinkTap(p_comp, opt.attack_from_s, opt.flavour) if opt.injector == "unsigned" else None
-    p_mock_to_comp = tap.mock_port if tap is not None else p_comp
-    sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
-    comp_floor = [] if opt.wall_floor_s is None else ["--failsafe-wall-floor", f"{opt.wall_floor_s:g}"]
+    ports = tuple(free_udp_ports(3))
+    tap = LinkTap(ports[0], opt.attack_from_s, opt.flavour) if opt.injector == "unsigned" else None
     target = f"{opt.flavour} SITL" if opt.autopilot_sitl else opt.flavour
     say(f"mission {mission.name}, {target}, seed {opt.seed}: batteries "
         f"{[round(float(b), 2) for b in batteries]} Wh, "
         f"start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
-        f"speedup {speedup:g}, logs in {log_dir}")
+        + (f"lockstep ({opt.lockstep_step_s:g} s ticks)" if opt.lockstep else f"speedup {speedup:g}")
+        + f", logs in {log_dir}")
+    return DemoPlan(opt, mission, policy, batteries, start_cell, sim, speedup, timeout_s, log_dir, ports, tap)
 
+
+def _progress_printer(verbose: bool):
     print_lock = threading.Lock()
 
     def progress(name: str, line: str) -> None:
         # called from each child's pump thread: one write per line, under a lock (print() writes
         # the text and its newline separately, so two children's lines ran together)
-        if opt.verbose or _interesting(name, line):
+        if verbose or _interesting(name, line):
             with print_lock:
                 sys.stderr.write(f"[{name}] {line}\n")
                 sys.stderr.flush()
+    return progress
 
-    children = Children(progress)
-    restore = _install_cleanup(children)
-    status: dict[str, Any] = {"timed_out": False}
-    sitl = None
+
+def start_sitl(plan: DemoPlan, say):
+    """The real autopilot (sim/standins/sitl.py), ready to arm, or None for the mock."""
+    opt = plan.opt
+    if opt.autopilot_sitl is None:
+        return None
+    from sim.standins.sitl import Sitl
+
+    say(f"starting {opt.autopilot_sitl} SITL at {plan.speedup:g}x and waiting until it is ready to arm ...")
+    sitl = Sitl(opt.autopilot_sitl, speedup=plan.speedup).start()
+    say(f"{opt.autopilot_sitl} SITL: {sitl.ready_line}")
+    return sitl
+
+
+def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, Child | None]:
+    """Start the companion, the rUAV emulator and the mock vehicle (in that order: listeners first);
+    with a SITL, the companion and the emulator join its network namespace and there is no mock."""
+    opt, speedup = plan.opt, plan.speedup
+    p_comp, p_emu, p_ruav = plan.ports
+    p_mock_to_comp = plan.tap.mock_port if plan.tap is not None else p_comp
+    ap_url, emu_vehicle_url = f"udpin:127.0.0.1:{p_comp}", f"udpin:127.0.0.1:{p_emu}"
+    if sitl is not None:
+        ap_url, emu_vehicle_url, p_ruav = sitl.companion_url, sitl.second_url, SITL_RUAV_PORT
 
     def wrap(argv: list[str]) -> list[str]:  # the children join a SITL's namespace, if there is one
         return argv if sitl is None else sitl.nsenter_argv(argv)
 
-    ap_url, emu_vehicle_url = f"udpin:127.0.0.1:{p_comp}", f"udpin:127.0.0.1:{p_emu}"
-    try:
-        if opt.autopilot_sitl is not None:
-            from sim.standins.sitl import Sitl
+    sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
+    comp_floor = [] if opt.wall_floor_s is None else ["--failsafe-wall-floor", f"{opt.wall_floor_s:g}"]
+    lockstep = ["--lockstep"] if opt.lockstep else []
+    companion = children.start("companion", wrap(_tuav(
+        "companion", "--policy", str(plan.policy), "--mission", str(opt.mission_path),
+        "--autopilot", ap_url, "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
+        "--log", str(plan.comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor, *lockstep)),
+        plan.log_dir)
+    emulator = children.start("ruavs", wrap(_tuav(
+        "ruavs", "--mission", str(opt.mission_path), "--vehicle", emu_vehicle_url,
+        "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in plan.batteries),
+        "--speedup", f"{speedup:g}", "--summary-json", str(plan.emu_summary),
+        "--max-wall-s", f"{plan.timeout_s + ORPHAN_GRACE_S:g}", *sign, *lockstep)), plan.log_dir)
+    if sitl is not None:
+        return companion, emulator, None
+    home_n, home_e, _ = grid.cell_setpoint_ned(plan.mission, plan.start_cell)
+    mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}",
+                 "--link", f"udpout:127.0.0.1:{p_emu}",
+                 "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
+                 "--mission", str(opt.mission_path), "--events", str(plan.mock_events),
+                 "--max-vehicle-s", f"{(plan.timeout_s + ORPHAN_GRACE_S) * speedup:g}", *sign]
+    if opt.faults:
+        mock_args += ["--faults", opt.faults]
+    if opt.lockstep:  # ask the emulator (link 1) first, then the companion (link 0), which reads the emulator
+        mock_args += ["--lockstep", "1,0", "--lockstep-step-s", f"{opt.lockstep_step_s:g}"]
+    if opt.wall_floor_s is not None:
+        mock_args += ["--loss-wall-floor-s", f"{opt.wall_floor_s:g}"]
+    mock = children.start("mock", _tuav(*mock_args), plan.log_dir)
+    return companion, emulator, mock
 
-            say(f"starting {opt.autopilot_sitl} SITL at {speedup:g}x and waiting until it is ready to arm ...")
-            sitl = Sitl(opt.autopilot_sitl, speedup=speedup).start()
-            status["sitl"] = {"autopilot": opt.autopilot_sitl, "ready": sitl.ready_line}
-            say(f"{opt.autopilot_sitl} SITL: {sitl.ready_line}")
-            ap_url, emu_vehicle_url = sitl.companion_url, sitl.second_url
-            p_ruav = SITL_RUAV_PORT
-        companion = children.start("companion", wrap(_tuav(
-            "companion", "--policy", str(policy), "--mission", str(opt.mission_path),
-            "--autopilot", ap_url, "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
-            "--log", str(comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor)), log_dir)
-        emulator = children.start("ruavs", wrap(_tuav(
-            "ruavs", "--mission", str(opt.mission_path), "--vehicle", emu_vehicle_url,
-            "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in batteries),
-            "--speedup", f"{speedup:g}", "--summary-json", str(emu_summary),
-            "--max-wall-s", f"{timeout_s + ORPHAN_GRACE_S:g}", *sign)), log_dir)
-        mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}",
-                     "--link", f"udpout:127.0.0.1:{p_emu}",
-                     "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
-                     "--mission", str(opt.mission_path), "--events", str(mock_events),
-                     "--max-vehicle-s", f"{(timeout_s + ORPHAN_GRACE_S) * speedup:g}", *sign]
-        if opt.faults:
-            mock_args += ["--faults", opt.faults]
-        if opt.wall_floor_s is not None:
-            mock_args += ["--loss-wall-floor-s", f"{opt.wall_floor_s:g}"]
-        mock = children.start("mock", _tuav(*mock_args), log_dir) if sitl is None else None
-        say(f"{'mock vehicle' if sitl is None else opt.flavour + ' SITL'}, rUAV emulator and companion started")
-        deadline = wall0 + timeout_s
-        while companion.proc.poll() is None:
-            if time.monotonic() > deadline:
-                status["timed_out"] = True
-                say(f"timeout: the companion did not finish within {timeout_s:g} s wall")
-                break
-            for c in (mock, emulator):
-                if c is not None and c.proc.poll() not in (None, 0) and "died" not in status:
-                    status["died"] = c.name
-                    say(f"{c.name} exited with code {c.proc.returncode}; see {c.stderr_path}")
-            if sitl is not None and not sitl.alive() and "died" not in status:
-                status["died"] = "sitl"
-                say(f"the {opt.flavour} SITL exited; its log: {sitl.log_path}")
-            if status.get("died") in ("mock", "sitl"):
-                break
-            time.sleep(0.05)
-        status["companion_rc"] = companion.proc.poll()
-        if tap is not None:
-            tap.stop_attack()
-        # Let the emulator finish its last reports and write its summary, then stop everyone.
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            emulator.proc.wait(min(3.0, max(0.5, 5.0 * 3 / speedup)))
-    finally:
-        children.stop_all()
-        restore()
-        if tap is not None:
-            tap.close()
-        if sitl is not None:
-            with contextlib.suppress(OSError):  # keep the autopilot's log beside the others
-                shutil.copyfile(sitl.log_path, log_dir / f"{opt.flavour}-sitl.log")
-            sitl.stop()
-    for c in children.children:
-        if c.thread is not None:
-            c.thread.join(2.0)
-    wall_s = time.monotonic() - wall0
 
-    comp_summary = _read_json(comp_log / "summary.json") or {}
-    emu = _read_json(emu_summary) or {}
+def supervise(plan: DemoPlan, procs: tuple[Child, Child, Child | None], status: dict, wall0: float, say,
+              sitl=None) -> None:
+    """Wait for the companion to finish (or the timeout, or the mock or SITL to die); then give the
+    emulator a moment to write its summary. Fills ``status``."""
+    companion, emulator, mock = procs
+    deadline = wall0 + plan.timeout_s
+    while companion.proc.poll() is None:
+        if time.monotonic() > deadline:
+            status["timed_out"] = True
+            say(f"timeout: the companion did not finish within {plan.timeout_s:g} s wall")
+            break
+        for c in (mock, emulator):
+            if c is not None and c.proc.poll() not in (None, 0) and "died" not in status:
+                status["died"] = c.name
+                say(f"{c.name} exited with code {c.proc.returncode}; see {c.stderr_path}")
+        if sitl is not None and not sitl.alive() and "died" not in status:
+            status["died"] = "sitl"
+            say(f"the {plan.opt.flavour} SITL exited; its log: {sitl.log_path}")
+        if status.get("died") in ("mock", "sitl"):
+            break
+        time.sleep(0.05)
+    status["companion_rc"] = companion.proc.poll()
+    if plan.tap is not None:
+        plan.tap.stop_attack()
+    # Let the emulator finish its last reports and write its summary, then stop everyone.
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        emulator.proc.wait(min(3.0, max(0.5, 5.0 * 3 / plan.speedup)))
+
+
+def collect(plan: DemoPlan, children: Children, status: dict, wall_s: float) -> dict[str, Any]:
+    """The three processes' logs and summaries, beside the offline simulation: the --json object."""
+    opt, mission, sim = plan.opt, plan.mission, plan.sim
+    comp_summary = _read_json(plan.comp_log / "summary.json") or {}
+    emu = _read_json(plan.emu_summary) or {}
     if not emu:  # no summary file (killed?): the JSON line it prints on stdout, if any
         try:
-            emu = json.loads((log_dir / "ruavs.stdout.log").read_text(encoding="utf-8").strip().splitlines()[-1])
+            emu = json.loads((plan.log_dir / "ruavs.stdout.log").read_text(encoding="utf-8").strip().splitlines()[-1])
         except (OSError, ValueError, IndexError):
             emu = {}
-    if tap is not None:
-        status["injector"] = tap.result()
-
+    if plan.tap is not None:
+        status["injector"] = plan.tap.result()
     e2e = _e2e_figures(mission, comp_summary, emu, status)
-    e2e["events"] = _events(comp_log, comp_summary, mock_events, emu)
-    out = {
+    e2e["events"] = _events(plan.comp_log, comp_summary, plan.mock_events, emu)
+    return {
         "e2e": e2e,
         "sim": {"flying_time_min": sim["flying_time_min"], "harvested_wh": sim["harvested_wh_total"],
                 "n_steps": sim["n_steps"]},
         "run": {
             "mission": mission.name, "flavour": opt.flavour, "autopilot_sitl": opt.autopilot_sitl,
-            "seed": opt.seed, "speedup": speedup,
-            "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(policy),
-            "wall_floor_s": opt.wall_floor_s,
-            "battery_wh": [float(b) for b in batteries],
-            "start_cell": list(grid.cell_rowcol(start_cell, mission.grid.cols)),
-            "wall_s": round(wall_s, 2), "log_dir": str(log_dir),
+            "seed": opt.seed, "speedup": plan.speedup,
+            "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(plan.policy),
+            "wall_floor_s": opt.wall_floor_s, "lockstep": opt.lockstep,
+            "battery_wh": [float(b) for b in plan.batteries],
+            "start_cell": list(grid.cell_rowcol(plan.start_cell, mission.grid.cols)),
+            "wall_s": round(wall_s, 2), "log_dir": str(plan.log_dir),
             "exit_codes": {c.name: c.proc.returncode for c in children.children},
-            "mock_stats": _mock_stop(mock_events), **status,
+            "mock_stats": _mock_stop(plan.mock_events), **status,
         },
     }
-    return out
 
 
 def _interesting(name: str, line: str) -> bool:
@@ -468,7 +548,7 @@ def _e2e_figures(mission, comp: dict, emu: dict, status: dict) -> dict[str, Any]
 
 
 # Mock vehicle log lines that are bookkeeping, not failsafe or fault events.
-_MOCK_ROUTINE = ("message_interval", "peer", "param_set", "start", "stop")
+_MOCK_ROUTINE = ("message_interval", "peer", "param_set", "start", "stop", "lockstep_peer_left")
 
 
 def _mock_stop(mock_events: Path) -> dict | None:

@@ -11,7 +11,7 @@ Two parts:
   integrates every rUAV's battery over vehicle time, piecewise between samples (position linear
   between samples, power by Simpson's rule), starting exactly at the episode start ``t0`` even
   when that is learnt late (it keeps a short history of samples). An rUAV that crosses the
-  reserve leaves at the interpolated crossing time, as in MODEL.md.
+  reserve leaves at the interpolated crossing time, as in docs/model.md.
 * :class:`RuavEmulator` is the process: it reads the vehicle link, answers to ``EP_START`` on the
   rUAV link, sends the rUAVs' telemetry and, when an rUAV leaves, its ``LEFT_S`` flying time.
 """
@@ -28,8 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion import grid
-from companion.mavlink import mavlink, mavutil
+from companion import grid, lockstep
+from companion.framing import split_frames
+from companion.mavlink import mavlink, mavutil, text_field
 from companion.power import received_power_w
 from companion.ruav_telemetry import battery_status_fields
 
@@ -165,7 +166,7 @@ class BatteryIntegrator:
             pr = float(mean_pr[i])
             after = min(self.capacity_wh, r.battery_wh + (pr - self.consumption_w) * dt / 3600.0)
             if after < self.reserve_wh:
-                # Leaves at the interpolated crossing time, harvests only until then (MODEL.md).
+                # Leaves at the interpolated crossing time, harvests only until then (docs/model.md).
                 tau = (r.battery_wh - self.reserve_wh) / (self.consumption_w - pr) * 3600.0
                 tau = min(max(tau, 0.0), dt)
                 r.harvested_wh += pr * tau / 3600.0
@@ -265,6 +266,7 @@ class EmulatorConfig:
     position_rate_hz: float = 25.0
     signing_key: bytes | None = None
     max_wall_s: float | None = None  # stop after this long (tests); None: until all rUAVs left
+    lockstep: bool = False  # answer the vehicle's TIMESYNC ticks; read the rUAV link only at a tick
     log: object = None  # a text stream for progress lines (None: stderr)
 
 
@@ -282,6 +284,8 @@ class RuavEmulator:
         self._last_own_heartbeat_wall = -1e9
         self._rate_ok = False
         self._first_sample_wall: float | None = None
+        self._tick_request = None  # lockstep: the vehicle's TIMESYNC request not answered yet
+        self._last_tick_ns: int | None = None  # ... and the last one answered
         self.events: list[dict] = []
         self.track = {"max_outside_grid_m": 0.0, "min_altitude_m": math.inf, "max_altitude_m": -math.inf}
         self._log = cfg.log if cfg.log is not None else sys.stderr
@@ -295,12 +299,12 @@ class RuavEmulator:
         for r in self.reporters:
             r.mav.robust_parsing = True
         if cfg.signing_key is not None:
-            from companion.signing import enable_signing
+            from companion.signing import enable_signing, sign_encoder
 
             enable_signing(self.vehicle, cfg.signing_key)
             enable_signing(self.link, cfg.signing_key)
             for r in self.reporters:
-                _sign_mav(r.mav, cfg.signing_key, self.link.mav.signing.link_id)
+                sign_encoder(r.mav, cfg.signing_key, self.link.mav.signing.link_id)
 
     # -- logging
 
@@ -319,6 +323,12 @@ class RuavEmulator:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             self.counters.bad_data += 1
+            return
+        if self.cfg.lockstep and lockstep.is_request(msg):
+            if msg.ts1 == self._last_tick_ns:  # asked again (our answer was late or lost): answer, nothing else
+                self.vehicle.mav.send(lockstep.reply(msg, lockstep.tick_ns(self.vehicle_s or 0.0)))
+            else:
+                self._tick_request = msg  # answered once this tick's work is done (run)
             return
         self.counters.vehicle_messages += 1
         src = msg.get_srcSystem()
@@ -389,7 +399,7 @@ class RuavEmulator:
             self.counters.bad_data += 1
             return
         self.counters.link_messages += 1
-        if (mtype == "NAMED_VALUE_INT" and _name(msg) == "EP_START" and msg.value == 1
+        if (mtype == "NAMED_VALUE_INT" and text_field(msg.name) == "EP_START" and msg.value == 1
                 and not self.integrator.started):
             t0 = msg.time_boot_ms / 1000.0
             self.integrator.start(t0)
@@ -451,14 +461,17 @@ class RuavEmulator:
             if self.cfg.max_wall_s is not None and now - wall0 > self.cfg.max_wall_s:
                 self._event("stopped", reason="max_wall_s")
                 break
-            self._own_heartbeat(now)
-            self._maybe_request_rate(now)
+            if not self.cfg.lockstep:  # (in lockstep: at each tick, timed by vehicle time)
+                self._own_heartbeat(now)
+                self._maybe_request_rate(now)
             fds = [c.fd for c, _ in conns if getattr(c, "fd", None) is not None]
             try:
                 select.select(fds, [], [], 0.05)
             except (OSError, ValueError):
                 time.sleep(0.01)
             for conn, handler in conns:
+                if conn is self.link and self.cfg.lockstep and self._tick_request is None:
+                    continue  # lockstep: the companion's messages are read at a tick, in one go
                 if conn is self.vehicle and isinstance(conn, mavutil.mavudp):
                     self._drain_udp_vehicle(handler)
                     continue
@@ -471,8 +484,16 @@ class RuavEmulator:
                     if msg is None:
                         break
                     self._dispatch(handler, msg)
+            if self._tick_request is not None:
+                self._own_heartbeat(self.vehicle_s or 0.0)
+                self._maybe_request_rate(self.vehicle_s or 0.0)
+                self.vehicle.mav.send(lockstep.reply(self._tick_request, lockstep.tick_ns(self.vehicle_s or 0.0)))
+                self._last_tick_ns = self._tick_request.ts1
+                self._tick_request = None
         if self.finished:
             self._event("all_left")
+        if self.cfg.lockstep:
+            self.vehicle.mav.send(lockstep.goodbye())  # the vehicle goes on (landing) without us
         return self.summary()
 
     def _error(self, text: str) -> None:
@@ -539,48 +560,4 @@ class RuavEmulator:
 
 
 VEHICLE_MSG_IDS = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                             mavlink.MAVLINK_MSG_ID_COMMAND_ACK})
-
-
-def split_frames(data: bytes):
-    """(msgid, frame) for each whole MAVLink 1/2 frame in a datagram; (None, bytes) for junk or a
-    truncated frame (one such item per run of junk)."""
-    i, n = 0, len(data)
-    while i < n:
-        b = data[i]
-        if b == 0xFD and i + 10 <= n:
-            total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-            if i + total > n:
-                yield None, data[i:]
-                return
-            yield data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16), data[i:i + total]
-            i += total
-        elif b == 0xFE and i + 6 <= n:
-            total = 8 + data[i + 1]
-            if i + total > n:
-                yield None, data[i:]
-                return
-            yield data[i + 5], data[i:i + total]
-            i += total
-        else:
-            j = i + 1
-            while j < n and data[j] not in (0xFD, 0xFE):
-                j += 1
-            yield None, data[i:j]
-            i = j
-
-
-def _name(msg) -> str:
-    n = msg.name
-    if isinstance(n, bytes):
-        n = n.decode("ascii", "replace")
-    return n.rstrip("\x00")
-
-
-def _sign_mav(mav, secret: bytes, link_id: int) -> None:
-    """Sign what one rUAV's MAVLink encoder sends (the link's receive side is set up separately)."""
-    mav.signing.secret_key = secret
-    mav.signing.sign_outgoing = True
-    mav.signing.link_id = link_id
-    epoch_offset = 1420070400  # MAVLink signing timestamps count 10 us since 2015-01-01
-    mav.signing.timestamp = int((max(time.time(), epoch_offset) - epoch_offset) * 100_000)
+                             mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_TIMESYNC})

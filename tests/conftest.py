@@ -1,9 +1,9 @@
 """Suite-wide hooks: at the very end, whether the SITL-marked tests ran, then the number of reruns.
 
-A few end-to-end flights are marked ``flaky(reruns=1)`` (pytest-rerunfailures): a 2-core machine
-under load can stall a process long enough to trip a flight's timing at 40-120x. pytest's own
-summary line says "N rerun" when there were any; the ``reruns: N`` line says it also when there
-were none, so that a reader of ``make test`` never has to guess.
+No test is rerun today (the end-to-end flights run in lockstep), but pytest-rerunfailures is
+installed, and a rerun (a ``flaky`` mark, ``--reruns``) must never hide: pytest's own summary line
+says "N rerun" when there were any; the ``reruns: N`` line says it also when there were none, so
+that a reader of ``make test`` never has to guess.
 """
 
 from __future__ import annotations

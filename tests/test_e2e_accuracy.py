@@ -30,11 +30,6 @@ from demo_guard import one_demo_at_a_time, shared_lock_path
 # session's demo lock (demo_guard.py), so a test fails if two of them ever overlap.
 pytestmark = pytest.mark.xdist_group("e2e-accuracy")
 
-# A flight that ends early on a busy machine (at 40x one vehicle second is 25 ms: a process not
-# scheduled for ~0.1-0.3 s trips a failsafe) is rerun once, and counted in the summary line
-# ("N rerun"); a flight that completes off the simulation is not rerun.
-rerun_if_not_completed = pytest.mark.flaky(reruns=1, only_rerun=["mission did not complete"])
-
 ROOT = Path(__file__).resolve().parents[1]
 SPEEDUP = 40.0
 SEEDS = range(5)
@@ -86,7 +81,6 @@ def assert_matches_the_simulation(out: dict) -> None:
         assert abs(a - b) < 0.02
 
 
-@rerun_if_not_completed
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 @pytest.mark.parametrize("seed", SEEDS)
 def test_end_to_end_matches_the_simulation(run_demo_json, tmp_path, flavour, seed):
@@ -98,7 +92,6 @@ def test_end_to_end_matches_the_simulation(run_demo_json, tmp_path, flavour, see
 
 # Scenarios 2 and 3: their policies move between cells almost every step, so the charger's transit
 # (which the model does not have) weighs most there.
-@rerun_if_not_completed
 @pytest.mark.parametrize(("name", "flavour", "seed"), [("scenario-2", "px4", 0), ("scenario-2", "ardupilot", 1),
                                                        ("scenario-3", "px4", 2), ("scenario-3", "ardupilot", 3)])
 def test_end_to_end_matches_the_simulation_where_the_policy_moves_most(run_demo_json, tmp_path, name, flavour, seed):
@@ -112,7 +105,6 @@ def test_end_to_end_matches_the_simulation_where_the_policy_moves_most(run_demo_
 # The shipped mission as it is (episodes of 50-100 min) at the demo's own automatic speed-up (100 x
 # and up): one seed per flavour, so that the suite also checks the match over a whole mission's
 # worth of transit and charging, not only over the short episodes above.
-@rerun_if_not_completed
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_full_length_mission_matches_the_simulation(run_demo_json, flavour):
     mission = ROOT / "mission_configs" / "scenario-1.yaml"

@@ -17,9 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.mavlink import mavlink
-from companion.signing import enable_signing, signing_counts
-from sim.faults import FaultSpec, command_name
+from companion import lockstep
+from companion.framing import reset_parser
+from companion.mavlink import command_name, mavlink
+from companion.signing import enable_signing, keep_signing_clock, sign_encoder, signing_counts
+from sim.faults import FaultSpec
 from sim.mock_vehicle.events import EventLog
 from sim.mock_vehicle.link_faults import LinkFaults
 from sim.mock_vehicle.links import Link
@@ -27,10 +29,11 @@ from sim.mock_vehicle.vehicle import Faults, MockVehicle, VehicleConfig
 
 MIN_SLEEP_WALL_S = 0.001   # batch work below this: no busy spinning at high speedups
 MAX_SLEEP_WALL_S = 0.02
+ASK_AGAIN_WALL_S = 0.05  # lockstep: repeat an unanswered tick request this often (wall)
+PEER_SILENT_WALL_S = 30.0  # lockstep: a peer that answers nothing this long has crashed; go on without it
 CATCH_UP_MAX_STEPS = 200   # physics steps per loop iteration when far behind (e.g. after a pause)
 SUMMARY_EVERY_S = 10.0     # vehicle seconds between bad-input summaries
 LATE_LOOP_MS = 50.0        # a loop iteration this late (wall) is counted: the machine is overloaded
-SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 us units since 2015-01-01
 
 
 @dataclass
@@ -42,6 +45,10 @@ class ServerConfig:
     seed: int = 0
     signing_key: bytes | None = None
     physics_step_s: float = 0.02
+    # Lockstep (companion.lockstep): the links whose peers must answer each tick, in asking order;
+    # None: free-running at ``speedup``.
+    lockstep: tuple[int, ...] | None = None
+    lockstep_step_s: float = 0.05
 
 
 class _Capture:
@@ -52,10 +59,6 @@ class _Capture:
 
     def write(self, buf) -> None:
         self.buf = bytes(buf)
-
-
-def _signing_now() -> int:
-    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
 class MockVehicleServer:
@@ -71,7 +74,7 @@ class MockVehicleServer:
         vcfg.faults = Faults(nak_commands=frozenset(spec.nak_commands), refuse_modes=frozenset(spec.refuse_modes))
         self.vehicle = MockVehicle(vcfg, self.events)
         self.vehicle.boot_unix_s = time.time()
-        self.vehicle.wall_clock = time.monotonic
+        self.vehicle.wall_clock = None if cfg.lockstep is not None else time.monotonic  # lockstep: vehicle time only
         self.links: list[Link] = []
         self._capture = _Capture()
         self.encoder = mavlink.MAVLink(self._capture, vcfg.sysid, vcfg.compid)
@@ -92,6 +95,7 @@ class MockVehicleServer:
         self.bad_frames: dict[str, int] = {}
         self.peers: set[tuple[int, int]] = set()
         self.ready = threading.Event()  # set once every link is open
+        self._tick_replies: set[tuple[int, int]] = set()  # lockstep: (link index, ts1) answered
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -105,11 +109,7 @@ class MockVehicleServer:
             self.close()
             raise
         if self.cfg.signing_key is not None:
-            s = self.encoder.signing
-            s.secret_key = self.cfg.signing_key
-            s.sign_outgoing = True
-            s.link_id = 0
-            s.timestamp = _signing_now()
+            sign_encoder(self.encoder, self.cfg.signing_key, link_id=0)
         v = self.vehicle
         self.events("start", 0.0, flavour=v.fl.name, sysid=v.cfg.sysid, links=list(self.cfg.links),
                     speedup=self.cfg.speedup, home_ned_m=list(v.home[:2]), signing=self.cfg.signing_key is not None,
@@ -124,6 +124,8 @@ class MockVehicleServer:
             link.close()
 
     def vehicle_time_s(self) -> float:
+        if self.cfg.lockstep is not None:
+            return self.sim_t
         if self._wall0 is None:
             return 0.0
         return (time.monotonic() - self._wall0) * self.cfg.speedup
@@ -132,6 +134,13 @@ class MockVehicleServer:
         """Run until request_stop() (or a signal handler calls it), or ``max_vehicle_s``."""
         if not self.links:
             self.open()
+        if self.cfg.lockstep is not None:
+            try:
+                self._serve_lockstep(max_vehicle_s)
+            finally:
+                self.events("stop", self.sim_t, **self.stats())
+                self.close()
+            return
         self._wall0 = time.monotonic()
         self._emit_due(0.0)
         last_wall = time.monotonic()
@@ -153,6 +162,68 @@ class MockVehicleServer:
         finally:
             self.events("stop", self.sim_t, **self.stats())
             self.close()
+
+    # ------------------------------------------------------------------ lockstep
+    def _serve_lockstep(self, max_vehicle_s: float | None) -> None:
+        """Each tick: ask the peers on the lockstep links, one after the other, to answer its
+        TIMESYNC; once the last has, advance by one tick (physics, telemetry, faults) and ask again.
+        Before the first tick a HELLO is asked, so nothing is sent before every peer listens. A
+        request not answered is repeated every ASK_AGAIN_WALL_S (a peer still starting, a lost
+        datagram); the barrier's own messages bypass the fault layer (a blackout must not stop
+        vehicle time)."""
+        order, step = list(self.cfg.lockstep), self.cfg.lockstep_step_s
+        k, asking, want, started = 0, 0, lockstep.HELLO_NS, False
+        next_ask_wall = 0.0
+        asked_since = time.monotonic()
+        while not self._stop.is_set():
+            self._receive(self.sim_t)
+            for i in [i for i in order if (i, lockstep.BYE_NS) in self._tick_replies
+                      or (time.monotonic() - asked_since > PEER_SILENT_WALL_S and i == order[asking])]:
+                why = "said goodbye" if (i, lockstep.BYE_NS) in self._tick_replies else "silent (crashed?)"
+                self.events("lockstep_peer_left", self.sim_t, link=self.links[i].url, reason=why)
+                pos = order.index(i)
+                order.remove(i)
+                if pos < asking:
+                    asking -= 1
+                self._tick_replies.discard((i, lockstep.BYE_NS))
+                asked_since = time.monotonic()
+            if not order:  # every peer left: free-run no further, stop
+                break
+            asking = min(asking, len(order))
+            if asking == len(order) or (order[asking], want) in self._tick_replies:
+                self._tick_replies.clear()
+                asking += 1
+                next_ask_wall = 0.0
+                asked_since = time.monotonic()
+                if asking >= len(order):
+                    asking = 0
+                    if started:
+                        k += 1
+                        t = k * step
+                        if max_vehicle_s is not None and t > max_vehicle_s:
+                            break
+                        self._advance(t)
+                        self._release_held(t)
+                    else:
+                        started = True
+                        self._emit_due(0.0)
+                    want = lockstep.tick_ns(self.sim_t)
+            wall = time.monotonic()
+            if wall >= next_ask_wall:
+                self._send_to(order[asking], lockstep.request(want))
+                next_ask_wall = wall + ASK_AGAIN_WALL_S
+            fds = [fd for fd in (link.fileno() for link in self.links) if fd is not None]
+            timeout = max(0.0, min(next_ask_wall - wall, MAX_SLEEP_WALL_S))
+            try:
+                select.select(fds, [], [], timeout)
+            except (OSError, ValueError):
+                time.sleep(MIN_SLEEP_WALL_S)
+
+    def _send_to(self, link_index: int, msg) -> None:
+        """One message to one link, past the fault layer (the lockstep barrier's own traffic)."""
+        keep_signing_clock(self.encoder)
+        self.encoder.send(msg)
+        self.links[link_index].write(self._capture.buf)
 
     # ------------------------------------------------------------------ time
     def _advance(self, now_v: float) -> None:
@@ -216,8 +287,7 @@ class MockVehicleServer:
         through the fault layer."""
         if msg is None:
             return
-        if self.encoder.signing.sign_outgoing:
-            self.encoder.signing.timestamp = max(self.encoder.signing.timestamp, _signing_now())
+        keep_signing_clock(self.encoder)
         try:
             self.encoder.send(msg)
         except (struct.error, TypeError, ValueError, OverflowError) as e:
@@ -249,7 +319,9 @@ class MockVehicleServer:
         for i, link in enumerate(self.links):
             for chunk in link.read_chunks():
                 for msg in self._parse(link, chunk, now_v):
-                    if self.faults is None:
+                    if self.cfg.lockstep is not None and lockstep.is_reply(msg):
+                        self._tick_replies.add((i, msg.ts1))  # the barrier's, past the fault layer
+                    elif self.faults is None:
                         self._dispatch(msg, now_v, i)
                     else:
                         for m in self.faults.incoming(i, msg, now_v):
@@ -260,14 +332,14 @@ class MockVehicleServer:
             msgs = link.parser.parse_buffer(chunk) or []
         except Exception as e:  # noqa: BLE001 - robust parsing should never raise; if it does, resync
             self.counters["parser_errors"] += 1
-            _reset_parser(link.parser)
+            reset_parser(link.parser)
             self._bad("parser_exception", now_v, link, detail=type(e).__name__)
             return []
         if link.is_udp and link.parser.buf_len() > 0:
             # A datagram carries whole frames: leftovers are a truncated frame. Dropping them here
             # keeps a fragment from swallowing the next datagram's good frames.
             self._bad("truncated_frame", now_v, link)
-            _reset_parser(link.parser)
+            reset_parser(link.parser)
         good = []
         for m in msgs:
             t = m.get_type()
@@ -324,12 +396,6 @@ class MockVehicleServer:
         if self.vehicle.cfg.faults.nak_commands:
             s["nak_commands"] = [command_name(c) for c in self.vehicle.cfg.faults.nak_commands]
         return s
-
-
-def _reset_parser(parser) -> None:
-    parser.buf = bytearray()
-    parser.buf_index = 0
-    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
 
 
 def _classify(reason: str) -> str:
