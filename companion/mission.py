@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from companion.errors import UserError
@@ -91,6 +92,35 @@ class Failsafe:
     command_timeout_s: float
 
 
+MOBILITY_KINDS = ("static", "path", "random_walk")
+
+
+@dataclass(frozen=True)
+class Mobility:
+    """How an rUAV moves (MODEL.md, "Fleets"); ``static`` is the paper's."""
+
+    kind: str = "static"  # static | path | random_walk
+    path: tuple[tuple[int, int], ...] = ()  # path: cyclic cells, the first is the rUAV's start cell
+    every: int = 1  # path: one cell onwards every ``every`` steps
+    p: float = 0.0  # random_walk: probability of a move each step
+
+
+@dataclass(frozen=True)
+class Chargers:
+    """The fleet of chargers (tUAVs); the paper's is one charger, start cell drawn each episode."""
+
+    count: int = 1
+    start_cells: tuple[tuple[int, int], ...] | None = None  # None: distinct uniform cells each episode
+    static_cells: tuple[tuple[int, int], ...] | None = None  # the `static` baseline's cells (K > 1)
+    tour_dwell: int = 5  # the `tour` baseline: steps hovering over each rUAV of the group
+    # (D) an offline what-if: charger k drops out (stops powering, stays airborne) from step dropout_steps[k]
+    dropout_steps: tuple[int | None, ...] | None = None
+
+    @property
+    def is_default(self) -> bool:
+        return self == Chargers()
+
+
 @dataclass(frozen=True)
 class Mission:
     name: str
@@ -104,10 +134,28 @@ class Mission:
     deployment: Deployment
     failsafe: Failsafe
     source: str = "<memory>"
+    chargers: Chargers = Chargers()
+    ruav_mobility: tuple[Mobility, ...] = ()  # one per rUAV; empty: all static
 
     @property
     def n_ruavs(self) -> int:
         return len(self.ruav_cells)
+
+    @property
+    def n_chargers(self) -> int:
+        return self.chargers.count
+
+    def mobility(self, i: int) -> Mobility:
+        return self.ruav_mobility[i] if self.ruav_mobility else Mobility()
+
+    @property
+    def ruavs_static(self) -> bool:
+        return all(self.mobility(i).kind == "static" for i in range(self.n_ruavs))
+
+    @property
+    def is_paper_shaped(self) -> bool:
+        """One charger and static rUAVs: today's model, engine and policy format, to the last digit."""
+        return self.chargers.count == 1 and self.ruavs_static
 
     @property
     def ruav_cell_indices(self) -> tuple[int, ...]:
@@ -119,7 +167,7 @@ class Mission:
 
     def fingerprint(self) -> dict[str, Any]:
         """What a policy depends on: a policy trained for another fingerprint is refused."""
-        return {
+        fp = {
             "grid": [self.grid.rows, self.grid.cols],
             "cell_size_m": self.grid.cell_size_m,
             "ruav_cells": [list(c) for c in self.ruav_cells],
@@ -128,6 +176,15 @@ class Mission:
             "reserve_wh": self.battery.reserve_wh,
             "step_s": self.step_s,
         }
+        # Fleet keys only where they differ from the paper's: a one-charger static mission keeps
+        # today's fingerprint, so the shipped policies still load.
+        if self.chargers.count != 1:
+            fp["chargers"] = self.chargers.count
+        if self.chargers.dropout_steps is not None:
+            fp["dropout_steps"] = list(self.chargers.dropout_steps)
+        if not self.ruavs_static:
+            fp["mobility"] = [_lists(dataclasses.asdict(self.mobility(i))) for i in range(self.n_ruavs)]
+        return fp
 
     def replace(self, section: str | None = None, **changes) -> Mission:
         """A copy with fields changed (``section`` names a sub-dataclass), validated again."""
@@ -142,7 +199,17 @@ class Mission:
         """Plain-data form, as in the YAML (used to keep a run's full config beside its results)."""
         d = dataclasses.asdict(self)
         d.pop("source")
+        d.pop("ruav_mobility")
+        chargers = d.pop("chargers")
         d["ruavs"] = [{"cell": list(c)} for c in d.pop("ruav_cells")]
+        for i, item in enumerate(d["ruavs"]):
+            mob = self.mobility(i)
+            if mob.kind == "path":
+                item.update(mobility="path", path=[list(c) for c in mob.path], every=mob.every)
+            elif mob.kind == "random_walk":
+                item.update(mobility="random_walk", p=mob.p)
+        if not self.chargers.is_default:  # a one-charger mission's config stays as it was
+            d["chargers"] = {k: v for k, v in chargers.items() if v is not None}
         return _lists(d)
 
 
@@ -219,8 +286,17 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "command_timeout_s": Field("float", positive=True, default=1.0),
     },
 }
-TOP_LEVEL = ("name", "grid", "ruavs", "radio", "battery", "step_s", "reward", "qlearning", "deployment", "failsafe")
-OPTIONAL_SECTIONS = ("deployment", "failsafe")  # every key in them has a default
+SCHEMA["chargers"] = {
+    "count": Field("int", positive=True, default=1),
+    "start_cells": Field("cell_list", nullable=True, default=None),
+    "static_cells": Field("cell_list", nullable=True, default=None),
+    "tour_dwell": Field("int", positive=True, default=5),
+    "dropout_steps": Field("opt_int_list", nullable=True, default=None),
+}
+TOP_LEVEL = ("name", "grid", "ruavs", "radio", "battery", "step_s", "reward", "qlearning", "deployment", "failsafe",
+             "chargers")
+OPTIONAL_SECTIONS = ("deployment", "failsafe", "chargers")  # every key in them has a default
+RUAV_KEYS = ("cell", "mobility", "path", "every", "p")
 
 
 def _err(src: str, key: str, msg: str) -> UserError:
@@ -262,11 +338,23 @@ def _check_value(src: str, key: str, f: Field, v):
         return v
     elif f.kind in ("pair_float", "pair_int"):
         want_int = f.kind == "pair_int"
-        ok = isinstance(v, list) and len(v) == 2 and all(
+        ok = isinstance(v, (list, tuple)) and len(v) == 2 and all(  # a tuple: the schema default
             (isinstance(x, int) and not isinstance(x, bool)) if want_int else _is_num(x) for x in v)
         if not ok:
             raise _err(src, key, f"expected a list of two {'integers' if want_int else 'numbers'}, got {v!r}")
         return tuple(int(x) for x in v) if want_int else tuple(float(x) for x in v)
+    elif f.kind == "cell_list":
+        ok = isinstance(v, list) and bool(v) and all(
+            isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in c)
+            for c in v)
+        if not ok:
+            raise _err(src, key, f"expected a non-empty list of [row, col] cells, got {v!r}")
+        return tuple((int(c[0]), int(c[1])) for c in v)
+    elif f.kind == "opt_int_list":
+        if not isinstance(v, list) or not all(x is None or (isinstance(x, int) and not isinstance(x, bool) and x >= 0)
+                                              for x in v):
+            raise _err(src, key, f"expected a list of step numbers >= 0 or null (never), got {v!r}")
+        return tuple(v)
     elif f.kind == "int_list":
         if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
             raise _err(src, key, f"expected a list of integers, got {v!r}")
@@ -315,12 +403,14 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
     if not isinstance(ruavs, list) or not ruavs:
         raise _err(src, "ruavs", f"expected a non-empty list of {{cell: [row, col]}}, got {ruavs!r}")
     cells = []
+    mobility = []
     for i, item in enumerate(ruavs):
         key = f"ruavs[{i}]"
         if not isinstance(item, dict):
             raise _err(src, key, f"expected a mapping {{cell: [row, col]}}, got {item!r}")
-        _check_keys(src, f"{key}.", item, ["cell"], ["cell"])
+        _check_keys(src, f"{key}.", item, RUAV_KEYS, ["cell"])
         cells.append(_check_value(src, f"{key}.cell", Field("pair_int"), item["cell"]))
+        mobility.append(_mobility(src, key, item))
 
     dep = s["deployment"]
     if "ruav_system_ids" not in (data.get("deployment") or {}):
@@ -337,9 +427,94 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
         deployment=Deployment(**dep),
         failsafe=Failsafe(**s["failsafe"]),
         source=src,
+        chargers=Chargers(**s["chargers"]),
+        ruav_mobility=tuple(mobility) if any(m.kind != "static" for m in mobility) else (),
     )
     check_model(mission, src)
     return mission
+
+
+def _mobility(src: str, key: str, item: dict) -> Mobility:
+    """An rUAV's ``mobility`` and the keys that belong to its kind (and no others)."""
+    kind = _check_value(src, f"{key}.mobility", Field("choice", choices=MOBILITY_KINDS), item.get("mobility", "static"))
+    own = {"static": (), "path": ("path", "every"), "random_walk": ("p",)}[kind]
+    for k in ("path", "every", "p"):
+        if k in item and k not in own:
+            raise _err(src, f"{key}.{k}", f"only for mobility {'path' if k != 'p' else 'random_walk'}, "
+                                          f"this rUAV's mobility is {kind}")
+        if k in own and k not in item:
+            raise _err(src, f"{key}.{k}", f"missing key (mobility {kind} needs {' and '.join(own)})")
+    if kind == "path":
+        path = _check_value(src, f"{key}.path", Field("cell_list"), item["path"])
+        every = _check_value(src, f"{key}.every", Field("int", positive=True), item["every"])
+        return Mobility(kind, path=path, every=every)
+    if kind == "random_walk":
+        return Mobility(kind, p=_check_value(src, f"{key}.p", Field("float", lo=0.0, hi=1.0), item["p"]))
+    return Mobility()
+
+
+def max_summed_power_w(m: Mission) -> float:
+    """The most power any rUAV could receive: K chargers on the K distinct cells nearest one cell.
+
+    Checked over every cell (a moving rUAV may be anywhere); for one charger it is the overhead power.
+    """
+    from companion.power import received_power_w  # local: power imports nothing from here
+
+    g = m.grid
+    k = m.chargers.count
+    if k == 1:
+        return float(received_power_w(m, m.radio.separation_m))
+    rows = np.arange(g.n_cells) // g.cols
+    cols = np.arange(g.n_cells) % g.cols
+    best = 0.0
+    for r in range(g.rows):
+        for c in range(g.cols):
+            d = np.sqrt(((rows - r) * g.cell_size_m) ** 2 + ((cols - c) * g.cell_size_m) ** 2
+                        + m.radio.separation_m**2)
+            best = max(best, float(np.sort(received_power_w(m, d))[::-1][:k].sum()))
+    return best
+
+
+def _check_cells(src: str, key: str, cells, g: Grid, distinct: bool) -> None:
+    seen: dict[tuple[int, int], int] = {}
+    for j, (r, c) in enumerate(cells):
+        if not (0 <= r < g.rows and 0 <= c < g.cols):
+            raise _err(src, f"{key}[{j}]", f"({r}, {c}) is outside the {g.rows} x {g.cols} grid")
+        if distinct and (r, c) in seen:
+            raise _err(src, f"{key}[{j}]", f"({r}, {c}) is listed twice (at {seen[(r, c)]}); cells must be distinct")
+        seen[(r, c)] = j
+
+
+def check_fleet(m: Mission, src: str) -> None:
+    """Chargers and mobility: counts that fit, cells on the grid, paths that step between neighbours."""
+    g, ch = m.grid, m.chargers
+    if ch.count > g.n_cells:
+        raise _err(src, "chargers.count", f"{ch.count} chargers do not fit {g.n_cells} cells (one per cell)")
+    for name in ("start_cells", "static_cells"):
+        cells = getattr(ch, name)
+        if cells is None:
+            continue
+        if len(cells) != ch.count:
+            raise _err(src, f"chargers.{name}", f"expected {ch.count} cells (one per charger), got {len(cells)}")
+        _check_cells(src, f"chargers.{name}", cells, g, distinct=True)
+    if ch.dropout_steps is not None and len(ch.dropout_steps) != ch.count:
+        raise _err(src, "chargers.dropout_steps",
+                   f"expected {ch.count} entries (one per charger, null for never), got {len(ch.dropout_steps)}")
+    if ch.count > 1 and m.deployment.start_cell is not None:
+        raise _err(src, "deployment.start_cell", "one charger's start cell; a fleet lists chargers.start_cells")
+    for i in range(m.n_ruavs):
+        mob = m.mobility(i)
+        if mob.kind != "path":
+            continue
+        key = f"ruavs[{i}].path"
+        _check_cells(src, key, mob.path, g, distinct=False)
+        if tuple(mob.path[0]) != tuple(m.ruav_cells[i]):
+            raise _err(src, key, f"must start at the rUAV's cell {list(m.ruav_cells[i])}, starts at {list(mob.path[0])}")
+        for j, a in enumerate(mob.path):
+            b = mob.path[(j + 1) % len(mob.path)]
+            if max(abs(a[0] - b[0]), abs(a[1] - b[1])) > 1:
+                raise _err(src, f"{key}[{j}]", f"{list(a)} -> {list(b)}: a path steps to a neighbouring cell "
+                                               "(the last cell back to the first too)")
 
 
 def check_model(m: Mission, src: str) -> None:
@@ -360,12 +535,12 @@ def check_model(m: Mission, src: str) -> None:
         raise _err(src, "battery.init_range_wh",
                    f"expected [low, high] with reserve ({b.reserve_wh}) <= low <= high <= capacity "
                    f"({b.capacity_wh}), got [{lo}, {hi}]")
-    from companion.power import received_power_w  # local: power imports nothing from here
-
-    max_pr = float(received_power_w(m, m.radio.separation_m))  # directly overhead
+    check_fleet(m, src)
+    max_pr = max_summed_power_w(m)
     if max_pr >= b.consumption_w:
+        where = "charger overhead" if m.chargers.count == 1 else f"{m.chargers.count} chargers on the nearest cells"
         raise _err(src, "radio.pt_w",
-                   f"max received power {max_pr:.3g} W (charger overhead) must be below battery.consumption_w "
+                   f"max received power {max_pr:.3g} W ({where}) must be below battery.consumption_w "
                    f"({b.consumption_w} W), or the episode never ends")
     d = m.deployment
     if len(d.ruav_system_ids) != m.n_ruavs:
