@@ -1,0 +1,1 @@
+"""Fleets of chargers and moving rUAVs (MODEL.md, "Fleets"): engine, baselines, evaluator, learners."""
