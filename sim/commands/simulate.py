@@ -18,10 +18,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"a policy file (.npz, greedy over available actions) or one of: {', '.join(POLICY_NAMES)}")
     p.add_argument("--batteries", required=True,
                    help="initial battery of each rUAV in Wh, comma-separated, config order (e.g. 80,70,90)")
-    p.add_argument("--start-cell", required=True,
-                   help="charger's start cell as row,col (ignored by 'static', which starts in the centre)")
+    p.add_argument("--start-cell", required=True, action="append",
+                   help="charger's start cell as row,col (ignored by 'static', which starts in the centre); "
+                        "a fleet mission takes it once per charger, in charger order")
     p.add_argument("--seed", type=int, default=0, help="seed of the 'random' policy (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--out", metavar="FILE", help="also write the JSON object (every charger's path) to FILE")
+    p.add_argument("--episode-key", type=int, default=0,
+                   help="fleet missions: the episode's own stream (rUAV random walks), default 0")
 
 
 def _floats(text: str, what: str) -> list[float]:
@@ -70,8 +74,13 @@ def format_table(result: dict, cols: int) -> str:
 
 def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
+    if not mission.is_paper_shaped:
+        return _run_fleet(args, mission)
+    if len(args.start_cell) != 1:
+        raise UserError(f"--start-cell: mission {mission.source} has one charger, got {len(args.start_cell)} cells")
     result = simulate_episode(mission, args.policy, _floats(args.batteries, "--batteries"),
-                              _cell(args.start_cell), seed=args.seed)
+                              _cell(args.start_cell[0]), seed=args.seed)
+    _write_out(args, result)
     if args.json:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
@@ -79,4 +88,35 @@ def run(args: argparse.Namespace) -> int:
         print(format_table(result, mission.grid.cols))
         if result["start_cell_ignored"]:
             print("note: --start-cell ignored: the static policy starts in the centre cell", file=sys.stderr)
+    return 0
+
+
+def _write_out(args: argparse.Namespace, result: dict) -> None:
+    if args.out:
+        from pathlib import Path
+
+        out = Path(args.out)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            tmp = out.with_name(out.name + ".tmp")
+            tmp.write_text(json.dumps(result) + "\n")
+            tmp.replace(out)
+        except OSError as e:
+            raise UserError(f"--out: cannot write {out}: {e}") from None
+
+
+def _run_fleet(args: argparse.Namespace, mission) -> int:
+    """A fleet (or moving-rUAV) mission: the fleet engine, every charger's path."""
+    from sim.fleet.episode import format_fleet_table, simulate_fleet_episode
+
+    if args.episode_key < 0:
+        raise UserError(f"--episode-key: expected a non-negative integer, got {args.episode_key}")
+    result = simulate_fleet_episode(mission, args.policy, _floats(args.batteries, "--batteries"),
+                                    [_cell(c) for c in args.start_cell], seed=args.seed, key=args.episode_key)
+    _write_out(args, result)
+    if args.json:
+        json.dump(result, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(format_fleet_table(result))
     return 0

@@ -290,18 +290,17 @@ def _move_ruavs(t, key, rcell, live, mob_kind, path, path_len, every, walk_p, ne
         kind = mob_kind[i]
         if kind == MOB_PATH:
             rcell[i] = path[i, (t // every[i]) % path_len[i]]
-        elif kind == MOB_WALK:
-            if episode_uniform(key, t, i, 0) < walk_p[i]:
-                j = _pick(episode_uniform(key, t, i, 1), 8)
-                a = j if j < 4 else j + 1  # the 8 neighbours: every move but hover
-                nc = next_cell[rcell[i], a]
+        elif kind == MOB_WALK and episode_uniform(key, t, i, 0) < walk_p[i]:
+            j = _pick(episode_uniform(key, t, i, 1), 8)
+            a = j if j < 4 else j + 1  # the 8 neighbours: every move but hover
+            nc = next_cell[rcell[i], a]
+            if nc >= 0:
+                for o in range(n):
+                    if o != i and live[o] and rcell[o] == nc:
+                        nc = -1
+                        break
                 if nc >= 0:
-                    for o in range(n):
-                        if o != i and live[o] and rcell[o] == nc:
-                            nc = -1
-                            break
-                    if nc >= 0:
-                        rcell[i] = nc
+                    rcell[i] = nc
 
 
 @njit(cache=True)
@@ -453,9 +452,7 @@ def _toward(j, target_cell, cur, new, next_cell, cols):
             continue
         ok = True
         for o in range(k):
-            if o < j and (new[o] == nc or (nc == cur[o] and new[o] == cur[j])):
-                ok = False
-            elif o > j and cur[o] == nc:
+            if o < j and (new[o] == nc or (nc == cur[o] and new[o] == cur[j])) or o > j and cur[o] == nc:
                 ok = False
         if not ok:
             continue

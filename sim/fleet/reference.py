@@ -1,0 +1,175 @@
+"""The fleet model as plain Python, one step at a time: the twin of ``sim.fleet.engine``.
+
+Readable top to bottom (MODEL.md, "Fleets"); the tests step it beside the compiled kernel with the
+same joint actions and compare everything. The Gymnasium and PettingZoo envs step through it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion import grid
+from sim.fleet import engine as fe
+
+
+@dataclass
+class FleetState:
+    t: int  # steps taken
+    charger_cells: np.ndarray  # int64 [K]
+    ruav_cells: np.ndarray  # int64 [n]
+    battery_wh: np.ndarray  # float64 [n]
+    live: np.ndarray  # bool [n]
+    flying_time_s: np.ndarray  # float64 [n], NaN while live
+    key: int  # the episode's own stream (random walks)
+
+    @property
+    def done(self) -> bool:
+        return not self.live.any()
+
+
+@dataclass(frozen=True)
+class FleetStep:
+    joint_action: int
+    harvested_wh: np.ndarray  # [n]
+    left: np.ndarray  # bool [n]
+    reward: float
+    done: bool
+
+
+def initial_state(fa: fe.FleetArrays, battery_wh, charger_cells, key: int = 0) -> FleetState:
+    b = np.asarray(battery_wh, dtype=np.float64).copy()
+    cells = np.asarray(charger_cells, dtype=np.int64).reshape(-1).copy()
+    if b.shape != (fa.n_ruavs,) or cells.shape != (fa.n_chargers,):
+        raise ValueError(f"expected {fa.n_ruavs} batteries and {fa.n_chargers} charger cells")
+    if len(set(cells.tolist())) != fa.n_chargers:
+        raise ValueError(f"charger cells {cells.tolist()} must be distinct")
+    return FleetState(0, cells, fa.ruav_cell0.copy(), b, np.ones(fa.n_ruavs, dtype=bool),
+                      np.full(fa.n_ruavs, np.nan), int(key))
+
+
+def dropped(fa: fe.FleetArrays, s: FleetState) -> np.ndarray:
+    """bool [K]: the chargers that have dropped out by this step."""
+    return s.t >= fa.dropout_step
+
+
+def joint_action(actions) -> int:
+    ja = 0
+    for a in actions:
+        ja = ja * grid.N_ACTIONS + int(a)
+    return ja
+
+
+def split_action(ja: int, k: int) -> list[int]:
+    out = []
+    for _ in range(k):
+        ja, a = divmod(int(ja), grid.N_ACTIONS)
+        out.append(a)
+    return out[::-1]
+
+
+def available_moves(fa: fe.FleetArrays, cur, drop) -> np.ndarray:
+    """bool [9^K]: the available joint moves (MODEL.md: on the grid, no shared cell, no swap; a dropped
+    charger only hovers)."""
+    k = fa.n_chargers
+    ok = np.zeros(fa.n_joint_actions, dtype=bool)
+    for ja in range(fa.n_joint_actions):
+        acts = split_action(ja, k)
+        if any(drop[j] and acts[j] != grid.HOVER for j in range(k)):
+            continue
+        new = [int(fa.next_cell[cur[j], acts[j]]) for j in range(k)]
+        if min(new) < 0 or len(set(new)) < k:
+            continue
+        if any(new[i] == cur[j] and new[j] == cur[i] for i in range(k) for j in range(i + 1, k)):
+            continue
+        ok[ja] = True
+    return ok
+
+
+def charger_masks(fa: fe.FleetArrays, cur, drop) -> np.ndarray:
+    """int8 [K, 9]: per charger, the moves that belong to at least one available joint move."""
+    ok = available_moves(fa, cur, drop)
+    masks = np.zeros((fa.n_chargers, grid.N_ACTIONS), dtype=np.int8)
+    for ja in np.flatnonzero(ok):
+        for j, a in enumerate(split_action(int(ja), fa.n_chargers)):
+            masks[j, a] = 1
+    return masks
+
+
+def move_ruavs(fa: fe.FleetArrays, s: FleetState) -> None:
+    """Paths and random walks at the start of step ``s.t`` (index order; gone rUAVs neither move nor block)."""
+    for i in range(fa.n_ruavs):
+        if not s.live[i]:
+            continue
+        if fa.mob_kind[i] == fe.MOB_PATH:
+            s.ruav_cells[i] = fa.path[i, (s.t // fa.every[i]) % fa.path_len[i]]
+        elif fa.mob_kind[i] == fe.MOB_WALK and fe.episode_uniform(s.key, s.t, i, 0) < fa.walk_p[i]:
+            j = min(int(fe.episode_uniform(s.key, s.t, i, 1) * 8), 7)
+            a = j if j < grid.HOVER else j + 1
+            nc = int(fa.next_cell[s.ruav_cells[i], a])
+            occupied = any(o != i and s.live[o] and s.ruav_cells[o] == nc for o in range(fa.n_ruavs))
+            if nc >= 0 and not occupied:
+                s.ruav_cells[i] = nc
+
+
+def step(fa: fe.FleetArrays, s: FleetState, ja: int) -> FleetStep:
+    """Chargers move (joint action ``ja``), rUAVs move, then one step of energy; mutates ``s``."""
+    drop = dropped(fa, s)
+    if not 0 <= ja < fa.n_joint_actions or not available_moves(fa, s.charger_cells, drop)[ja]:
+        raise ValueError(f"joint action {ja} {split_action(ja, fa.n_chargers)} is unavailable from charger cells "
+                         f"{s.charger_cells.tolist()}")
+    acts = split_action(ja, fa.n_chargers)
+    s.charger_cells = np.array([fa.next_cell[s.charger_cells[j], acts[j]] for j in range(fa.n_chargers)],
+                               dtype=np.int64)
+    move_ruavs(fa, s)
+    harvested = np.zeros(fa.n_ruavs)
+    left = np.zeros(fa.n_ruavs, dtype=bool)
+    t_s = s.t * fa.step_s
+    for i in range(fa.n_ruavs):
+        if not s.live[i]:
+            continue
+        pr = 0.0
+        for j in range(fa.n_chargers):  # summed power of the live chargers, in index order
+            if not drop[j]:
+                pr += fa.pair_w[s.charger_cells[j], s.ruav_cells[i]]
+        after = min(fa.capacity_wh, s.battery_wh[i] + (pr - fa.consumption_w) * fa.step_s / 3600.0)
+        if after < fa.reserve_wh:
+            dt = (s.battery_wh[i] - fa.reserve_wh) / (fa.consumption_w - pr) * 3600.0
+            harvested[i] = pr * dt / 3600.0
+            s.flying_time_s[i] = t_s + dt
+            s.battery_wh[i] = fa.reserve_wh
+            s.live[i] = False
+            left[i] = True
+        else:
+            harvested[i] = pr * fa.step_s / 3600.0
+            s.battery_wh[i] = after
+    s.t += 1
+    total = 0.0
+    for x in harvested:
+        total += x
+    reward = fa.mu * total + fa.nu * int(left.sum())
+    return FleetStep(int(ja), harvested, left, float(reward), s.done)
+
+
+def observation(fa: fe.FleetArrays, s: FleetState) -> np.ndarray:
+    """MODEL.md's observation for function approximation, float32: per charger (row, col) in [0, 1] and a
+    live flag; per rUAV battery / capacity (0 once gone), a live flag and (row, col) in [0, 1]."""
+    return observation_of(fa, s.charger_cells, ~dropped(fa, s), s.ruav_cells, s.battery_wh, s.live)
+
+
+def observation_of(fa: fe.FleetArrays, ccells, clive, rcells, battery, live) -> np.ndarray:
+    rs = max(1, fa.rows - 1)
+    cs = max(1, fa.cols - 1)
+    out = np.empty(3 * fa.n_chargers + 4 * fa.n_ruavs, dtype=np.float32)
+    for j in range(fa.n_chargers):
+        out[3 * j] = (ccells[j] // fa.cols) / rs
+        out[3 * j + 1] = (ccells[j] % fa.cols) / cs
+        out[3 * j + 2] = float(clive[j])
+    o = 3 * fa.n_chargers
+    for i in range(fa.n_ruavs):
+        out[o + 4 * i] = battery[i] / fa.capacity_wh if live[i] else 0.0
+        out[o + 4 * i + 1] = float(live[i])
+        out[o + 4 * i + 2] = (rcells[i] // fa.cols) / rs
+        out[o + 4 * i + 3] = (rcells[i] % fa.cols) / cs
+    return out
