@@ -477,10 +477,10 @@ def claim_joint(most, cur, dropped, battery, live, rcell, next_cell, cols, claim
         if not dropped[j]:
             best = 0.0
             for i in range(n):
-                if live[i] and not claimed[i]:
-                    if target < 0 or (most and battery[i] > best) or (not most and battery[i] < best):
-                        best = battery[i]
-                        target = i
+                better = target < 0 or (most and battery[i] > best) or (not most and battery[i] < best)
+                if live[i] and not claimed[i] and better:
+                    best = battery[i]
+                    target = i
         if target >= 0:
             claimed[target] = True
             acts[j] = _toward(j, rcell[target], cur, new, next_cell, cols)
