@@ -110,6 +110,11 @@ class FleetArrays:
     def mobile(self) -> bool:
         return bool((self.mob_kind != MOB_STATIC).any())
 
+    @property
+    def paper_shaped(self) -> bool:
+        """One charger that never drops out, static rUAVs: today's model, computed with today's tables."""
+        return self.n_chargers == 1 and not self.mobile and int(self.dropout_step[0]) == NEVER
+
     def max_steps(self) -> int:
         """An upper bound on an episode's length: the slowest drain (all chargers at their best), full to reserve."""
         slowest_w = self.consumption_w - self.max_power_w
@@ -201,8 +206,18 @@ def kernel_args(fa: FleetArrays) -> tuple:
     return (fa.pair_w, fa.next_cell, fa.avail, fa.n_avail, fa.ruav_cell0, fa.mob_kind, fa.path, fa.path_len,
             fa.every, fa.walk_p, fa.dropout_step, fa.tour, fa.tour_len, fa.level_pow, fa.cell_pow, fa.action_pow,
             np.array([fa.capacity_wh, fa.consumption_w, fa.reserve_wh, fa.step_s, fa.mu, fa.nu,
-                      fa.init_lo_wh, fa.init_hi_wh]),
-            np.array([fa.rows, fa.cols, fa.levels, fa.tour_dwell], dtype=np.int64))
+                      fa.init_lo_wh, fa.init_hi_wh, fa.step_s / 3600.0]),
+            np.array([fa.rows, fa.cols, fa.levels, fa.tour_dwell, int(fa.paper_shaped)], dtype=np.int64),
+            *paper_tables(fa))
+
+
+def paper_tables(fa: FleetArrays) -> tuple[np.ndarray, np.ndarray]:
+    """One charger, static rUAVs: ``sim.engine``'s per-cell tables, the same numpy expressions
+    ((Pr - Pc) * T / 3600 and Pr * T / 3600), so the step is today's to the last bit. Else unused."""
+    if not fa.paper_shaped:
+        return np.zeros((1, 1)), np.zeros((1, 1))
+    hw = np.ascontiguousarray(fa.pair_w[:, fa.ruav_cell0])
+    return (hw - fa.consumption_w) * fa.step_s / 3600.0, hw * fa.step_s / 3600.0
 
 
 # ---------------------------------------------------------------- the episode's own random stream
@@ -256,92 +271,22 @@ def _joint_ok(cur, new):
 
 
 @njit(cache=True)
-def decode_joint(ja, k, out):
-    """Joint action index -> per-charger actions (charger 0 most significant)."""
-    for j in range(k - 1, -1, -1):
-        out[j] = ja % 9
-        ja //= 9
-
-
-@njit(cache=True)
 def joint_available(cur, dropped, next_cell, ja, acts, new):
     """Is joint action ``ja`` available from charger cells ``cur``? Fills ``acts`` and ``new``.
 
-    A charger that dropped out can only hover (its autopilot holds it; MODEL.md (D)).
+    A charger that dropped out can only hover (its autopilot holds it; MODEL.md (D)). Not used in
+    the hot loop (which has the same rule written out, see ``run_episode``).
     """
     k = cur.shape[0]
-    decode_joint(ja, k, acts)
+    x = ja
+    for j in range(k - 1, -1, -1):
+        acts[j] = x % 9
+        x //= 9
     for j in range(k):
         if dropped[j] and acts[j] != 4:
             return False
         new[j] = next_cell[cur[j], acts[j]]
     return _joint_ok(cur, new)
-
-
-@njit(cache=True)
-def _move_ruavs(t, key, rcell, live, mob_kind, path, path_len, every, walk_p, next_cell, any_mobile):
-    """rUAV mobility at the start of step ``t`` (MODEL.md): index order; gone rUAVs neither move nor block."""
-    if not any_mobile:
-        return
-    n = rcell.shape[0]
-    for i in range(n):
-        if not live[i]:
-            continue
-        kind = mob_kind[i]
-        if kind == MOB_PATH:
-            rcell[i] = path[i, (t // every[i]) % path_len[i]]
-        elif kind == MOB_WALK and episode_uniform(key, t, i, 0) < walk_p[i]:
-            j = _pick(episode_uniform(key, t, i, 1), 8)
-            a = j if j < 4 else j + 1  # the 8 neighbours: every move but hover
-            nc = next_cell[rcell[i], a]
-            if nc >= 0:
-                for o in range(n):
-                    if o != i and live[o] and rcell[o] == nc:
-                        nc = -1
-                        break
-                if nc >= 0:
-                    rcell[i] = nc
-
-
-@njit(cache=True)
-def _energy(ccell, dropped, rcell, battery, live, ft, t_s, pair_w, capacity_wh, consumption_w, reserve_wh, step_s,
-            level_wh, levels, level_pow, lvl, thr):
-    """Energy of one step at everyone's cells; mutates the arrays. Returns (harvested_wh, n_left, dsum).
-
-    The float expressions of ``sim.model.step`` in its order; the summed power of one charger is
-    ``0.0 + Pr``, i.e. Pr exactly.
-    """
-    harvested = 0.0
-    n_left = 0
-    dsum = 0
-    k = ccell.shape[0]
-    for i in range(battery.shape[0]):
-        if not live[i]:
-            continue
-        pr = 0.0
-        for j in range(k):
-            if not dropped[j]:
-                pr += pair_w[ccell[j], rcell[i]]
-        after = battery[i] + (pr - consumption_w) * step_s / 3600.0
-        after = min(after, capacity_wh)
-        if after < reserve_wh:
-            dt = (battery[i] - reserve_wh) / (consumption_w - pr) * 3600.0
-            harvested += pr * dt / 3600.0
-            ft[i] = t_s + dt
-            battery[i] = reserve_wh
-            live[i] = False
-            n_left += 1
-            dsum -= lvl[i] * level_pow[i]
-            lvl[i] = 0
-        else:
-            harvested += pr * step_s / 3600.0
-            battery[i] = after
-            if after < thr[i]:
-                lv = _level(after, level_wh, levels)
-                dsum += (lv - lvl[i]) * level_pow[i]
-                lvl[i] = lv
-                thr[i] = lv * level_wh * (1.0 + 1e-9)
-    return harvested, n_left, dsum
 
 
 @njit(cache=True)
@@ -356,167 +301,12 @@ def init_levels(battery, level_wh, levels, level_pow, lvl, thr):
     return lsum
 
 
-@njit(cache=True)
-def joint_cell(ccell, cell_pow):
-    s = 0
-    for j in range(ccell.shape[0]):
-        s += ccell[j] * cell_pow[j]
-    return s
-
-
-@njit(cache=True)
-def greedy_joint(q, s, cur, dropped, any_dropped, next_cell, acts, new):
-    """Argmax of a masked joint Q row over available joint moves; ties: all hover, else the lowest index.
-
-    Unavailable joint moves hold -inf in ``q`` (``mask_table``); a dropped-out charger restricts the
-    row further (it can only hover), checked here.
-    """
-    na = q.shape[1]
-    k = cur.shape[0]
-    hover = 0
-    for j in range(k):
-        hover = hover * 9 + 4
-    best = -np.inf
-    best_a = -1
-    for a in range(na):
-        v = q[s, a]
-        if v > best:
-            if any_dropped and not joint_available(cur, dropped, next_cell, a, acts, new):
-                continue
-            best = v
-            best_a = a
-    if best_a < 0:  # every available move is -inf: cannot happen for a finite table
-        return hover
-    if q[s, hover] == best and (not any_dropped or joint_available(cur, dropped, next_cell, hover, acts, new)):
-        return hover
-    return best_a
-
-
-@njit(cache=True)
-def max_joint(q, s, cur, dropped, any_dropped, next_cell, acts, new):
-    na = q.shape[1]
-    best = -np.inf
-    for a in range(na):
-        v = q[s, a]
-        if v > best:
-            if any_dropped and not joint_available(cur, dropped, next_cell, a, acts, new):
-                continue
-            best = v
-    return best
-
-
-@njit(cache=True)
-def random_joint(rng, cur, dropped, next_cell, avail, n_avail, acts, new):
-    """Uniform over the available joint moves: each live charger uniform over its on-grid moves,
-    redrawn until the joint move is available (rejection keeps it uniform). One charger: one draw."""
-    k = cur.shape[0]
-    while True:
-        for j in range(k):
-            if dropped[j]:
-                acts[j] = 4
-            else:
-                c = cur[j]
-                acts[j] = avail[c, _pick(rng.random(), n_avail[c])]
-            new[j] = next_cell[cur[j], acts[j]]
-        if _joint_ok(cur, new):
-            ja = 0
-            for j in range(k):
-                ja = ja * 9 + acts[j]
-            return ja
-
-
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dist_key(cell, target, cols):
     """(Chebyshev, squared Euclidean) cell distance, as one comparable number."""
     dr = abs(cell // cols - target // cols)
     dc = abs(cell % cols - target % cols)
     return max(dr, dc) * 1_000_000 + dr * dr + dc * dc
-
-
-@njit(cache=True)
-def _toward(j, target_cell, cur, new, next_cell, cols):
-    """Charger j's available move closest to ``target_cell`` given the earlier chargers' new cells.
-
-    Available here: on the grid, not an earlier charger's new cell, not a later charger's current
-    cell (it may hover), no swap with an earlier charger. Hover is always among them (D). Ties: the
-    lower action index.
-    """
-    k = cur.shape[0]
-    best_a = 4
-    best = _dist_key(cur[j], target_cell, cols) if target_cell >= 0 else 0
-    if target_cell < 0:
-        return 4
-    for a in range(9):
-        nc = next_cell[cur[j], a]
-        if nc < 0:
-            continue
-        ok = True
-        for o in range(k):
-            if o < j and (new[o] == nc or (nc == cur[o] and new[o] == cur[j])) or o > j and cur[o] == nc:
-                ok = False
-        if not ok:
-            continue
-        d = _dist_key(nc, target_cell, cols)
-        if d < best or (d == best and a < best_a):
-            best = d
-            best_a = a
-    return best_a
-
-
-@njit(cache=True)
-def claim_joint(most, cur, dropped, battery, live, rcell, next_cell, cols, claimed, acts, new):
-    """lowest-/most-battery-first: chargers in index order claim the live rUAV with the lowest / highest
-    battery no earlier charger claimed (ties: lower index) and move towards it; nothing to claim: hover."""
-    k = cur.shape[0]
-    n = battery.shape[0]
-    for i in range(n):
-        claimed[i] = False
-    ja = 0
-    for j in range(k):
-        target = -1
-        if not dropped[j]:
-            best = 0.0
-            for i in range(n):
-                better = target < 0 or (most and battery[i] > best) or (not most and battery[i] < best)
-                if live[i] and not claimed[i] and better:
-                    best = battery[i]
-                    target = i
-        if target >= 0:
-            claimed[target] = True
-            acts[j] = _toward(j, rcell[target], cur, new, next_cell, cols)
-        else:
-            acts[j] = 4
-        new[j] = next_cell[cur[j], acts[j]]
-        ja = ja * 9 + acts[j]
-    return ja
-
-
-@njit(cache=True)
-def tour_joint(cur, dropped, live, rcell, tour, tour_len, tour_pos, dwell_count, dwell, next_cell, cols, acts, new):
-    """tour: each charger heads for its tour's current rUAV (skipping rUAVs that left) and, once over
-    it, hovers ``dwell`` steps (the arrival step included, D) before heading for the next."""
-    k = cur.shape[0]
-    ja = 0
-    for j in range(k):
-        acts[j] = 4
-        target = -1
-        if not dropped[j] and tour_len[j] > 0:
-            for _ in range(tour_len[j]):
-                if live[tour[j, tour_pos[j]]]:
-                    target = tour[j, tour_pos[j]]
-                    break
-                tour_pos[j] = (tour_pos[j] + 1) % tour_len[j]
-                dwell_count[j] = 0
-        if target >= 0:
-            acts[j] = _toward(j, rcell[target], cur, new, next_cell, cols)
-        new[j] = next_cell[cur[j], acts[j]]
-        if target >= 0 and new[j] == rcell[target]:
-            dwell_count[j] += 1
-            if dwell_count[j] >= dwell:
-                dwell_count[j] = 0
-                tour_pos[j] = (tour_pos[j] + 1) % tour_len[j]
-        ja = ja * 9 + acts[j]
-    return ja
 
 
 @njit(cache=True)
@@ -534,27 +324,45 @@ def tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count):
 
 
 # ---------------------------------------------------------------- one episode, any policy
+#
+# The step is written out in one loop, not split into helpers taking arrays: numba increfs and
+# decrefs every array handed to an inlined helper, and with a dozen helpers that cost ten times
+# the step itself (measured: 3 M against 30 M steps/s). Helpers below take scalars only.
 
 
 @njit(cache=True)
 def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
-                out_ft, rec, rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action):
+                out_ft, rec, rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action,
+                learn, eps, alpha_table, gamma, visits):
     """One episode from ``battery0`` [n] and charger cells ``cells0`` [K]; returns (steps, harvested_wh).
 
-    ``out_ft`` [n] gets the flying times in seconds. With ``rec`` every step is recorded (cells after
-    the step's moves, batteries at its end, harvest, reward, joint action). ``actions``: the joint
-    actions of KIND_ACTIONS; returns steps -(k + 1) if action k is unavailable.
+    Policies (``kind``): KIND_TABLE (greedy over the masked joint table ``q``, ties: all hover, else
+    the lowest joint index), KIND_RANDOM, KIND_STATIC (hover over ``cells0``), KIND_LOWEST_FIRST,
+    KIND_MOST_FIRST, KIND_TOUR, KIND_ACTIONS (replay ``actions``; returns -(k + 1) if action k is
+    unavailable). ``out_ft`` [n] gets the flying times in seconds. With ``rec`` every step is
+    recorded (cells after the step's moves, batteries at its end, harvest, reward, joint action).
+
+    With ``learn`` (KIND_TABLE only): epsilon-greedy with ``eps`` (one uniform for the test when
+    0 < eps < 1, one more for an exploratory joint move: ``sim.engine.train_kernel``'s draws) and
+    the Q-learning update of ``q`` after every step (no bootstrap on the last step), the learning
+    rate ``alpha_table[visits]`` as in ``sim.engine``.
     """
     (pair_w, next_cell, avail, n_avail, ruav_cell0, mob_kind, path, path_len, every, walk_p, dropout_step,
-     tour, tour_len, level_pow, cell_pow, action_pow, fp, ip) = W
+     tour, tour_len, level_pow, cell_pow, action_pow, fp, ip, delta_tab, harv_tab) = W
     capacity_wh, consumption_w, reserve_wh, step_s, mu, nu = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5]
-    cols, levels, dwell = ip[1], ip[2], ip[3]
+    wh_per_w = fp[8]
+    cols, levels, dwell, paper = ip[1], ip[2], ip[3], ip[4] != 0
     n = battery0.shape[0]
     k = cells0.shape[0]
+    na = action_pow[0] * 9
+    n_alpha = alpha_table.shape[0]
     level_wh = capacity_wh / levels
     cell_stride = 1
     for _ in range(n):
         cell_stride *= levels
+    hover_ja = 0
+    for _ in range(k):
+        hover_ja = hover_ja * 9 + 4
     any_mobile = False
     for i in range(n):
         if mob_kind[i] != MOB_STATIC:
@@ -569,61 +377,274 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     cur = cells0.copy()
     new = np.empty(k, dtype=np.int64)
     acts = np.empty(k, dtype=np.int64)
+    target = np.empty(k, dtype=np.int64)
     dropped = np.zeros(k, dtype=np.bool_)
     claimed = np.zeros(n, dtype=np.bool_)
     tour_pos = np.zeros(k, dtype=np.int64)
     dwell_count = np.zeros(k, dtype=np.int64)
-    tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count)
+    if kind == KIND_TOUR:
+        tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count)
     lsum = init_levels(battery, level_wh, levels, level_pow, lvl, thr)
     n_live = n
     t = 0
+    t_s = 0.0
     total = 0.0
     while n_live > 0:
         any_dropped = False
         for j in range(k):
             dropped[j] = t >= dropout_step[j]
             any_dropped = any_dropped or dropped[j]
-        if kind == KIND_TABLE:
-            s = joint_cell(cur, cell_pow) * cell_stride + lsum
-            ja = greedy_joint(q, s, cur, dropped, any_dropped, next_cell, acts, new)
-            decode_joint(ja, k, acts)
+        s = 0
+        # ---- the chargers' joint move
+        explore = False
+        if learn:
+            s = cur[0] * cell_pow[0]
+            for j in range(1, k):
+                s += cur[j] * cell_pow[j]
+            s = s * cell_stride + lsum
+            explore = eps >= 1.0 or (eps > 0.0 and rng.random() < eps)
+        if kind == KIND_RANDOM or explore:
+            # Uniform over the available joint moves: each live charger uniform over its on-grid
+            # moves, redrawn until the joint move is available (rejection keeps it uniform). One
+            # charger: exactly one draw, sim.engine's.
+            while True:
+                for j in range(k):
+                    if dropped[j]:
+                        acts[j] = 4
+                    else:
+                        c = cur[j]
+                        acts[j] = avail[c, _pick(rng.random(), n_avail[c])]
+                    new[j] = next_cell[cur[j], acts[j]]
+                ok = True
+                for i in range(k):
+                    for j in range(i + 1, k):
+                        if new[i] == new[j] or (new[i] == cur[j] and new[j] == cur[i]):
+                            ok = False
+                if ok:
+                    break
+        elif kind == KIND_TABLE:
+            if not learn:
+                s = cur[0] * cell_pow[0]
+                for j in range(1, k):
+                    s += cur[j] * cell_pow[j]
+                s = s * cell_stride + lsum
+            best = -np.inf
+            best_a = hover_ja
+            for a in range(na):
+                v = q[s, a]
+                if v > best:
+                    if any_dropped:  # the masked row holds the rest of the rule; a dropped charger hovers
+                        x = a
+                        okd = True
+                        for j in range(k - 1, -1, -1):
+                            if dropped[j] and x % 9 != 4:
+                                okd = False
+                            x //= 9
+                        if not okd:
+                            continue
+                    best = v
+                    best_a = a
+            if q[s, hover_ja] == best:
+                best_a = hover_ja
+            x = best_a
+            for j in range(k - 1, -1, -1):
+                acts[j] = x % 9
+                x //= 9
             for j in range(k):
                 new[j] = next_cell[cur[j], acts[j]]
-        elif kind == KIND_RANDOM:
-            ja = random_joint(rng, cur, dropped, next_cell, avail, n_avail, acts, new)
         elif kind == KIND_STATIC:
-            ja = 0
             for j in range(k):
                 acts[j] = 4
                 new[j] = cur[j]
-                ja = ja * 9 + 4
-        elif kind == KIND_LOWEST_FIRST or kind == KIND_MOST_FIRST:
-            ja = claim_joint(kind == KIND_MOST_FIRST, cur, dropped, battery, live, rcell, next_cell, cols, claimed,
-                             acts, new)
-        elif kind == KIND_TOUR:
-            ja = tour_joint(cur, dropped, live, rcell, tour, tour_len, tour_pos, dwell_count, dwell, next_cell, cols,
-                            acts, new)
-        else:
+        elif kind == KIND_ACTIONS:
             if t >= actions.shape[0]:
                 return t, total
-            ja = actions[t]
-            if ja < 0 or ja >= action_pow[0] * 9 or not joint_available(cur, dropped, next_cell, ja, acts, new):
+            x = actions[t]
+            if x < 0 or x >= na:
                 return -(t + 1), total
+            for j in range(k - 1, -1, -1):
+                acts[j] = x % 9
+                x //= 9
+            ok = True
+            for j in range(k):
+                if dropped[j] and acts[j] != 4:
+                    ok = False
+                new[j] = next_cell[cur[j], acts[j]]
+                if new[j] < 0:
+                    ok = False
+            for i in range(k):
+                for j in range(i + 1, k):
+                    if new[i] == new[j] or (new[i] == cur[j] and new[j] == cur[i]):
+                        ok = False
+            if not ok:
+                return -(t + 1), total
+        else:
+            # lowest-/most-battery-first and tour: a target cell per charger, then moves towards it.
+            if kind == KIND_TOUR:
+                for j in range(k):
+                    target[j] = -1
+                    if not dropped[j] and tour_len[j] > 0:
+                        for _ in range(tour_len[j]):  # skip the rUAVs that left
+                            if live[tour[j, tour_pos[j]]]:
+                                target[j] = rcell[tour[j, tour_pos[j]]]
+                                break
+                            tour_pos[j] = (tour_pos[j] + 1) % tour_len[j]
+                            dwell_count[j] = 0
+            else:
+                most = kind == KIND_MOST_FIRST
+                for i in range(n):
+                    claimed[i] = False
+                for j in range(k):
+                    target[j] = -1
+                    if dropped[j]:
+                        continue
+                    ti = -1
+                    best_b = 0.0
+                    for i in range(n):
+                        better = ti < 0 or (most and battery[i] > best_b) or (not most and battery[i] < best_b)
+                        if live[i] and not claimed[i] and better:
+                            best_b = battery[i]
+                            ti = i
+                    if ti >= 0:
+                        claimed[ti] = True
+                        target[j] = rcell[ti]
+            # In index order, the move closest to the target (Chebyshev, then Euclidean; ties: the
+            # lower action) among those on the grid, off the earlier chargers' new cells and the later
+            # chargers' current cells, swapping with no earlier charger; hover is always among them (D).
+            for j in range(k):
+                best_a = 4
+                if target[j] >= 0:
+                    best_d = _dist_key(cur[j], target[j], cols)
+                    for a in range(9):
+                        nc = next_cell[cur[j], a]
+                        if nc < 0:
+                            continue
+                        ok = True
+                        for o in range(k):
+                            if o < j and (new[o] == nc or (nc == cur[o] and new[o] == cur[j])):
+                                ok = False
+                            if o > j and cur[o] == nc:
+                                ok = False
+                        if not ok:
+                            continue
+                        d = _dist_key(nc, target[j], cols)
+                        if d < best_d:
+                            best_d = d
+                            best_a = a
+                acts[j] = best_a
+                new[j] = next_cell[cur[j], best_a]
+            if kind == KIND_TOUR:
+                for j in range(k):  # hover `dwell` steps over the rUAV, the arrival step included (D)
+                    if target[j] >= 0 and new[j] == target[j]:
+                        dwell_count[j] += 1
+                        if dwell_count[j] >= dwell:
+                            dwell_count[j] = 0
+                            tour_pos[j] = (tour_pos[j] + 1) % tour_len[j]
+        ja = acts[0]
+        for j in range(1, k):
+            ja = ja * 9 + acts[j]
         for j in range(k):
             cur[j] = new[j]
-        _move_ruavs(t, key, rcell, live, mob_kind, path, path_len, every, walk_p, next_cell, any_mobile)
-        harvested, n_left, dsum = _energy(cur, dropped, rcell, battery, live, out_ft, t * step_s, pair_w,
-                                          capacity_wh, consumption_w, reserve_wh, step_s, level_wh, levels,
-                                          level_pow, lvl, thr)
-        lsum += dsum
+        # ---- the rUAVs move (MODEL.md): index order, without the chargers' knowledge; gone ones
+        # neither move nor block; a walk move off the grid or onto a live rUAV's cell is skipped.
+        if any_mobile:
+            for i in range(n):
+                if not live[i]:
+                    continue
+                mk = mob_kind[i]
+                if mk == MOB_PATH:
+                    rcell[i] = path[i, (t // every[i]) % path_len[i]]
+                elif mk == MOB_WALK and episode_uniform(key, t, i, 0) < walk_p[i]:
+                    jj = _pick(episode_uniform(key, t, i, 1), 8)
+                    nc = next_cell[rcell[i], jj if jj < 4 else jj + 1]  # the 8 neighbours: every move but hover
+                    if nc >= 0:
+                        for o in range(n):
+                            if o != i and live[o] and rcell[o] == nc:
+                                nc = -1
+                                break
+                    if nc >= 0:
+                        rcell[i] = nc
+        # ---- energy at everyone's cells. `paper` (one charger, static rUAVs): sim.engine's
+        # precomputed per-cell changes, so the numbers are today's bit for bit. Otherwise the summed
+        # power of the live chargers (index order) times T / 3600 (D: one multiplication, not a
+        # division per rUAV; the two differ in the last bit only). Leaving as in sim.model.step.
+        harvested = 0.0
+        n_left = 0
+        for i in range(n):
+            if not live[i]:
+                continue
+            if paper:
+                pr = pair_w[cur[0], rcell[i]]
+                after = battery[i] + delta_tab[cur[0], i]
+                step_harvest = harv_tab[cur[0], i]
+            else:
+                pr = 0.0
+                for j in range(k):
+                    if not dropped[j]:
+                        pr += pair_w[cur[j], rcell[i]]
+                after = battery[i] + (pr - consumption_w) * wh_per_w
+                step_harvest = pr * wh_per_w
+            after = min(after, capacity_wh)
+            if after < reserve_wh:
+                dt = (battery[i] - reserve_wh) / (consumption_w - pr) * 3600.0
+                harvested += pr * dt / 3600.0
+                out_ft[i] = t_s + dt
+                battery[i] = reserve_wh
+                live[i] = False
+                n_left += 1
+                lsum -= lvl[i] * level_pow[i]
+                lvl[i] = 0
+            else:
+                harvested += step_harvest
+                battery[i] = after
+                if after < thr[i]:
+                    lv = _level(after, level_wh, levels)
+                    lsum += (lv - lvl[i]) * level_pow[i]
+                    lvl[i] = lv
+                    thr[i] = lv * level_wh * (1.0 + 1e-9)
+        t_s += step_s
         n_live -= n_left
         total += harvested
+        reward = mu * harvested + nu * n_left
+        if learn:
+            s2 = cur[0] * cell_pow[0]
+            for j in range(1, k):
+                s2 += cur[j] * cell_pow[j]
+            s2 = s2 * cell_stride + lsum
+            if n_live > 0:
+                next_dropped = False
+                for j in range(k):
+                    next_dropped = next_dropped or t + 1 >= dropout_step[j]
+                best = -np.inf
+                for a in range(na):
+                    v = q[s2, a]
+                    if v > best:
+                        if next_dropped:
+                            x = a
+                            okd = True
+                            for j in range(k - 1, -1, -1):
+                                if t + 1 >= dropout_step[j] and x % 9 != 4:
+                                    okd = False
+                                x //= 9
+                            if not okd:
+                                continue
+                        best = v
+                target_q = reward + gamma * best
+            else:
+                target_q = reward  # the step that ends the episode: no bootstrap
+            if n_alpha == 1:
+                alpha = alpha_table[0]
+            else:
+                vv = visits[s, ja]
+                alpha = alpha_table[vv] if vv < n_alpha else alpha_table[n_alpha - 1]
+                visits[s, ja] = vv + 1
+            q[s, ja] = (1.0 - alpha) * q[s, ja] + alpha * target_q
         if rec:
             rec_ccell[t, :] = cur
             rec_rcell[t, :] = rcell
             rec_battery[t, :] = battery
             rec_harvest[t] = harvested
-            rec_reward[t] = mu * harvested + nu * n_left
+            rec_reward[t] = reward
             rec_action[t] = ja
         t += 1
     return t, total
@@ -640,7 +661,8 @@ def evaluate_kernel(kind, q, battery0, cells0, keys, rng, W, out_ft_min, out_har
     dummya = np.empty(1, dtype=np.int64)
     for e in range(battery0.shape[0]):
         steps, harvested = run_episode(kind, q, battery0[e], cells0[e], keys[e], rng, dummya, W, ft, False,
-                                       dummy2, dummy2, dummyb, dummy1, dummy1, dummya)
+                                       dummy2, dummy2, dummyb, dummy1, dummy1, dummya,
+                                       False, 0.0, dummy1, 0.0, dummy2)
         for i in range(n):
             out_ft_min[e, i] = ft[i] / 60.0
         out_harvested_wh[e] = harvested

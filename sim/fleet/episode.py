@@ -35,7 +35,8 @@ def record_episode(fa: fe.FleetArrays, kind: int, q: np.ndarray, battery_wh, cha
     steps, total = fe.run_episode(kind, np.ascontiguousarray(q, dtype=np.float64),
                                   np.ascontiguousarray(battery_wh, dtype=np.float64),
                                   np.ascontiguousarray(charger_cells, dtype=np.int64), np.uint64(key), rng, acts,
-                                  fe.kernel_args(fa), ft, True, ccell, rcell, battery, harvest, reward, joint)
+                                  fe.kernel_args(fa), ft, True, ccell, rcell, battery, harvest, reward, joint,
+                                  False, 0.0, np.zeros(1), 0.0, np.zeros((1, 1), dtype=np.int64))
     if steps < 0:
         k = -steps - 1
         raise ValueError(f"joint action {acts[k]} at step {k} is unavailable")

@@ -23,6 +23,7 @@ class FleetState:
     live: np.ndarray  # bool [n]
     flying_time_s: np.ndarray  # float64 [n], NaN while live
     key: int  # the episode's own stream (random walks)
+    t_s: float = 0.0  # the step's start time, summed step by step as in sim.model
 
     @property
     def done(self) -> bool:
@@ -125,7 +126,8 @@ def step(fa: fe.FleetArrays, s: FleetState, ja: int) -> FleetStep:
     move_ruavs(fa, s)
     harvested = np.zeros(fa.n_ruavs)
     left = np.zeros(fa.n_ruavs, dtype=bool)
-    t_s = s.t * fa.step_s
+    t_s = s.t_s
+    wh_per_w = fa.step_s / 3600.0
     for i in range(fa.n_ruavs):
         if not s.live[i]:
             continue
@@ -133,7 +135,13 @@ def step(fa: fe.FleetArrays, s: FleetState, ja: int) -> FleetStep:
         for j in range(fa.n_chargers):  # summed power of the live chargers, in index order
             if not drop[j]:
                 pr += fa.pair_w[s.charger_cells[j], s.ruav_cells[i]]
-        after = min(fa.capacity_wh, s.battery_wh[i] + (pr - fa.consumption_w) * fa.step_s / 3600.0)
+        if fa.paper_shaped:  # one charger, static rUAVs: sim.model.step's expression
+            change = (pr - fa.consumption_w) * fa.step_s / 3600.0
+            step_harvest = pr * fa.step_s / 3600.0
+        else:  # (D) a fleet: one multiplication by T / 3600 (the engine's, for speed)
+            change = (pr - fa.consumption_w) * wh_per_w
+            step_harvest = pr * wh_per_w
+        after = min(fa.capacity_wh, s.battery_wh[i] + change)
         if after < fa.reserve_wh:
             dt = (s.battery_wh[i] - fa.reserve_wh) / (fa.consumption_w - pr) * 3600.0
             harvested[i] = pr * dt / 3600.0
@@ -142,9 +150,10 @@ def step(fa: fe.FleetArrays, s: FleetState, ja: int) -> FleetStep:
             s.live[i] = False
             left[i] = True
         else:
-            harvested[i] = pr * fa.step_s / 3600.0
+            harvested[i] = step_harvest
             s.battery_wh[i] = after
     s.t += 1
+    s.t_s += fa.step_s
     total = 0.0
     for x in harvested:
         total += x
