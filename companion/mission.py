@@ -165,6 +165,12 @@ class Mission:
     def n_states(self) -> int:
         return self.grid.n_cells * self.battery.levels**self.n_ruavs
 
+    @property
+    def table_shape(self) -> tuple[int, int]:
+        """A (joint) Q-table's shape: joint charger cells x levels, 9^K joint moves; (n_states, 9) for one charger."""
+        k = self.chargers.count
+        return self.grid.n_cells**k * self.battery.levels**self.n_ruavs, 9**k
+
     def fingerprint(self) -> dict[str, Any]:
         """What a policy depends on: a policy trained for another fingerprint is refused."""
         fp = {

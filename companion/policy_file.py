@@ -1,4 +1,5 @@
-"""Policy file format: a ``.npz`` with array ``q`` (float64, states x 9) and a JSON ``meta`` string.
+"""Policy file format: a ``.npz`` with array ``q`` (float64, states x 9; a fleet's joint table: joint
+states x 9^K) and a JSON ``meta`` string.
 
 Written by the offline trainer, read by the companion. Loading never unpickles anything and
 refuses a file that is corrupt, truncated, of another format/version, non-finite, the wrong shape,
@@ -23,6 +24,7 @@ from companion.grid import N_ACTIONS
 
 FORMAT_NAME = "tuav-q-policy"
 FORMAT_VERSION = 1
+JOINT_ACTION_COUNTS = tuple(N_ACTIONS**k for k in range(1, 5))  # one to four chargers' joint moves
 
 
 @dataclass(frozen=True)
@@ -42,8 +44,8 @@ def save_policy(path: str | Path, q: np.ndarray, mission, training: dict[str, An
     ``training`` holds the protocol name, its parameters and the seed.
     """
     q = np.ascontiguousarray(q, dtype=np.float64)
-    if q.shape != (mission.n_states, N_ACTIONS):
-        raise ValueError(f"Q-table shape {q.shape} does not fit mission ({mission.n_states}, {N_ACTIONS})")
+    if q.shape != mission.table_shape:
+        raise ValueError(f"Q-table shape {q.shape} does not fit mission {mission.table_shape}")
     meta = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
@@ -99,8 +101,9 @@ def load_policy(path: str | Path, mission=None) -> Policy:
     for key in ("fingerprint", "training", "q_sha256"):
         if key not in meta:
             raise UserError(f"{p}: metadata lacks '{key}'")
-    if q.dtype != np.float64 or q.ndim != 2 or q.shape[1] != N_ACTIONS:
-        raise UserError(f"{p}: 'q' must be float64 of shape (states, {N_ACTIONS}), got {q.dtype} {q.shape}")
+    if q.dtype != np.float64 or q.ndim != 2 or q.shape[1] not in JOINT_ACTION_COUNTS:
+        raise UserError(f"{p}: 'q' must be float64 of shape (states, {N_ACTIONS}) (a fleet's: (states, 9^K)), "
+                        f"got {q.dtype} {q.shape}")
     if not np.all(np.isfinite(q)):
         raise UserError(f"{p}: 'q' holds NaN or inf values")
     if q_sha256(q) != meta["q_sha256"]:
@@ -117,5 +120,9 @@ def check_policy_matches(policy: Policy, mission) -> None:
         diffs = [k for k in sorted(set(want) | set(got)) if want.get(k) != got.get(k)]
         detail = "; ".join(f"{k}: policy {got.get(k)!r}, mission {want.get(k)!r}" for k in diffs)
         raise UserError(f"{policy.path}: policy was trained for another mission ({mission.source}): {detail}")
-    if policy.q.shape[0] != mission.n_states:
-        raise UserError(f"{policy.path}: 'q' has {policy.q.shape[0]} states, mission {mission.source} has {mission.n_states}")
+    states, moves = mission.table_shape
+    if policy.q.shape[1] != moves:
+        raise UserError(f"{policy.path}: 'q' has {policy.q.shape[1]} (joint) moves, mission {mission.source} has "
+                        f"{moves} ({mission.n_chargers} chargers)")
+    if policy.q.shape[0] != states:
+        raise UserError(f"{policy.path}: 'q' has {policy.q.shape[0]} states, mission {mission.source} has {states}")

@@ -35,6 +35,8 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     if args.seed < 0:
         raise UserError(f"--seed: expected a non-negative integer, got {args.seed}")
+    if not mission.is_paper_shaped:
+        return _run_fleet(args, mission)
     policies: dict[str, object] = {}
     for spec in args.policy:
         if spec in POLICY_NAMES:
@@ -62,4 +64,41 @@ def run(args: argparse.Namespace) -> int:
             z = "" if d["z"] is None else f"  z {d['z']:+7.1f}"
             print(f"  {d['a']:>{w}} - {d['b']:<{w}}  {d['mean_diff_min']:+8.4f} ± {d['se_min']:.4f} min{z}  "
                   f"{d['verdict']}")
+    return 0
+
+
+def _run_fleet(args: argparse.Namespace, mission) -> int:
+    """Fleets and moving rUAVs: the fleet baselines and policy files, every metric, paired."""
+    from sim.fleet.baselines import FLEET_POLICY_NAMES
+    from sim.fleet.evaluate import METRICS, compare_fleet, sample_fleet_conditions
+    from sim.fleet.policies import load_fleet_policy
+
+    policies: dict[str, object] = {}
+    for spec in args.policy:
+        if spec in FLEET_POLICY_NAMES:
+            policies[_label(spec, policies)] = spec
+        elif spec.endswith(".npz") or Path(spec).exists():
+            policies[_label(spec, policies)] = load_fleet_policy(spec, mission)
+        else:
+            raise UserError(f"--policy: {spec!r} is neither a policy file nor one of: {', '.join(FLEET_POLICY_NAMES)}")
+    cond = sample_fleet_conditions(mission, args.episodes, args.seed)
+    result = compare_fleet(mission, policies, cond, seed=args.seed)
+    result["policy_sources"] = dict(zip(policies, args.policy, strict=True))
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(f"{mission.name}: {mission.n_chargers} chargers, {result['n_episodes']} episodes on common random numbers "
+          f"(seed {args.seed})")
+    w = max(10, *(len(k) for k in policies))
+    print(f"  {'policy':<{w}}  {'mean min':>9} {'SE':>6}  {'min min':>8} {'SE':>6}  {'Jain':>6}  {'harvested Wh':>12}")
+    for name, v in result["policies"].items():
+        print(f"  {name:<{w}}  {v['mean_min']['mean']:9.3f} {v['mean_min']['se']:6.3f}  {v['min_min']['mean']:8.3f} "
+              f"{v['min_min']['se']:6.3f}  {v['jain']['mean']:6.4f}  {v['harvested_wh']['mean']:12.3f}")
+    if result["paired"]:
+        print("paired differences (a - b) in mean flying time, 'better' only beyond 3 paired SE "
+              f"(also in --json: {', '.join(METRICS)}):")
+        for d in result["paired"]:
+            m = d["mean_min"]
+            z = "" if m["z"] is None else f"  z {m['z']:+7.1f}"
+            print(f"  {d['a']:>{w}} - {d['b']:<{w}}  {m['diff']:+8.4f} ± {m['se']:.4f} min{z}  {d['verdict']}")
     return 0

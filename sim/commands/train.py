@@ -22,6 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or 'decay' (learning rate 1/visits^0.6, the shipped policies' protocol)")
     p.add_argument("--out", required=True, metavar="FILE", help="policy file to write (.npz)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--learner", default="table", choices=("table", "dqn"),
+                   help="fleet missions: 'table' (joint tabular Q-learning, where the table fits; the default) or "
+                        "'dqn' (the network learner, sim.fleet.dqn)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,6 +33,8 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     if args.seed < 0:
         raise UserError(f"--seed: expected a non-negative integer, got {args.seed}")
+    if not mission.is_paper_shaped or args.learner != "table":
+        return _run_fleet(args, mission)
     result = train(mission, args.protocol, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
     meta = training_metadata(result)
     try:
@@ -40,4 +45,37 @@ def run(args: argparse.Namespace) -> int:
           f"{result.steps} steps in {result.seconds:.2f} s ({result.steps / max(result.seconds, 1e-9) / 1e6:.1f} M "
           f"steps/s); last 10% of episodes fly {meta['final_mean_flying_time_min']:.2f} min on average; "
           f"wrote {path}", file=sys.stdout)
+    return 0
+
+
+def _save(args, save, *what):
+    try:
+        return save(args.out, *what)
+    except OSError as e:
+        raise UserError(f"--out: cannot write {args.out}: {e}") from None
+
+
+def _run_fleet(args: argparse.Namespace, mission) -> int:
+    """Fleets and moving rUAVs: the joint table where it fits, or the network learner."""
+    from sim.fleet import engine as fe
+
+    fa = fe.fleet_arrays(mission)
+    if args.learner == "dqn":
+        from companion.network_policy import save_network_policy
+
+        from sim.fleet.dqn import train_dqn
+
+        result = train_dqn(mission, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
+        path = _save(args, save_network_policy, result.network, mission, result.metadata)
+        print(f"trained {mission.name} (dqn, seed {args.seed}): {result.env_steps} env steps in {result.seconds:.1f} s; "
+              f"greedy evaluation {result.metadata['final_greedy_mean_flying_time_min']:.2f} min; wrote {path}")
+        return 0
+    from sim.fleet.tabular import table_metadata, train_table
+
+    result = train_table(mission, args.protocol, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
+    meta = table_metadata(result, fa)
+    path = _save(args, save_policy, result.q, mission, meta)
+    print(f"trained {mission.name} (joint table, {result.protocol.name}, seed {result.seed}): "
+          f"{result.protocol.episodes} episodes, {result.steps} steps in {result.seconds:.2f} s; last 10% of episodes "
+          f"fly {meta['final_mean_flying_time_min']:.2f} min on average; wrote {path}")
     return 0

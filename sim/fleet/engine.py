@@ -667,3 +667,62 @@ def evaluate_kernel(kind, q, battery0, cells0, keys, rng, W, out_ft_min, out_har
             out_ft_min[e, i] = ft[i] / 60.0
         out_harvested_wh[e] = harvested
         out_steps[e] = steps
+
+
+@njit(cache=True)
+def train_kernel(q, visits, eps, alpha_table, gamma, rng, listed_cells, W, out_mean_flying_min):
+    """Joint tabular Q-learning over ``len(eps)`` episodes; updates ``q`` (masked) and ``visits`` in place.
+
+    Draws per episode, in order: n battery uniforms, then (unless ``listed_cells`` [K] >= 0 gives the
+    start cells) one uniform per charger choosing among the cells not yet taken, then, if any rUAV
+    moves, one uniform for the episode key. For one charger with static rUAVs these are exactly
+    ``sim.engine.train_kernel``'s draws, and so is the whole run (tests check the Q-table bit for bit).
+    Returns the number of steps.
+    """
+    pair_w, ruav_cell0, mob_kind, fp = W[0], W[4], W[5], W[16]
+    lo, hi = fp[6], fp[7]
+    n = ruav_cell0.shape[0]
+    k = listed_cells.shape[0]
+    n_cells = pair_w.shape[0]
+    any_mobile = False
+    for i in range(n):
+        if mob_kind[i] != MOB_STATIC:
+            any_mobile = True
+    battery = np.empty(n)
+    cells0 = np.empty(k, dtype=np.int64)
+    taken = np.zeros(n_cells, dtype=np.bool_)
+    ft = np.empty(n)
+    dummy2 = np.empty((1, 1), dtype=np.int64)
+    dummyb = np.empty((1, 1))
+    dummy1 = np.empty(1)
+    dummya = np.empty(1, dtype=np.int64)
+    steps = 0
+    for e in range(eps.shape[0]):
+        for i in range(n):
+            battery[i] = lo + (hi - lo) * rng.random()
+        if listed_cells[0] >= 0:
+            for j in range(k):
+                cells0[j] = listed_cells[j]
+        else:
+            for c in range(n_cells):
+                taken[c] = False
+            for j in range(k):
+                idx = _pick(rng.random(), n_cells - j)
+                for c in range(n_cells):  # the idx-th cell not yet taken
+                    if not taken[c]:
+                        if idx == 0:
+                            cells0[j] = c
+                            taken[c] = True
+                            break
+                        idx -= 1
+        key = np.uint64(0)
+        if any_mobile:
+            key = np.uint64(rng.random() * 9007199254740992.0)
+        t, _ = run_episode(KIND_TABLE, q, battery, cells0, key, rng, dummya, W, ft, False,
+                           dummy2, dummy2, dummyb, dummy1, dummy1, dummya, True, eps[e], alpha_table, gamma, visits)
+        steps += t
+        total = 0.0
+        for i in range(n):
+            total += ft[i]
+        out_mean_flying_min[e] = total / n / 60.0
+    return steps

@@ -1,0 +1,30 @@
+"""Fleet policy files: a joint Q-table (``companion.policy_file``, shape joint states x 9^K) or a network
+(``companion.network_policy``), both checked against the mission's fingerprint."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.errors import UserError
+from companion.policy_file import FORMAT_NAME
+
+
+def load_fleet_policy(path, mission):
+    """The policy in ``path`` for ``mission``: a table Policy (``.q``) or a NetworkPolicy (``.act_batch``)."""
+    try:
+        with np.load(str(path), allow_pickle=False) as z:
+            files = set(z.files)
+    except FileNotFoundError:
+        raise UserError(f"{path}: policy file not found") from None
+    except Exception:  # noqa: BLE001  (the loaders below give the precise refusal)
+        files = set()
+    if "q" not in files and "meta" in files:
+        from companion.network_policy import load_network_policy
+
+        return load_network_policy(path, mission)
+    from companion.policy_file import load_policy
+
+    return load_policy(path, mission)
+
+
+__all__ = ["FORMAT_NAME", "load_fleet_policy"]
