@@ -39,6 +39,7 @@ KIND_LOWEST_FIRST = 3
 KIND_MOST_FIRST = 4
 KIND_TOUR = 5
 KIND_ACTIONS = 6  # replay a given joint-action sequence
+KIND_NETWORK = 7  # a network policy (companion.network_policy's rule, compiled)
 
 MOB_STATIC = 0
 MOB_PATH = 1
@@ -333,7 +334,7 @@ def tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count):
 @njit(cache=True)
 def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 out_ft, rec, rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action,
-                learn, eps, alpha_table, gamma, visits):
+                learn, eps, alpha_table, gamma, visits, net_params, net_sizes, rec_obs):
     """One episode from ``battery0`` [n] and charger cells ``cells0`` [K]; returns (steps, harvested_wh).
 
     Policies (``kind``): KIND_TABLE (greedy over the masked joint table ``q``, ties: all hover, else
@@ -346,6 +347,12 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     0 < eps < 1, one more for an exploratory joint move: ``sim.engine.train_kernel``'s draws) and
     the Q-learning update of ``q`` after every step (no bootstrap on the last step), the learning
     rate ``alpha_table[visits]`` as in ``sim.engine``.
+
+    KIND_NETWORK: the MLP in ``net_params`` (flat: per layer W [in, out] row-major, then b [out]) with
+    layer sizes ``net_sizes``, ReLU between layers, one head of 9 per charger, the joint move chosen
+    as in ``companion.network_policy.choose_joint``; with ``eps`` > 0 epsilon-greedy (exploration
+    as the random policy). With ``rec_obs`` of T + 1 rows the observation at each step's start (and
+    after the last step) is recorded.
     """
     (pair_w, next_cell, avail, n_avail, ruav_cell0, mob_kind, path, path_len, every, walk_p, dropout_step,
      tour, tour_len, level_pow, cell_pow, action_pow, fp, ip, delta_tab, harv_tab) = W
@@ -382,6 +389,18 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     claimed = np.zeros(n, dtype=np.bool_)
     tour_pos = np.zeros(k, dtype=np.int64)
     dwell_count = np.zeros(k, dtype=np.int64)
+    rows = ip[0]
+    rs = max(1, rows - 1)
+    cs = max(1, cols - 1)
+    n_obs = 3 * k + 4 * n
+    obs = np.zeros(n_obs)
+    widest = 1
+    for li in range(net_sizes.shape[0]):
+        widest = max(widest, net_sizes[li])
+    h_in = np.zeros(widest)
+    h_out = np.zeros(widest)
+    allowed = np.zeros(9, dtype=np.bool_)
+    record_obs = rec_obs.shape[0] > 1
     if kind == KIND_TOUR:
         tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count)
     lsum = init_levels(battery, level_wh, levels, level_pow, lvl, thr)
@@ -402,7 +421,21 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
             for j in range(1, k):
                 s += cur[j] * cell_pow[j]
             s = s * cell_stride + lsum
+        if learn or kind == KIND_NETWORK:
             explore = eps >= 1.0 or (eps > 0.0 and rng.random() < eps)
+        if kind == KIND_NETWORK or record_obs:
+            # MODEL.md's observation (companion.network_policy.observation)
+            for j in range(k):
+                obs[3 * j] = (cur[j] // cols) / rs
+                obs[3 * j + 1] = (cur[j] % cols) / cs
+                obs[3 * j + 2] = 0.0 if dropped[j] else 1.0
+            for i in range(n):
+                obs[3 * k + 4 * i] = battery[i] / capacity_wh if live[i] else 0.0
+                obs[3 * k + 4 * i + 1] = 1.0 if live[i] else 0.0
+                obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
+                obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
+            if record_obs:
+                rec_obs[t, :] = obs
         if kind == KIND_RANDOM or explore:
             # Uniform over the available joint moves: each live charger uniform over its on-grid
             # moves, redrawn until the joint move is available (rejection keeps it uniform). One
@@ -452,6 +485,51 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 x //= 9
             for j in range(k):
                 new[j] = next_cell[cur[j], acts[j]]
+        elif kind == KIND_NETWORK:
+            for x in range(n_obs):
+                h_in[x] = obs[x]
+            off = 0
+            n_layers = net_sizes.shape[0] - 1
+            for li in range(n_layers):
+                d_in = net_sizes[li]
+                d_out = net_sizes[li + 1]
+                for o in range(d_out):
+                    h_out[o] = net_params[off + d_in * d_out + o]
+                for x in range(d_in):
+                    hx = h_in[x]
+                    if hx != 0.0:
+                        base = off + x * d_out
+                        for o in range(d_out):
+                            h_out[o] += hx * net_params[base + o]
+                off += d_in * d_out + d_out
+                for o in range(d_out):
+                    h_in[o] = max(h_out[o], 0.0) if li < n_layers - 1 else h_out[o]
+            # h_in[9j + a]: charger j's value of move a; the joint-move rule in index order
+            for j in range(k):
+                if dropped[j]:
+                    acts[j] = 4
+                    new[j] = cur[j]
+                    continue
+                best = -np.inf
+                for a in range(9):
+                    nc = next_cell[cur[j], a]
+                    ok = nc >= 0
+                    for o in range(k):
+                        if o < j and (new[o] == nc or (nc == cur[o] and new[o] == cur[j])):
+                            ok = False
+                        if o > j and cur[o] == nc:
+                            ok = False
+                    allowed[a] = ok
+                    if ok and h_in[9 * j + a] > best:
+                        best = h_in[9 * j + a]
+                best_a = 4
+                if not (allowed[4] and h_in[9 * j + 4] == best):
+                    for a in range(9):
+                        if allowed[a] and h_in[9 * j + a] == best:
+                            best_a = a
+                            break
+                acts[j] = best_a
+                new[j] = next_cell[cur[j], best_a]
         elif kind == KIND_STATIC:
             for j in range(k):
                 acts[j] = 4
@@ -647,11 +725,23 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
             rec_reward[t] = reward
             rec_action[t] = ja
         t += 1
+    if record_obs and t < rec_obs.shape[0]:
+        for j in range(k):
+            obs[3 * j] = (cur[j] // cols) / rs
+            obs[3 * j + 1] = (cur[j] % cols) / cs
+            obs[3 * j + 2] = 0.0 if t >= dropout_step[j] else 1.0
+        for i in range(n):
+            obs[3 * k + 4 * i] = 0.0
+            obs[3 * k + 4 * i + 1] = 0.0
+            obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
+            obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
+        rec_obs[t, :] = obs
     return t, total
 
 
 @njit(cache=True)
-def evaluate_kernel(kind, q, battery0, cells0, keys, rng, W, out_ft_min, out_harvested_wh, out_steps):
+def evaluate_kernel(kind, q, battery0, cells0, keys, rng, W, out_ft_min, out_harvested_wh, out_steps,
+                    net_params, net_sizes):
     """``run_episode`` over rows of ``battery0`` [E, n], ``cells0`` [E, K], ``keys`` [E]."""
     n = battery0.shape[1]
     ft = np.empty(n)
@@ -662,7 +752,7 @@ def evaluate_kernel(kind, q, battery0, cells0, keys, rng, W, out_ft_min, out_har
     for e in range(battery0.shape[0]):
         steps, harvested = run_episode(kind, q, battery0[e], cells0[e], keys[e], rng, dummya, W, ft, False,
                                        dummy2, dummy2, dummyb, dummy1, dummy1, dummya,
-                                       False, 0.0, dummy1, 0.0, dummy2)
+                                       False, 0.0, dummy1, 0.0, dummy2, net_params, net_sizes, dummyb)
         for i in range(n):
             out_ft_min[e, i] = ft[i] / 60.0
         out_harvested_wh[e] = harvested
@@ -719,10 +809,62 @@ def train_kernel(q, visits, eps, alpha_table, gamma, rng, listed_cells, W, out_m
         if any_mobile:
             key = np.uint64(rng.random() * 9007199254740992.0)
         t, _ = run_episode(KIND_TABLE, q, battery, cells0, key, rng, dummya, W, ft, False,
-                           dummy2, dummy2, dummyb, dummy1, dummy1, dummya, True, eps[e], alpha_table, gamma, visits)
+                           dummy2, dummy2, dummyb, dummy1, dummy1, dummya, True, eps[e], alpha_table, gamma, visits,
+                           dummy1, dummya, dummyb)
         steps += t
         total = 0.0
         for i in range(n):
             total += ft[i]
         out_mean_flying_min[e] = total / n / 60.0
     return steps
+
+
+def net_flat(weights) -> tuple[np.ndarray, np.ndarray]:
+    """A network's weights as the kernels take them: flat parameters and layer sizes."""
+    sizes = [weights[0].shape[0]] + [w.shape[1] for w in weights[0::2]]
+    flat = np.concatenate([np.ascontiguousarray(w, dtype=np.float64).ravel() for w in weights])
+    return flat, np.array(sizes, dtype=np.int64)
+
+
+NO_NET = (np.zeros(1), np.zeros(1, dtype=np.int64))
+
+
+@njit(cache=True)
+def collect_kernel(net_params, net_sizes, eps, battery0, cells0, keys, rng, W, t_max, out_obs, out_action,
+                   out_reward, out_done, out_steps, out_ft_min):
+    """Episodes of a network policy with exploration ``eps``, their transitions written one after another:
+    row r of ``out_obs`` is the observation before step r and ``out_obs[r + 1]`` after it (each episode
+    takes its steps + 1 rows; ``out_done`` marks its last step). Returns the rows used."""
+    n = battery0.shape[1]
+    k = cells0.shape[1]
+    ft = np.empty(n)
+    n_obs = out_obs.shape[1]
+    rcc = np.empty((t_max, k), dtype=np.int64)
+    rrc = np.empty((t_max, n), dtype=np.int64)
+    rb = np.empty((t_max, n))
+    rh = np.empty(t_max)
+    rr = np.empty(t_max)
+    ra = np.empty(t_max, dtype=np.int64)
+    robs = np.empty((t_max + 1, n_obs))
+    dummy1 = np.empty(1)
+    dummy2 = np.empty((1, 1), dtype=np.int64)
+    dummya = np.empty(1, dtype=np.int64)
+    row = 0
+    for e in range(battery0.shape[0]):
+        steps, _ = run_episode(KIND_NETWORK, np.zeros((1, 1)), battery0[e], cells0[e], keys[e], rng, dummya, W, ft,
+                               True, rcc, rrc, rb, rh, rr, ra, False, eps, dummy1, 0.0, dummy2,
+                               net_params, net_sizes, robs)
+        for t in range(steps + 1):
+            out_obs[row + t, :] = robs[t]
+        for t in range(steps):
+            out_action[row + t] = ra[t]
+            out_reward[row + t] = rr[t]
+            out_done[row + t] = t == steps - 1
+        out_action[row + steps] = -1  # the row after an episode's last step starts no transition
+        out_reward[row + steps] = 0.0
+        out_done[row + steps] = True
+        out_steps[e] = steps
+        for i in range(n):
+            out_ft_min[e, i] = ft[i] / 60.0
+        row += steps + 1
+    return row

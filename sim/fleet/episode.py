@@ -20,7 +20,7 @@ from sim.train import STREAM_RANDOM_POLICY, stream
 
 
 def record_episode(fa: fe.FleetArrays, kind: int, q: np.ndarray, battery_wh, charger_cells, key: int,
-                   rng: np.random.Generator, actions=None) -> dict[str, np.ndarray]:
+                   rng: np.random.Generator, actions=None, net=fe.NO_NET) -> dict[str, np.ndarray]:
     """Run one episode with recording; per step: charger cells, rUAV cells, batteries, harvest, reward,
     joint action; ``flying_time_min`` [n] and ``steps``. KIND_ACTIONS replays ``actions`` (joint)."""
     t_max = fa.max_steps() if actions is None else len(actions)
@@ -36,7 +36,8 @@ def record_episode(fa: fe.FleetArrays, kind: int, q: np.ndarray, battery_wh, cha
                                   np.ascontiguousarray(battery_wh, dtype=np.float64),
                                   np.ascontiguousarray(charger_cells, dtype=np.int64), np.uint64(key), rng, acts,
                                   fe.kernel_args(fa), ft, True, ccell, rcell, battery, harvest, reward, joint,
-                                  False, 0.0, np.zeros(1), 0.0, np.zeros((1, 1), dtype=np.int64))
+                                  False, 0.0, np.zeros(1), 0.0, np.zeros((1, 1), dtype=np.int64),
+                                  *net, np.zeros((1, 1)))
     if steps < 0:
         k = -steps - 1
         raise ValueError(f"joint action {acts[k]} at step {k} is unavailable")
@@ -79,7 +80,7 @@ def resolve_fleet_policy(mission, fa: fe.FleetArrays, policy):
     from sim.fleet.policies import load_fleet_policy
 
     pol = load_fleet_policy(name, mission)
-    if hasattr(pol, "act_batch"):
+    if hasattr(pol, "weights"):
         return name, -1, pol
     return name, fe.KIND_TABLE, mask_table(fa, pol.q)
 
@@ -99,9 +100,8 @@ def simulate_fleet_episode(mission, policy, battery_wh, start_cells, seed: int =
         fa = dataclasses.replace(fa, pair_w=np.zeros_like(fa.pair_w))
     rng = stream(seed, STREAM_RANDOM_POLICY)
     if kind == -1:
-        from sim.fleet.batch import record_network_episode
-
-        rec = record_network_episode(fa, extra, b0, cells0, key)
+        rec = record_episode(fa, fe.KIND_NETWORK, np.zeros((1, 1)), b0, cells0, key, rng,
+                             net=fe.net_flat(extra.weights))
     else:
         q = extra if extra is not None else np.zeros((1, 1))
         rec = record_episode(fa, kind, q, b0, cells0, key, rng)

@@ -112,8 +112,8 @@ def mask_table(fa: fe.FleetArrays, q: np.ndarray) -> np.ndarray:
 
 def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: fe.FleetArrays | None = None,
                    masked_table: np.ndarray | None = None) -> FleetResult:
-    """``policy``: a name in FLEET_POLICY_NAMES, a joint Q-table (or object with ``.q``), or an object with
-    ``act_batch`` (a network policy, see sim.fleet.network). ``seed`` only matters for ``random``."""
+    """``policy``: a name in FLEET_POLICY_NAMES, a joint Q-table (or object with ``.q``), or a network
+    policy (``companion.network_policy.NetworkPolicy``). ``seed`` only matters for ``random``."""
     fa = fa or fe.fleet_arrays(mission)
     b0 = np.ascontiguousarray(cond.battery_wh, dtype=np.float64)
     e = b0.shape[0]
@@ -122,10 +122,7 @@ def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: fe
     if isinstance(policy, str) and policy == "no-charge":
         ft = (b0 - fa.reserve_wh) / fa.consumption_w * 60.0
         return FleetResult(ft, np.zeros(e), np.zeros(e, dtype=np.int64))
-    if hasattr(policy, "act_batch"):
-        from sim.fleet.batch import evaluate_network
-
-        return evaluate_network(mission, fa, policy, cond)
+    net = fe.NO_NET
     q = table_of(policy)
     cells0 = np.ascontiguousarray(cond.start_cells, dtype=np.int64)
     if q is not None:
@@ -134,6 +131,10 @@ def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: fe
             raise UserError(f"Q-table shape {q.shape} does not fit mission {mission.name} {want}")
         kind = fe.KIND_TABLE
         qm = masked_table if masked_table is not None else mask_table(fa, np.asarray(q, dtype=np.float64))
+    elif hasattr(policy, "weights"):  # a companion.network_policy.NetworkPolicy
+        kind = fe.KIND_NETWORK
+        qm = np.zeros((1, 1))
+        net = fe.net_flat(policy.weights)
     elif isinstance(policy, str) and policy in _KINDS:
         kind = _KINDS[policy]
         qm = np.zeros((1, 1))
@@ -146,7 +147,7 @@ def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: fe
     hv = np.empty(e)
     steps = np.empty(e, dtype=np.int64)
     fe.evaluate_kernel(kind, np.ascontiguousarray(qm), b0, cells0, np.ascontiguousarray(cond.keys, dtype=np.uint64),
-                       stream(seed, STREAM_RANDOM_POLICY), fe.kernel_args(fa), ft, hv, steps)
+                       stream(seed, STREAM_RANDOM_POLICY), fe.kernel_args(fa), ft, hv, steps, *net)
     return FleetResult(ft, hv, steps)
 
 

@@ -10,7 +10,7 @@ from companion.policy_file import FORMAT_NAME
 
 
 def load_fleet_policy(path, mission):
-    """The policy in ``path`` for ``mission``: a table Policy (``.q``) or a NetworkPolicy (``.act_batch``)."""
+    """The policy in ``path`` for ``mission``: a table Policy (``.q``) or a NetworkPolicy (``.weights``)."""
     try:
         with np.load(str(path), allow_pickle=False) as z:
             files = set(z.files)

@@ -1,0 +1,263 @@
+"""A DQN-family learner for fleets, in numpy: one network shared by the chargers, a head per charger.
+
+Why numpy and not JAX/flax/optax (measured on this machine, docs/fleets.md): the network is a
+two-hidden-layer perceptron of ~30 k weights, whose forward pass the companion must run in numpy
+anyway; JAX + flax + optax install as 858 MB of CPU wheels in 58 s, and every jit compile costs
+seconds, for matrix products that numpy's BLAS does in microseconds. The episodes are stepped by
+the compiled fleet engine with the network's forward pass compiled into it (``collect_kernel``), a
+batch of episodes per call, so data collection never leaves numba.
+
+The learner (D, every choice here is the project's):
+- Q(o, a) = sum_k Q_k(o, a_k): one MLP (ReLU, hidden ``HIDDEN``) from MODEL.md's fleet observation
+  to 9 values per charger (a value-decomposition, VDN-style, of the joint move); the joint move is
+  chosen charger by charger under the joint-move rule (``companion.network_policy.choose_joint``);
+- double-DQN targets ``r * REWARD_SCALE + gamma * sum_k Q_target_k(o', argmax_a Q_k(o', a))``
+  (0 after the last step), Huber loss, Adam, a target network copied every ``TARGET_EVERY`` updates;
+- epsilon-greedy exploration (the random policy's draws) linear from 1 to ``EPS_END`` over the first
+  ``EPS_FRACTION`` of the episodes; a replay buffer of ``BUFFER`` transitions;
+- every ``EVAL_EVERY`` episodes the greedy network flies ``EVAL_EPISODES`` fixed training-stream
+  episodes; the best of these evaluations is the policy kept (the final evaluation uses other
+  episodes: ``tuav evaluate``'s common random numbers).
+Seeded: one SeedSequence spawns the initial weights, the episodes and the minibatches, so the same
+seed gives the same network on this machine.
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.errors import UserError
+from companion.network_policy import NetworkPolicy, architecture_of
+from sim.fleet import engine as fe
+from sim.fleet.evaluate import sample_start_cells
+from sim.train import STREAM_TRAIN
+
+HIDDEN = (128, 128)
+REWARD_SCALE = 0.1
+LEARNING_RATE = 1e-3
+BATCH = 256
+BUFFER = 200_000
+TARGET_EVERY = 500
+EPS_END = 0.05
+EPS_FRACTION = 0.6
+EPISODES_PER_COLLECT = 8
+STEPS_PER_UPDATE = 32  # env steps collected per gradient step
+EVAL_EVERY = 200
+EVAL_EPISODES = 200
+DEFAULT_EPISODES = 3000
+
+
+@dataclass
+class DQNResult:
+    network: NetworkPolicy
+    curve_episodes: np.ndarray  # training episodes at each greedy evaluation
+    curve_greedy_min: np.ndarray  # the greedy network's mean flying time there
+    train_flying_min: np.ndarray  # per training episode (exploring)
+    env_steps: int
+    updates: int
+    seconds: float
+    metadata: dict = field(default_factory=dict)
+
+
+def init_weights(sizes, rng: np.random.Generator) -> list[np.ndarray]:
+    """He-uniform weights, zero biases."""
+    out = []
+    for d_in, d_out in itertools.pairwise(sizes):
+        lim = np.sqrt(6.0 / d_in)
+        out += [rng.uniform(-lim, lim, size=(d_in, d_out)), np.zeros(d_out)]
+    return out
+
+
+def forward_all(weights, x):
+    """Activations of every layer (for backprop); the last is the output."""
+    acts = [x]
+    h = x
+    n_layers = len(weights) // 2
+    for li in range(n_layers):
+        h = h @ weights[2 * li] + weights[2 * li + 1]
+        if li < n_layers - 1:
+            h = np.maximum(h, 0.0)
+        acts.append(h)
+    return acts
+
+
+def _grads(weights, acts, d_out):
+    grads = [None] * len(weights)
+    g = d_out
+    n_layers = len(weights) // 2
+    for li in range(n_layers - 1, -1, -1):
+        grads[2 * li] = acts[li].T @ g
+        grads[2 * li + 1] = g.sum(axis=0)
+        if li > 0:
+            g = (g @ weights[2 * li].T) * (acts[li] > 0.0)
+    return grads
+
+
+class Adam:
+    def __init__(self, weights, lr):
+        self.lr = lr
+        self.m = [np.zeros_like(w) for w in weights]
+        self.v = [np.zeros_like(w) for w in weights]
+        self.t = 0
+
+    def step(self, weights, grads, b1=0.9, b2=0.999, eps=1e-8):
+        self.t += 1
+        c1 = 1.0 - b1**self.t
+        c2 = 1.0 - b2**self.t
+        for w, g, m, v in zip(weights, grads, self.m, self.v, strict=True):
+            m *= b1
+            m += (1.0 - b1) * g
+            v *= b2
+            v += (1.0 - b2) * g * g
+            w -= self.lr * (m / c1) / (np.sqrt(v / c2) + eps)
+
+
+def _episodes(fa: fe.FleetArrays, mission, rng: np.random.Generator, count: int):
+    lo, hi = fa.init_lo_wh, fa.init_hi_wh
+    battery = rng.uniform(lo, hi, size=(count, fa.n_ruavs))
+    cells = sample_start_cells(rng, fa.n_cells, fa.n_chargers, count)
+    listed = mission.chargers.start_cells
+    if listed is not None:
+        cells[:] = [r * mission.grid.cols + c for r, c in listed]
+    keys = rng.integers(0, np.iinfo(np.int64).max, size=count, dtype=np.int64).astype(np.uint64)
+    return np.ascontiguousarray(battery), np.ascontiguousarray(cells, dtype=np.int64), keys
+
+
+def greedy_mean_flying_min(fa: fe.FleetArrays, weights, battery, cells, keys) -> float:
+    e = battery.shape[0]
+    ft = np.empty((e, fa.n_ruavs))
+    hv = np.empty(e)
+    st = np.empty(e, dtype=np.int64)
+    flat, sizes = fe.net_flat(weights)
+    fe.evaluate_kernel(fe.KIND_NETWORK, np.zeros((1, 1)), battery, cells, keys, np.random.default_rng(0),
+                       fe.kernel_args(fa), ft, hv, st, flat, sizes)
+    return float(ft.mean())
+
+
+def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: bool = False,
+              hidden=HIDDEN) -> DQNResult:
+    episodes = DEFAULT_EPISODES if episodes is None else episodes
+    if episodes < 1:
+        raise UserError(f"--episodes: expected a positive number of episodes, got {episodes}")
+    fa = fe.fleet_arrays(mission)
+    k = fa.n_chargers
+    gamma = mission.qlearning.gamma
+    ss = np.random.SeedSequence(int(seed), spawn_key=(STREAM_TRAIN,))
+    s_init, s_env, s_batch, s_explore, s_eval = ss.spawn(5)
+    sizes = [3 * k + 4 * fa.n_ruavs, *hidden, 9 * k]
+    weights = init_weights(sizes, np.random.default_rng(s_init))
+    target = [w.copy() for w in weights]
+    opt = Adam(weights, LEARNING_RATE)
+    env_rng = np.random.default_rng(s_env)
+    batch_rng = np.random.default_rng(s_batch)
+    explore_rng = np.random.default_rng(s_explore)
+    eval_cond = _episodes(fa, mission, np.random.default_rng(s_eval), EVAL_EPISODES)
+    W = fe.kernel_args(fa)
+    t_max = fa.max_steps()
+    d_obs = sizes[0]
+    rows_per_collect = EPISODES_PER_COLLECT * (t_max + 1)
+    buf_obs = np.zeros((BUFFER, d_obs))
+    buf_next = np.zeros((BUFFER, d_obs))
+    buf_act = np.zeros((BUFFER, k), dtype=np.int64)
+    buf_rew = np.zeros(BUFFER)
+    buf_done = np.zeros(BUFFER, dtype=bool)
+    size = 0
+    head = 0
+    out_obs = np.zeros((rows_per_collect, d_obs))
+    out_action = np.zeros(rows_per_collect, dtype=np.int64)
+    out_reward = np.zeros(rows_per_collect)
+    out_done = np.zeros(rows_per_collect, dtype=np.bool_)
+    out_steps = np.zeros(EPISODES_PER_COLLECT, dtype=np.int64)
+    out_ft = np.zeros((EPISODES_PER_COLLECT, fa.n_ruavs))
+    pow9 = 9 ** np.arange(k - 1, -1, -1)
+    train_flying = np.zeros(episodes)
+    curve_x, curve_y = [], []
+    best_score, best_weights = -np.inf, [w.copy() for w in weights]
+    env_steps = updates = 0
+    pending = 0.0
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, file=sys.stderr, unit="ep", desc=f"train {mission.name} (dqn)", dynamic_ncols=True,
+                   mininterval=0.5)
+    done_eps = 0
+    next_eval = 0
+    try:
+        while done_eps < episodes:
+            if done_eps >= next_eval:
+                score = greedy_mean_flying_min(fa, weights, *eval_cond)
+                curve_x.append(done_eps)
+                curve_y.append(score)
+                if score > best_score:
+                    best_score, best_weights = score, [w.copy() for w in weights]
+                next_eval += EVAL_EVERY
+            count = min(EPISODES_PER_COLLECT, episodes - done_eps)
+            eps = max(EPS_END, 1.0 - (1.0 - EPS_END) * done_eps / max(1.0, EPS_FRACTION * episodes))
+            battery, cells, keys = _episodes(fa, mission, env_rng, count)
+            flat, net_sizes = fe.net_flat(weights)
+            rows = fe.collect_kernel(flat, net_sizes, eps, battery, cells, keys, explore_rng, W, t_max, out_obs,
+                                     out_action, out_reward, out_done, out_steps[:count], out_ft[:count])
+            train_flying[done_eps:done_eps + count] = out_ft[:count].mean(axis=1)
+            done_eps += count
+            starts = np.flatnonzero(out_action[:rows] >= 0)  # rows that begin a transition
+            m = starts.size
+            env_steps += m
+            idx = (head + np.arange(m)) % BUFFER
+            buf_obs[idx] = out_obs[starts]
+            buf_next[idx] = out_obs[starts + 1]
+            buf_act[idx] = (out_action[starts][:, None] // pow9[None, :]) % 9
+            buf_rew[idx] = out_reward[starts] * REWARD_SCALE
+            buf_done[idx] = out_done[starts]
+            head = (head + m) % BUFFER
+            size = min(BUFFER, size + m)
+            pending += m / STEPS_PER_UPDATE
+            while pending >= 1.0 and size >= BATCH:
+                pending -= 1.0
+                b = batch_rng.integers(size, size=BATCH)
+                o, o2, a, r, d = buf_obs[b], buf_next[b], buf_act[b], buf_rew[b], buf_done[b]
+                q_next_online = forward_all(weights, o2)[-1].reshape(BATCH, k, 9)
+                q_next_target = forward_all(target, o2)[-1].reshape(BATCH, k, 9)
+                a2 = q_next_online.argmax(axis=2)
+                nxt = np.take_along_axis(q_next_target, a2[:, :, None], axis=2)[:, :, 0].sum(axis=1)
+                y = r + gamma * np.where(d, 0.0, nxt)
+                acts = forward_all(weights, o)
+                q = acts[-1].reshape(BATCH, k, 9)
+                q_sa = np.take_along_axis(q, a[:, :, None], axis=2)[:, :, 0]
+                err = q_sa.sum(axis=1) - y
+                g_err = np.clip(err, -1.0, 1.0) / BATCH  # Huber's derivative
+                d_out = np.zeros((BATCH, k, 9))
+                np.put_along_axis(d_out, a[:, :, None], g_err[:, None, None] * np.ones((BATCH, k, 1)), axis=2)
+                opt.step(weights, _grads(weights, acts, d_out.reshape(BATCH, 9 * k)))
+                updates += 1
+                if updates % TARGET_EVERY == 0:
+                    target = [w.copy() for w in weights]
+            if bar is not None:
+                bar.update(count)
+                bar.set_postfix_str(f"greedy {curve_y[-1]:.2f} min, eps {eps:.2f}", refresh=False)
+    finally:
+        if bar is not None:
+            bar.close()
+    score = greedy_mean_flying_min(fa, weights, *eval_cond)
+    curve_x.append(done_eps)
+    curve_y.append(score)
+    if score > best_score:
+        best_score, best_weights = score, [w.copy() for w in weights]
+    seconds = time.perf_counter() - t0
+    net = NetworkPolicy(tuple(best_weights), k, {})
+    meta = {"learner": "dqn", "seed": int(seed), "episodes": int(episodes), "env_steps": int(env_steps),
+            "updates": int(updates), "seconds": round(seconds, 2),
+            "architecture": architecture_of(best_weights, k),
+            "parameters": {"hidden": list(hidden), "reward_scale": REWARD_SCALE, "learning_rate": LEARNING_RATE,
+                           "batch": BATCH, "buffer": BUFFER, "target_every": TARGET_EVERY, "eps_end": EPS_END,
+                           "eps_fraction": EPS_FRACTION, "steps_per_update": STEPS_PER_UPDATE, "gamma": gamma,
+                           "eval_every": EVAL_EVERY, "eval_episodes": EVAL_EPISODES},
+            "final_greedy_mean_flying_time_min": float(best_score),
+            "trainer": "sim.fleet.dqn (numpy; episodes by sim.fleet.engine.collect_kernel)"}
+    return DQNResult(net, np.array(curve_x), np.array(curve_y), train_flying, env_steps, updates, seconds, meta)
