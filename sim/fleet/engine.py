@@ -786,6 +786,8 @@ def train_kernel(q, visits, eps, alpha_table, gamma, rng, listed_cells, W, out_m
     dummyb = np.empty((1, 1))
     dummy1 = np.empty(1)
     dummya = np.empty(1, dtype=np.int64)
+    no_params = np.zeros(1)
+    no_sizes = np.zeros(1, dtype=np.int64)  # no network: layer sizes 0
     steps = 0
     for e in range(eps.shape[0]):
         for i in range(n):
@@ -810,7 +812,7 @@ def train_kernel(q, visits, eps, alpha_table, gamma, rng, listed_cells, W, out_m
             key = np.uint64(rng.random() * 9007199254740992.0)
         t, _ = run_episode(KIND_TABLE, q, battery, cells0, key, rng, dummya, W, ft, False,
                            dummy2, dummy2, dummyb, dummy1, dummy1, dummya, True, eps[e], alpha_table, gamma, visits,
-                           dummy1, dummya, dummyb)
+                           no_params, no_sizes, dummyb)
         steps += t
         total = 0.0
         for i in range(n):

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion import grid
+from companion import grid, network_policy
 from sim.fleet import engine as fe
 
 
@@ -162,23 +162,6 @@ def step(fa: fe.FleetArrays, s: FleetState, ja: int) -> FleetStep:
 
 
 def observation(fa: fe.FleetArrays, s: FleetState) -> np.ndarray:
-    """MODEL.md's observation for function approximation, float32: per charger (row, col) in [0, 1] and a
-    live flag; per rUAV battery / capacity (0 once gone), a live flag and (row, col) in [0, 1]."""
-    return observation_of(fa, s.charger_cells, ~dropped(fa, s), s.ruav_cells, s.battery_wh, s.live)
-
-
-def observation_of(fa: fe.FleetArrays, ccells, clive, rcells, battery, live) -> np.ndarray:
-    rs = max(1, fa.rows - 1)
-    cs = max(1, fa.cols - 1)
-    out = np.empty(3 * fa.n_chargers + 4 * fa.n_ruavs, dtype=np.float32)
-    for j in range(fa.n_chargers):
-        out[3 * j] = (ccells[j] // fa.cols) / rs
-        out[3 * j + 1] = (ccells[j] % fa.cols) / cs
-        out[3 * j + 2] = float(clive[j])
-    o = 3 * fa.n_chargers
-    for i in range(fa.n_ruavs):
-        out[o + 4 * i] = battery[i] / fa.capacity_wh if live[i] else 0.0
-        out[o + 4 * i + 1] = float(live[i])
-        out[o + 4 * i + 2] = (rcells[i] // fa.cols) / rs
-        out[o + 4 * i + 3] = (rcells[i] % fa.cols) / cs
-    return out
+    """MODEL.md's observation for function approximation (``companion.network_policy.observation``)."""
+    return network_policy.observation(fa.rows, fa.cols, fa.capacity_wh, s.charger_cells, ~dropped(fa, s),
+                                      s.ruav_cells, s.battery_wh, s.live)
