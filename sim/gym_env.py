@@ -1,5 +1,7 @@
 """Gymnasium env ``tuav/ChargingGrid-v0`` over the reference model (sim/model.py).
 
+Fleet missions (several chargers or moving rUAVs) get ``sim.fleet.envs.FleetGymEnv`` from the same id.
+
 Registered when this module is imported (``import sim.gym_env``); ``gymnasium.make`` can also
 import it itself: ``gymnasium.make("sim.gym_env:tuav/ChargingGrid-v0", mission=PATH)``.
 It is not registered on ``import sim``, so the command line does not pay for importing gymnasium.
@@ -137,9 +139,20 @@ class ChargingGridEnv(gym.Env):
         return "\n".join(rows) + f"\nt={s.t_s:.0f}s B=" + ",".join(f"{b:.1f}" for b in s.battery_wh) + "\n"
 
 
+def make_env(mission: str | Mission, render_mode: str | None = None) -> gym.Env:
+    """The env of a mission: ``ChargingGridEnv`` for one charger with static rUAVs (today's), else the
+    fleet env (``sim.fleet.envs.FleetGymEnv``: Box observation, MultiDiscrete joint action)."""
+    m = mission if isinstance(mission, Mission) else load_mission(mission)
+    if m.is_paper_shaped:
+        return ChargingGridEnv(m, render_mode=render_mode)
+    from sim.fleet.envs import FleetGymEnv
+
+    return FleetGymEnv(m, render_mode=render_mode)
+
+
 def register() -> None:
     if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="sim.gym_env:ChargingGridEnv")
+        gym.register(id=ENV_ID, entry_point="sim.gym_env:make_env")
 
 
 register()
