@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("sim.commands.simulate", "run one episode offline from given initial conditions"),
     "evaluate": ("sim.commands.evaluate", "compare policies on common random numbers"),
     "reproduce": ("sim.commands.reproduce", "regenerate the paper's figures and the results table"),
+    "fleet-reproduce": ("sim.commands.fleet_reproduce", "the fleet table and figures (beyond the paper)"),
     "mock-vehicle": ("sim.commands.mock_vehicle", "run the MAVLink mock multicopter (PX4 or ArduPilot flavour)"),
     "ruavs": ("sim.commands.ruavs", "emulate the mission's rUAVs' MAVLink battery telemetry"),
     "companion": ("companion.cli", "fly a trained policy through a MAVLink autopilot"),

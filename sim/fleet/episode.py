@@ -69,7 +69,12 @@ def parse_start_cells(mission, cells) -> np.ndarray:
 
 
 def resolve_fleet_policy(mission, fa: fe.FleetArrays, policy):
-    """(label, kind, masked table or network policy): a named baseline or a policy file for this mission."""
+    """(label, kind, masked table or network policy): a named baseline, a policy file for this mission, a
+    joint Q-table array or a network policy object."""
+    if isinstance(policy, np.ndarray):
+        return "q-table", fe.KIND_TABLE, mask_table(fa, policy)
+    if hasattr(policy, "weights"):
+        return "network", -1, policy
     name = str(policy)
     if name in _KINDS:
         return name, _KINDS[name], None

@@ -1,0 +1,33 @@
+"""``tuav fleet-reproduce``: the fleet table and figures (learners over seeds, every baseline, paired)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from companion.errors import UserError
+
+MISSIONS = ("fleet-2x6", "city-10x10", "mobile-5x5", "pair-3x3-dropout")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="results/fleet", help="output folder (default results/fleet)")
+    p.add_argument("--missions", nargs="+", default=list(MISSIONS), choices=MISSIONS, help="fleet missions")
+    p.add_argument("--seeds", type=int, default=5, help="training seeds 0..N-1 (default 5)")
+    p.add_argument("--episodes", type=int, default=10_000, help="common evaluation episodes (default 10000)")
+    p.add_argument("--dqn-episodes", type=int, default=None, help="DQN training episodes (default sim.fleet.dqn's)")
+    p.add_argument("--table-episodes", type=int, default=None, help="joint-table training episodes (default the "
+                                                                    "mission's qlearning.episodes)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.fleet.reproduce import reproduce
+
+    if args.seeds < 1 or args.episodes < 2:
+        raise UserError("--seeds: expected >= 1 and --episodes >= 2")
+    res = reproduce(Path(args.out), args.missions, list(range(args.seeds)), args.episodes, args.dqn_episodes,
+                    args.table_episodes, log=lambda s: print(s, file=sys.stderr, flush=True))
+    print(json.dumps({m["mission"]: round(m["policies"]["learned"]["mean_min"]["mean"], 3) for m in res["missions"]}))
+    return 0
