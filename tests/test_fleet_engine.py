@@ -18,6 +18,10 @@ from sim.fleet import reference as ref
 from sim.fleet.episode import record_episode, run_actions
 from sim.fleet.evaluate import FleetResult, compare_fleet, evaluate_fleet, sample_fleet_conditions
 
+# One worker runs every fleet test: the fleet kernels then compile once per test run, not once per
+# worker (numba's compile dominates these tests' time in a fresh clone).
+pytestmark = pytest.mark.xdist_group("fleet-kernels")
+
 ROOT = Path(__file__).resolve().parents[1]
 FLEETS = ("fleet-2x6", "mobile-5x5", "pair-3x3-dropout", "city-10x10")
 

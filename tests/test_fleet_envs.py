@@ -17,6 +17,10 @@ from sim.fleet import engine as fe
 from sim.fleet import reference as ref
 from sim.fleet.envs import FleetGymEnv, parallel_env
 
+# One worker runs every fleet test: the fleet kernels then compile once per test run, not once per
+# worker (numba's compile dominates these tests' time in a fresh clone).
+pytestmark = pytest.mark.xdist_group("fleet-kernels")
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "mission_configs"
 ENV_MISSIONS = ["fleet-2x6", "mobile-5x5", "pair-3x3-dropout", "city-10x10"]

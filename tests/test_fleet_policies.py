@@ -32,6 +32,10 @@ from sim.fleet import reference as ref
 from sim.fleet.episode import record_episode
 from sim.fleet.evaluate import evaluate_fleet, sample_fleet_conditions
 
+# One worker runs every fleet test: the fleet kernels then compile once per test run, not once per
+# worker (numba's compile dominates these tests' time in a fresh clone).
+pytestmark = pytest.mark.xdist_group("fleet-kernels")
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "mission_configs"
 FLEET = load_mission(CONFIGS / "fleet-2x6.yaml")

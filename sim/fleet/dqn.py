@@ -11,8 +11,10 @@ The learner (D, every choice here is the project's):
 - Q(o, a) = sum_k Q_k(o, a_k): one MLP (ReLU, hidden ``HIDDEN``) from MODEL.md's fleet observation
   to 9 values per charger (a value-decomposition, VDN-style, of the joint move); the joint move is
   chosen charger by charger under the joint-move rule (``companion.network_policy.choose_joint``);
-- double-DQN targets ``r * REWARD_SCALE + gamma * sum_k Q_target_k(o', argmax_a Q_k(o', a))``
-  (0 after the last step), Huber loss, Adam, a target network copied every ``TARGET_EVERY`` updates;
+- double-DQN targets ``r * REWARD_SCALE + gamma * sum_k Q_target_k(o', argmax_a Q_k(o', a))``, the
+  argmax over the moves available after the step (on the grid, into no other charger's cell)
+  (0 after the last step), Huber loss, Adam with the global gradient norm clipped at ``GRAD_CLIP``, a
+  target network copied every ``TARGET_EVERY`` updates;
 - epsilon-greedy exploration (the random policy's draws) linear from 1 to ``EPS_END`` over the first
   ``EPS_FRACTION`` of the episodes; a replay buffer of ``BUFFER`` transitions;
 - every ``EVAL_EVERY`` episodes the greedy network flies ``EVAL_EPISODES`` fixed training-stream
@@ -39,7 +41,8 @@ from sim.train import STREAM_TRAIN
 
 HIDDEN = (128, 128)
 REWARD_SCALE = 0.1
-LEARNING_RATE = 5e-4
+LEARNING_RATE = 1e-4
+GRAD_CLIP = 10.0  # global gradient norm
 BATCH = 256
 BUFFER = 200_000
 TARGET_EVERY = 1000
@@ -128,6 +131,26 @@ def _episodes(fa: fe.FleetArrays, mission, rng: np.random.Generator, count: int)
     return np.ascontiguousarray(battery), np.ascontiguousarray(cells, dtype=np.int64), keys
 
 
+def next_masks(fa: fe.FleetArrays, obs: np.ndarray) -> np.ndarray:
+    """bool [m, K, 9] from observations: per charger the on-grid moves that enter no other charger's cell
+    (a dropped charger: hover only); the cells are read back from the scaled (row, col)."""
+    k = fa.n_chargers
+    rows = np.rint(obs[:, 0:3 * k:3] * max(1, fa.rows - 1)).astype(np.int64)
+    cols = np.rint(obs[:, 1:3 * k:3] * max(1, fa.cols - 1)).astype(np.int64)
+    cells = rows * fa.cols + cols  # [m, K]
+    nxt = fa.next_cell[cells]  # [m, K, 9]
+    mask = nxt >= 0
+    for j in range(k):
+        for o in range(k):
+            if o != j:
+                mask[:, j, :] &= nxt[:, j, :] != cells[:, o, None]
+    dropped = obs[:, 2:3 * k:3] < 0.5
+    hover_only = np.zeros(9, dtype=bool)
+    hover_only[4] = True
+    mask = np.where(dropped[:, :, None], hover_only[None, None, :], mask)
+    return mask
+
+
 def greedy_mean_flying_min(fa: fe.FleetArrays, weights, battery, cells, keys) -> float:
     e = battery.shape[0]
     ft = np.empty((e, fa.n_ruavs))
@@ -166,6 +189,7 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
     buf_act = np.zeros((BUFFER, k), dtype=np.int64)
     buf_rew = np.zeros(BUFFER)
     buf_done = np.zeros(BUFFER, dtype=bool)
+    buf_mask = np.zeros((BUFFER, k, 9), dtype=bool)  # the moves each charger could take after the step
     size = 0
     head = 0
     out_obs = np.zeros((rows_per_collect, d_obs))
@@ -215,6 +239,7 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
             buf_act[idx] = (out_action[starts][:, None] // pow9[None, :]) % 9
             buf_rew[idx] = out_reward[starts] * REWARD_SCALE
             buf_done[idx] = out_done[starts]
+            buf_mask[idx] = next_masks(fa, out_obs[starts + 1])
             head = (head + m) % BUFFER
             size = min(BUFFER, size + m)
             pending += m / STEPS_PER_UPDATE
@@ -224,7 +249,9 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
                 o, o2, a, r, d = buf_obs[b], buf_next[b], buf_act[b], buf_rew[b], buf_done[b]
                 q_next_online = forward_all(weights, o2)[-1].reshape(BATCH, k, 9)
                 q_next_target = forward_all(target, o2)[-1].reshape(BATCH, k, 9)
-                a2 = q_next_online.argmax(axis=2)
+                # argmax over the moves available after the step only: the others are never taken, so
+                # never trained, and their arbitrary values would inflate every target
+                a2 = np.where(buf_mask[b], q_next_online, -np.inf).argmax(axis=2)
                 nxt = np.take_along_axis(q_next_target, a2[:, :, None], axis=2)[:, :, 0].sum(axis=1)
                 y = r + gamma * np.where(d, 0.0, nxt)
                 acts = forward_all(weights, o)
@@ -234,7 +261,11 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
                 g_err = np.clip(err, -1.0, 1.0) / BATCH  # Huber's derivative
                 d_out = np.zeros((BATCH, k, 9))
                 np.put_along_axis(d_out, a[:, :, None], g_err[:, None, None] * np.ones((BATCH, k, 1)), axis=2)
-                opt.step(weights, _grads(weights, acts, d_out.reshape(BATCH, 9 * k)))
+                grads = _grads(weights, acts, d_out.reshape(BATCH, 9 * k))
+                norm = np.sqrt(sum(float((g * g).sum()) for g in grads))
+                if norm > GRAD_CLIP:
+                    grads = [g * (GRAD_CLIP / norm) for g in grads]
+                opt.step(weights, grads)
                 updates += 1
                 if updates % TARGET_EVERY == 0:
                     target = [w.copy() for w in weights]
@@ -255,7 +286,7 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
             "updates": int(updates), "seconds": round(seconds, 2),
             "architecture": architecture_of(best_weights, k),
             "parameters": {"hidden": list(hidden), "reward_scale": REWARD_SCALE, "learning_rate": LEARNING_RATE,
-                           "batch": BATCH, "buffer": BUFFER, "target_every": TARGET_EVERY, "eps_end": EPS_END,
+                           "batch": BATCH, "grad_clip": GRAD_CLIP, "buffer": BUFFER, "target_every": TARGET_EVERY, "eps_end": EPS_END,
                            "eps_fraction": EPS_FRACTION, "steps_per_update": STEPS_PER_UPDATE, "gamma": gamma,
                            "eval_every": EVAL_EVERY, "eval_episodes": EVAL_EPISODES},
             "final_greedy_mean_flying_time_min": float(best_score),
