@@ -209,7 +209,7 @@ def kernel_args(fa: FleetArrays) -> tuple:
             np.array([fa.capacity_wh, fa.consumption_w, fa.reserve_wh, fa.step_s, fa.mu, fa.nu,
                       fa.init_lo_wh, fa.init_hi_wh, fa.step_s / 3600.0]),
             np.array([fa.rows, fa.cols, fa.levels, fa.tour_dwell, int(fa.paper_shaped)], dtype=np.int64),
-            *paper_tables(fa))
+            *paper_tables(fa), np.ascontiguousarray(fa.pair_w[:, fa.ruav_cell0]))
 
 
 def paper_tables(fa: FleetArrays) -> tuple[np.ndarray, np.ndarray]:
@@ -355,13 +355,16 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     after the last step) is recorded.
     """
     (pair_w, next_cell, avail, n_avail, ruav_cell0, mob_kind, path, path_len, every, walk_p, dropout_step,
-     tour, tour_len, level_pow, cell_pow, action_pow, fp, ip, delta_tab, harv_tab) = W
+     tour, tour_len, level_pow, cell_pow, action_pow, fp, ip, delta_tab, harv_tab, static_w) = W
     capacity_wh, consumption_w, reserve_wh, step_s, mu, nu = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5]
     wh_per_w = fp[8]
     cols, levels, dwell, paper = ip[1], ip[2], ip[3], ip[4] != 0
     n = battery0.shape[0]
     k = cells0.shape[0]
     na = action_pow[0] * 9
+    first_drop = dropout_step[0]
+    for j in range(k):
+        first_drop = min(first_drop, dropout_step[j])
     n_alpha = alpha_table.shape[0]
     level_wh = capacity_wh / levels
     cell_stride = 1
@@ -409,10 +412,10 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     t_s = 0.0
     total = 0.0
     while n_live > 0:
-        any_dropped = False
-        for j in range(k):
-            dropped[j] = t >= dropout_step[j]
-            any_dropped = any_dropped or dropped[j]
+        any_dropped = t >= first_drop
+        if any_dropped:
+            for j in range(k):
+                dropped[j] = t >= dropout_step[j]
         s = 0
         # ---- the chargers' joint move
         explore = False
@@ -657,9 +660,14 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 step_harvest = harv_tab[cur[0], i]
             else:
                 pr = 0.0
-                for j in range(k):
-                    if not dropped[j]:
-                        pr += pair_w[cur[j], rcell[i]]
+                if any_mobile:
+                    for j in range(k):
+                        if not dropped[j]:
+                            pr += pair_w[cur[j], rcell[i]]
+                else:  # static rUAVs: the same numbers from a [cells, n] table (one indirection less)
+                    for j in range(k):
+                        if not dropped[j]:
+                            pr += static_w[cur[j], i]
                 after = battery[i] + (pr - consumption_w) * wh_per_w
                 step_harvest = pr * wh_per_w
             after = min(after, capacity_wh)
