@@ -103,6 +103,8 @@ def summarise(run: MissionRun, mission) -> dict:
     nc = run.results["no-charge"].metric("mean_min").mean()
     mbf = run.results["most-battery-first"].metric("mean_min").mean()
     out["share_of_most_battery_first_gain"] = float((learned.metric("mean_min").mean() - nc) / (mbf - nc))
+    out["curves"] = [{"seed": s, "episodes": [int(x) for x in c[0]], "mean_min": [float(y) for y in c[1]]}
+                     for s, c in zip(run.seeds, run.curves, strict=True)]
     return out
 
 
@@ -132,39 +134,37 @@ def table_markdown(summaries: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def figures(runs: list[MissionRun], out: Path) -> list[Path]:
+def figures(summaries: list[dict], out: Path) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     paths = []
-    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.8), squeeze=False)
-    for ax, run in zip(axes[0], runs, strict=True):
+    fig, axes = plt.subplots(1, len(summaries), figsize=(4.2 * len(summaries), 3.8), squeeze=False)
+    for ax, sm in zip(axes[0], summaries, strict=True):
         names = ["learned", *FLEET_POLICY_NAMES]
-        means = [run.summary["policies"][n]["mean_min"]["mean"] for n in names]
-        ses = [run.summary["policies"][n]["mean_min"]["se"] for n in names]
+        means = [sm["policies"][n]["mean_min"]["mean"] for n in names]
+        ses = [sm["policies"][n]["mean_min"]["se"] for n in names]
         ax.bar(range(len(names)), means, yerr=ses, color=["C3"] + ["C0"] * (len(names) - 1))
         ax.set_xticks(range(len(names)), names, rotation=60, ha="right", fontsize=8)
-        lo = min(means)
-        ax.set_ylim(lo - 0.5, max(means) + 0.3)
-        ax.set_title(f"{run.name} ({run.learner})", fontsize=9)
+        ax.set_ylim(min(means) - 0.5, max(means) + 0.3)
+        ax.set_title(f"{sm['mission']} (learned: {sm['learner']})", fontsize=9)
         ax.set_ylabel("mean flying time (min)")
     fig.tight_layout()
     paths.append(out / "fleet_policies.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
-    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.4), squeeze=False)
-    for ax, run in zip(axes[0], runs, strict=True):
-        for seed, (x, y) in zip(run.seeds, run.curves, strict=True):
-            ax.plot(x, y, label=f"seed {seed}", lw=1)
+    fig, axes = plt.subplots(1, len(summaries), figsize=(4.2 * len(summaries), 3.4), squeeze=False)
+    for ax, sm in zip(axes[0], summaries, strict=True):
+        for c in sm["curves"]:
+            ax.plot(c["episodes"], c["mean_min"], label=f"seed {c['seed']}", lw=1)
         for ref_name, style in (("most-battery-first", "--"), ("static", ":")):
-            ax.axhline(run.summary["policies"][ref_name]["mean_min"]["mean"], ls=style, color="k", lw=0.8,
-                       label=ref_name)
+            ax.axhline(sm["policies"][ref_name]["mean_min"]["mean"], ls=style, color="k", lw=0.8, label=ref_name)
         ax.set_xlabel("training episodes")
-        ax.set_ylabel("greedy mean flying time (min)" if run.learner == "dqn" else "training mean flying time (min)")
-        ax.set_title(run.name, fontsize=9)
+        ax.set_ylabel("greedy mean flying time (min)" if sm["learner"] == "dqn" else "training mean flying time (min)")
+        ax.set_title(sm["mission"], fontsize=9)
         ax.legend(fontsize=6)
     fig.tight_layout()
     paths.append(out / "fleet_learning_curves.png")
@@ -225,14 +225,31 @@ def episode_figure(mission_name: str, policy, out: Path, battery=None, key: int 
 
 def reproduce(out: Path, missions: list[str], seeds: list[int], eval_episodes: int, dqn_episodes: int | None,
               table_episodes: int | None, log=print) -> dict:
+    """Train, evaluate and write ``fleet_<mission>.json`` per mission, then render everything in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    runs = [run_mission(m, seeds, eval_episodes, dqn_episodes, table_episodes, log=log) for m in missions]
-    summaries = [r.summary for r in runs]
+    for m in missions:
+        run = run_mission(m, seeds, eval_episodes, dqn_episodes, table_episodes, log=log)
+        run.summary["dqn_episodes"] = dqn_episodes
+        run.summary["table_episodes"] = table_episodes
+        (out / f"fleet_{m}.json").write_text(json.dumps(run.summary, indent=1) + "\n")
+    return render(out)
+
+
+def render(out: Path) -> dict:
+    """The table and the figures from every ``fleet_<mission>.json`` in ``out`` (missions may be run apart)."""
+    order = {m: i for i, m in enumerate(LEARNERS)}
+    summaries = sorted((json.loads(p.read_text()) for p in out.glob("fleet_*.json") if p.name != "fleet_results.json"),
+                       key=lambda s: order.get(s["mission"], 99))
     (out / "fleet_table.md").write_text(table_markdown(summaries) + "\n")
-    (out / "fleet_results.json").write_text(json.dumps({"missions": summaries, "seeds": seeds,
-                                                        "eval_episodes": eval_episodes, "dqn_episodes": dqn_episodes,
-                                                        "table_episodes": table_episodes}, indent=2) + "\n")
-    figures(runs, out)
-    for r in runs:
-        episode_figure(r.name, r.first_policy, out)
+    (out / "fleet_results.json").write_text(json.dumps({"missions": [
+        {k: v for k, v in s.items() if k != "curves"} for s in summaries]}, indent=1) + "\n")
+    figures(summaries, out)
+    for s in summaries:
+        policy = ROOT / "policies" / "fleet" / f"{s['mission']}-dqn-seed{s['seeds'][0]}.npz"
+        if s["learner"] == "dqn" and policy.exists():
+            episode_figure(s["mission"], str(policy), out)
+        elif s["learner"] == "table":
+            mission = load_mission(CONFIGS / f"{s['mission']}.yaml")
+            q = tabular.train_table(mission, "decay", seed=s["seeds"][0], episodes=s.get("table_episodes")).q
+            episode_figure(s["mission"], q, out)
     return {"missions": summaries}
