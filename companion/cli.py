@@ -94,6 +94,10 @@ def run(args) -> int:
     from companion.signing import load_signing_key
 
     mission = load_mission(args.mission)
+    if not mission.is_paper_shaped:  # fleets and moving rUAVs are offline only (docs/fleets.md)
+        raise UserError(f"{mission.source}: the companion flies one charger over static rUAVs; this mission is a "
+                        f"fleet mission (chargers: {mission.n_chargers}, moving rUAVs: "
+                        f"{'no' if mission.ruavs_static else 'yes'}), flown offline only")
     policy = load_policy(args.policy, mission)  # refuses a policy for another mission
     _check_args(args, mission)
     secret = load_signing_key(args.signing_key_file)

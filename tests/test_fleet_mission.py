@@ -143,3 +143,13 @@ def test_cli_fleet_config_error_exit_2(tmp_path):
                        check=False, capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert str(path) in r.stderr and "ruavs[1].path[0]" in r.stderr
+
+
+def test_companion_refuses_fleet_missions(capsys):
+    from sim.cli import main
+
+    rc = main(["companion", "--policy", str(ROOT / "policies" / "scenario-1.npz"), "--mission",
+               str(CONFIGS / "fleet-2x6.yaml"), "--autopilot", "udpin:127.0.0.1:14999",
+               "--ruav-link", "udpin:127.0.0.1:14998"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "fleet mission (chargers: 2" in err and "offline only" in err
