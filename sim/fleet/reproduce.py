@@ -205,7 +205,8 @@ def episode_figure(mission_name: str, policy, out: Path, battery=None, key: int 
     a1.set_xlim(0, g.cols)
     a1.set_ylim(0, g.rows)
     a1.set_aspect("equal")
-    a1.set_title(f"{mission_name}: chargers' paths ({ep['policy']})", fontsize=9)
+    label = Path(ep["policy"]).stem if str(ep["policy"]).endswith(".npz") else ep["policy"]
+    a1.set_title(f"{mission_name}: chargers' paths ({label}); squares: rUAVs' start cells", fontsize=9)
     a1.legend(fontsize=7, loc="upper right")
     t = np.array([s["t_s"] for s in ep["steps"]]) / 60.0
     b = np.array([s["battery_wh"] for s in ep["steps"]])
