@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +26,7 @@ import numpy as np
 
 from companion import grid
 from companion.errors import UserError
+from companion.policy_file import write_npz_atomically
 
 FORMAT_NAME = "tuav-network-policy"
 FORMAT_VERSION = 1
@@ -134,21 +133,11 @@ def save_network_policy(path: str | Path, network: NetworkPolicy, mission, train
     meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "mission": mission.name,
             "fingerprint": mission.fingerprint(), "architecture": arch, "weights_sha256": weights_sha256(weights),
             "training": training}
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     arrays = {}
     for li in range(len(weights) // 2):
         arrays[f"w{li}"] = weights[2 * li]
         arrays[f"b{li}"] = weights[2 * li + 1]
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_npz_atomically(path, meta, **arrays)
 
 
 def load_network_policy(path: str | Path, mission=None) -> NetworkPolicy:

@@ -54,12 +54,18 @@ def save_policy(path: str | Path, q: np.ndarray, mission, training: dict[str, An
         "training": training,
         "q_sha256": q_sha256(q),
     }
+    return write_npz_atomically(path, meta, q=q)
+
+
+def write_npz_atomically(path: str | Path, meta: dict[str, Any], **arrays: np.ndarray) -> Path:
+    """``meta`` (as a JSON string) and ``arrays`` in one .npz, through a temp file and a rename, so an
+    interrupted write never leaves a broken file (tables and network policies alike)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, q=q, meta=np.array(json.dumps(meta, sort_keys=True)))
+            np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
