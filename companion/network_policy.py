@@ -26,7 +26,7 @@ import numpy as np
 
 from companion import grid
 from companion.errors import UserError
-from companion.policy_file import write_npz_atomically
+from companion.policy_file import check_fingerprint, write_npz_atomically
 
 FORMAT_NAME = "tuav-network-policy"
 FORMAT_VERSION = 1
@@ -207,12 +207,7 @@ def load_network_policy(path: str | Path, mission=None) -> NetworkPolicy:
 
 
 def check_network_matches(policy: NetworkPolicy, mission) -> None:
-    want = mission.fingerprint()
-    got = policy.meta["fingerprint"]
-    if got != want:
-        diffs = [k for k in sorted(set(want) | set(got)) if want.get(k) != got.get(k)]
-        detail = "; ".join(f"{k}: policy {got.get(k)!r}, mission {want.get(k)!r}" for k in diffs)
-        raise UserError(f"{policy.path}: policy was trained for another mission ({mission.source}): {detail}")
+    check_fingerprint(policy.path, policy.meta, mission)
     size = observation_size(mission.n_chargers, mission.n_ruavs)
     if policy.layer_sizes[0] != size or policy.n_chargers != mission.n_chargers:
         raise UserError(f"{policy.path}: network takes {policy.layer_sizes[0]} inputs and {policy.n_chargers} heads, "

@@ -120,13 +120,19 @@ def load_policy(path: str | Path, mission=None) -> Policy:
     return Policy(q=q, meta=meta, path=p)
 
 
-def check_policy_matches(policy: Policy, mission) -> None:
+def check_fingerprint(path: str, meta: dict, mission) -> None:
+    """Refuse a policy (table or network) whose recorded mission fingerprint is not ``mission``'s,
+    naming every key that differs."""
     want = mission.fingerprint()
-    got = policy.meta["fingerprint"]
+    got = meta["fingerprint"]
     if got != want:
         diffs = [k for k in sorted(set(want) | set(got)) if want.get(k) != got.get(k)]
         detail = "; ".join(f"{k}: policy {got.get(k)!r}, mission {want.get(k)!r}" for k in diffs)
-        raise UserError(f"{policy.path}: policy was trained for another mission ({mission.source}): {detail}")
+        raise UserError(f"{path}: policy was trained for another mission ({mission.source}): {detail}")
+
+
+def check_policy_matches(policy: Policy, mission) -> None:
+    check_fingerprint(policy.path, policy.meta, mission)
     states, moves = mission.table_shape
     if policy.q.shape[1] != moves:
         raise UserError(f"{policy.path}: 'q' has {policy.q.shape[1]} (joint) moves, mission {mission.source} has "
