@@ -93,6 +93,21 @@ class Failsafe:
     command_timeout_s: float
 
 
+@dataclass(frozen=True)
+class HoverError:
+    """(D) The charger's measured hover error about its cell setpoint (docs/model.md, "Hover error").
+
+    Offsets: horizontal isotropic normal with ``E[dn^2 + de^2] = horizontal_rms_m^2``, vertical
+    (up, charger above its setpoint) normal with this mean and standard deviation. Only the offline
+    model uses it (the expected power); the companion flies the setpoints as ever.
+    """
+
+    horizontal_rms_m: float
+    vertical_sd_m: float
+    vertical_mean_m: float = 0.0
+    measured_on: str = ""  # where the figures come from (free text, e.g. the tool's log list)
+
+
 MOBILITY_KINDS = ("static", "path", "random_walk")
 
 
@@ -137,6 +152,7 @@ class Mission:
     source: str = "<memory>"
     chargers: Chargers = Chargers()
     ruav_mobility: tuple[Mobility, ...] = ()  # one per rUAV; empty: all static
+    hover_error: HoverError | None = None  # None: the charger hovers exactly at its setpoint
 
     @property
     def n_ruavs(self) -> int:
@@ -207,6 +223,8 @@ class Mission:
         d = dataclasses.asdict(self)
         d.pop("source")
         d.pop("ruav_mobility")
+        if d["hover_error"] is None:  # a mission without one keeps its config as it was
+            d.pop("hover_error")
         chargers = d.pop("chargers")
         d["ruavs"] = [{"cell": list(c)} for c in d.pop("ruav_cells")]
         for i, item in enumerate(d["ruavs"]):
@@ -300,9 +318,16 @@ SCHEMA["chargers"] = {
     "tour_dwell": Field("int", positive=True, default=5),
     "dropout_steps": Field("opt_int_list", nullable=True, default=None),
 }
+SCHEMA["hover_error"] = {
+    "horizontal_rms_m": Field("float", lo=0.0),
+    "vertical_sd_m": Field("float", lo=0.0),
+    "vertical_mean_m": Field("float", default=0.0),
+    "measured_on": Field("str", default=""),
+}
 TOP_LEVEL = ("name", "grid", "ruavs", "radio", "battery", "step_s", "reward", "qlearning", "deployment", "failsafe",
-             "chargers")
+             "chargers", "hover_error")
 OPTIONAL_SECTIONS = ("deployment", "failsafe", "chargers")  # every key in them has a default
+ABSENT_IS_NONE = ("hover_error",)  # optional sections whose absence means "none", not the defaults
 RUAV_KEYS = ("cell", "mobility", "path", "every", "p")
 
 
@@ -400,11 +425,13 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
     src = source
     if not isinstance(data, dict):
         raise UserError(f"{src}: expected a YAML mapping with keys {', '.join(TOP_LEVEL)}")
-    _check_keys(src, "", data, TOP_LEVEL, [k for k in TOP_LEVEL if k not in OPTIONAL_SECTIONS])
+    _check_keys(src, "", data, TOP_LEVEL,
+                [k for k in TOP_LEVEL if k not in OPTIONAL_SECTIONS and k not in ABSENT_IS_NONE])
     if not isinstance(data["name"], str):
         raise _err(src, "name", f"expected a string, got {data['name']!r}")
     step_s = _check_value(src, "step_s", Field("float", positive=True), data["step_s"])
-    s = {name: _section(src, name, data.get(name)) for name in SCHEMA}
+    s = {name: _section(src, name, data.get(name)) for name in SCHEMA
+         if name not in ABSENT_IS_NONE or data.get(name) is not None}
 
     ruavs = data["ruavs"]
     if not isinstance(ruavs, list) or not ruavs:
@@ -436,6 +463,7 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
         source=src,
         chargers=Chargers(**s["chargers"]),
         ruav_mobility=tuple(mobility) if any(m.kind != "static" for m in mobility) else (),
+        hover_error=HoverError(**s["hover_error"]) if "hover_error" in s else None,
     )
     check_model(mission, src)
     return mission
@@ -525,6 +553,25 @@ def check_fleet(m: Mission, src: str) -> None:
                                                "(the last cell back to the first too)")
 
 
+def check_hover_error(m: Mission, src: str) -> None:
+    """A hover error the expected-power model covers: one charger, static rUAVs, the charger above them."""
+    he = m.hover_error
+    if he is None:
+        return
+    if not m.is_paper_shaped:
+        raise _err(src, "hover_error", "only for one charger and static rUAVs (the fleet engine's power table "
+                                       "does not model it)")
+    if he.horizontal_rms_m > m.grid.cell_size_m / 2:
+        raise _err(src, "hover_error.horizontal_rms_m",
+                   f"{he.horizontal_rms_m} m is more than half a cell ({m.grid.cell_size_m / 2} m): the charger "
+                   "would not be hovering over its cell")
+    h = m.radio.separation_m
+    if abs(he.vertical_mean_m) + 3.0 * he.vertical_sd_m >= h:
+        raise _err(src, "hover_error.vertical_sd_m",
+                   f"|vertical_mean_m| + 3 * vertical_sd_m = {abs(he.vertical_mean_m) + 3.0 * he.vertical_sd_m:.3g} m "
+                   f"must be below radio.separation_m ({h} m): the model keeps the charger above the rUAVs")
+
+
 def check_model(m: Mission, src: str) -> None:
     """Cross-field rules: rUAVs on the grid and apart, battery ranges, an episode that ends."""
     g = m.grid
@@ -559,6 +606,7 @@ def check_model(m: Mission, src: str) -> None:
         raise _err(src, "deployment.ruav_system_ids", f"expected distinct ids in 1..255, got {list(d.ruav_system_ids)}")
     if d.start_cell is not None and not (0 <= d.start_cell[0] < g.rows and 0 <= d.start_cell[1] < g.cols):
         raise _err(src, "deployment.start_cell", f"{list(d.start_cell)} is outside the {g.rows} x {g.cols} grid")
+    check_hover_error(m, src)
     f = m.failsafe
     if f.altitude_min_m >= f.altitude_max_m:
         raise _err(src, "failsafe.altitude_min_m", f"must be below failsafe.altitude_max_m ({f.altitude_max_m})")

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion import grid
-from companion.power import harvest_power_table
+from companion.errors import UserError
+from sim.hover_power import expected_harvest_power_table
 
 # The reference policies (docs/model.md, "Reference policies"), by the names the CLI and the evaluator take.
 POLICY_NAMES = ("random", "static", "oracle", "no-charge")
@@ -25,7 +26,8 @@ class ModelArrays:
     cols: int
     n_ruavs: int
     levels: int
-    harvest_w: np.ndarray  # float64 [cells, n_ruavs]: Pr for each charger cell and rUAV
+    harvest_w: np.ndarray  # float64 [cells, n_ruavs]: Pr for each charger cell and rUAV (its expectation
+    # over the mission's hover error, if it has one: sim/hover_power.py)
     next_cell: np.ndarray  # int64 [cells, 9]: -1 where an action is unavailable
     capacity_wh: float
     consumption_w: float
@@ -56,9 +58,13 @@ def longest_episode_s(m: ModelArrays) -> float:
 
 def model_arrays(mission) -> ModelArrays:
     g, b = mission.grid, mission.battery
+    harvest_w = expected_harvest_power_table(mission)
+    if mission.hover_error is not None and harvest_w.max() >= b.consumption_w:  # the loader checked the nominal
+        raise UserError(f"{mission.source}: hover_error: the expected overhead power {harvest_w.max():.3g} W must be "
+                        f"below battery.consumption_w ({b.consumption_w} W), or the episode never ends")
     return ModelArrays(
         rows=g.rows, cols=g.cols, n_ruavs=mission.n_ruavs, levels=b.levels,
-        harvest_w=harvest_power_table(mission),
+        harvest_w=harvest_w,
         next_cell=grid.transition_table(g.rows, g.cols),
         capacity_wh=b.capacity_wh, consumption_w=b.consumption_w, reserve_wh=b.reserve_wh,
         init_lo_wh=b.init_range_wh[0], init_hi_wh=b.init_range_wh[1],

@@ -1,0 +1,157 @@
+"""The charger's hover error measured from companion flight logs (``tuav hover-error LOG ...``).
+
+A companion log directory holds ``flight_log.jsonl`` (each decision's vehicle time and position
+setpoint, the episode start, the rUAVs leaving) and ``flight.tlog`` (every MAVLink frame, among
+them the autopilot's LOCAL_POSITION_NED). The offsets are position minus setpoint, during the
+episode (from its first decision until the last rUAV left), at hover: once the setpoint has not
+changed for ``settle_s`` vehicle seconds, so a hop between cells is not counted as hover error.
+Their figures make a mission's ``hover_error`` block (docs/model.md, "Hover error").
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from companion.errors import UserError
+from companion.flight_log import LOG_NAME, TLOG_NAME
+
+AUTOPILOT_SYSID = 1
+DEFAULT_SETTLE_S = 5.0
+
+
+@dataclass(frozen=True)
+class HoverOffsets:
+    """Offsets (m) of every hover sample: north, east, up (up: the charger above its setpoint)."""
+
+    north: np.ndarray
+    east: np.ndarray
+    up: np.ndarray
+    episode_s: float  # vehicle seconds of episode in the logs
+    hover_s: float  # of which at hover (setpoint unchanged for settle_s)
+    logs: tuple[str, ...]
+
+    @property
+    def horizontal(self) -> np.ndarray:
+        return np.hypot(self.north, self.east)
+
+
+def _read_flight_log(path: Path) -> list[dict]:
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as e:
+        raise UserError(f"{path}: cannot read the companion's flight log: {e}") from None
+    out = []
+    for n, line in enumerate(lines, 1):
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            raise UserError(f"{path}: line {n}: not JSON (expected one object a line)") from None
+        if isinstance(rec, dict):
+            out.append(rec)
+    return out
+
+
+def _setpoints(log_dir: Path) -> tuple[list[float], list[tuple[float, float, float]], float, float]:
+    """Decision times and setpoints, and the episode's [start, end] in vehicle seconds."""
+    recs = _read_flight_log(log_dir / LOG_NAME)
+    times, setpoints = [], []
+    for rec in recs:
+        sp = rec.get("setpoint_ned")
+        if rec.get("type") == "decision" and isinstance(sp, list) and len(sp) == 3:
+            times.append(float(rec["t_vehicle_s"]))
+            setpoints.append(tuple(float(x) for x in sp))
+    if not times:
+        raise UserError(f"{log_dir / LOG_NAME}: no decisions with a setpoint: not a flown episode")
+    left = [float(r["t_vehicle_s"]) for r in recs if r.get("type") == "event" and r.get("event") == "ruav_left"
+            and isinstance(r.get("t_vehicle_s"), (int, float))]
+    end = max(left) if left else times[-1]
+    return times, setpoints, times[0], end
+
+
+def _positions(tlog: Path) -> list[tuple[float, float, float, float]]:
+    """(vehicle s, north, east, down) of every LOCAL_POSITION_NED the autopilot sent."""
+    from companion.mavlink import mavutil
+
+    if not tlog.exists():
+        raise UserError(f"{tlog}: no such file (the companion writes it beside {LOG_NAME})")
+    out = []
+    mlog = mavutil.mavlink_connection(str(tlog))
+    try:
+        while True:
+            m = mlog.recv_match(type="LOCAL_POSITION_NED")
+            if m is None:
+                break
+            if m.get_srcSystem() == AUTOPILOT_SYSID:
+                out.append((m.time_boot_ms / 1000.0, float(m.x), float(m.y), float(m.z)))
+    finally:
+        mlog.close()
+    return out
+
+
+def measure(log_dirs: list[str | Path], settle_s: float = DEFAULT_SETTLE_S) -> HoverOffsets:
+    """Hover offsets pooled over the given companion log directories."""
+    if not settle_s >= 0:
+        raise UserError(f"--settle-s: expected a number >= 0, got {settle_s}")
+    north, east, up = [], [], []
+    episode_s = hover_s = 0.0
+    for d in map(Path, log_dirs):
+        if not d.is_dir():
+            raise UserError(f"{d}: not a directory (expected a companion log directory with {LOG_NAME})")
+        times, setpoints, t_start, t_end = _setpoints(d)
+        # when each decision's setpoint was first commanded (a hover decision keeps the time of the move)
+        since = []
+        for k, sp in enumerate(setpoints):
+            since.append(since[-1] if k and sp == setpoints[k - 1] else times[k])
+        pos = [p for p in _positions(d / TLOG_NAME) if t_start <= p[0] <= t_end]
+        episode_s += t_end - t_start
+        prev_t = None
+        for t, n, e, z in pos:
+            k = bisect.bisect_right(times, t) - 1
+            if t - since[k] < settle_s:
+                prev_t = None
+                continue
+            sn, se, sz = setpoints[k]
+            north.append(n - sn)
+            east.append(e - se)
+            up.append(sz - z)  # NED: down is positive
+            if prev_t is not None:
+                hover_s += t - prev_t
+            prev_t = t
+    if len(north) < 2:
+        raise UserError(f"{', '.join(map(str, log_dirs))}: fewer than 2 hover samples (LOCAL_POSITION_NED "
+                        f"with the setpoint unchanged for {settle_s:g} s) during the episode")
+    return HoverOffsets(np.array(north), np.array(east), np.array(up), episode_s, hover_s,
+                        tuple(str(d) for d in log_dirs))
+
+
+def hover_error_figures(off: HoverOffsets) -> dict[str, float]:
+    """The mission's ``hover_error`` keys (docs/model.md): horizontal RMS, vertical mean and sd."""
+    return {
+        "horizontal_rms_m": float(math.sqrt(np.mean(off.north**2 + off.east**2))),
+        "vertical_mean_m": float(np.mean(off.up)),
+        "vertical_sd_m": float(np.std(off.up)),
+    }
+
+
+def format_block(off: HoverOffsets, label: str) -> str:
+    """A ``hover_error:`` YAML block for a mission, with the figures behind it as comments."""
+    f = hover_error_figures(off)
+    hz = off.horizontal
+    lines = [
+        f"# {len(hz)} hover samples, {off.hover_s:.0f} s of {off.episode_s:.0f} s of episode, from {len(off.logs)} "
+        f"flight log(s)",
+        f"# horizontal offset: median {np.median(hz):.3f} m, p95 {np.percentile(hz, 95):.3f} m; vertical |offset|: "
+        f"median {np.median(np.abs(off.up)):.3f} m, p95 {np.percentile(np.abs(off.up), 95):.3f} m",
+        "hover_error:",
+        f"  horizontal_rms_m: {f['horizontal_rms_m']:.3f}",
+        f"  vertical_mean_m: {f['vertical_mean_m']:.3f}",
+        f"  vertical_sd_m: {f['vertical_sd_m']:.3f}",
+        f"  measured_on: {json.dumps(label)}",
+    ]
+    return "\n".join(lines) + "\n"
