@@ -14,7 +14,7 @@ EXTRAS := --extra sim --extra dev --extra cluster
 export UV_PYTHON_DOWNLOADS := never
 export UV_PROJECT_ENVIRONMENT := $(VENV)
 
-.PHONY: demo test bench faults lint lock clean sitl
+.PHONY: demo test bench faults lint lock clean sitl sitl-accuracy
 
 $(UV): tools/uv-requirements.txt
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "Python 3.11+ needed, found " + sys.version'
@@ -58,3 +58,8 @@ clean:
 # the binaries are missing. One worker: each SITL already takes a core.
 sitl: $(STAMP)
 	$(BIN)/python -m pytest -m sitl -q -p no:cacheprovider
+
+# Short scenario-1, -2, -3 missions (5 battery sets each) on both SITLs vs `tuav simulate` (the
+# hover-error model on PX4 SIH): results/sitl_accuracy.md. 30 flights, about half an hour.
+sitl-accuracy: $(STAMP)
+	$(BIN)/python -m sim.sitl_accuracy --out results/sitl_accuracy.md

@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "mock-vehicle": ("sim.commands.mock_vehicle", "run the MAVLink mock multicopter (PX4 or ArduPilot flavour)"),
     "ruavs": ("sim.commands.ruavs", "emulate the mission's rUAVs' MAVLink battery telemetry"),
     "companion": ("companion.cli", "fly a trained policy through a MAVLink autopilot"),
+    "hover-error": ("sim.commands.hover_error", "measure the charger's hover error from companion flight logs "
+                                                "(a mission's hover_error block)"),
     "demo": ("sim.commands.demo", "end-to-end demo: mock vehicle + rUAV emulator + companion on loopback"),
 }
 
