@@ -108,6 +108,22 @@ class HoverError:
     measured_on: str = ""  # where the figures come from (free text, e.g. the tool's log list)
 
 
+@dataclass(frozen=True)
+class Transit:
+    """(D) The charger's measured hop between cells (docs/model.md, "Transit").
+
+    A step that starts with a move from cell a to cell b: each rUAV harvests b's power for
+    ``step_s - lost_s`` and a's for ``kept_s`` seconds (power-weighted times of the real hop), per hop
+    kind: orthogonal (one cell side) or diagonal.
+    """
+
+    orthogonal_lost_s: float
+    orthogonal_kept_s: float
+    diagonal_lost_s: float
+    diagonal_kept_s: float
+    measured_on: str = ""
+
+
 MOBILITY_KINDS = ("static", "path", "random_walk")
 
 
@@ -153,6 +169,7 @@ class Mission:
     chargers: Chargers = Chargers()
     ruav_mobility: tuple[Mobility, ...] = ()  # one per rUAV; empty: all static
     hover_error: HoverError | None = None  # None: the charger hovers exactly at its setpoint
+    transit: Transit | None = None  # None: the charger moves between cells at once
 
     @property
     def n_ruavs(self) -> int:
@@ -223,8 +240,9 @@ class Mission:
         d = dataclasses.asdict(self)
         d.pop("source")
         d.pop("ruav_mobility")
-        if d["hover_error"] is None:  # a mission without one keeps its config as it was
-            d.pop("hover_error")
+        for key in ABSENT_IS_NONE:  # a mission without them keeps its config as it was
+            if d[key] is None:
+                d.pop(key)
         chargers = d.pop("chargers")
         d["ruavs"] = [{"cell": list(c)} for c in d.pop("ruav_cells")]
         for i, item in enumerate(d["ruavs"]):
@@ -324,10 +342,17 @@ SCHEMA["hover_error"] = {
     "vertical_mean_m": Field("float", default=0.0),
     "measured_on": Field("str", default=""),
 }
+SCHEMA["transit"] = {
+    "orthogonal_lost_s": Field("float", lo=0.0),
+    "orthogonal_kept_s": Field("float", lo=0.0),
+    "diagonal_lost_s": Field("float", lo=0.0),
+    "diagonal_kept_s": Field("float", lo=0.0),
+    "measured_on": Field("str", default=""),
+}
 TOP_LEVEL = ("name", "grid", "ruavs", "radio", "battery", "step_s", "reward", "qlearning", "deployment", "failsafe",
-             "chargers", "hover_error")
+             "chargers", "hover_error", "transit")
 OPTIONAL_SECTIONS = ("deployment", "failsafe", "chargers")  # every key in them has a default
-ABSENT_IS_NONE = ("hover_error",)  # optional sections whose absence means "none", not the defaults
+ABSENT_IS_NONE = ("hover_error", "transit")  # optional sections whose absence means "none", not the defaults
 RUAV_KEYS = ("cell", "mobility", "path", "every", "p")
 
 
@@ -464,6 +489,7 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
         chargers=Chargers(**s["chargers"]),
         ruav_mobility=tuple(mobility) if any(m.kind != "static" for m in mobility) else (),
         hover_error=HoverError(**s["hover_error"]) if "hover_error" in s else None,
+        transit=Transit(**s["transit"]) if "transit" in s else None,
     )
     check_model(mission, src)
     return mission
@@ -572,6 +598,22 @@ def check_hover_error(m: Mission, src: str) -> None:
                    f"must be below radio.separation_m ({h} m): the model keeps the charger above the rUAVs")
 
 
+def check_transit(m: Mission, src: str) -> None:
+    """A transit term the model covers: one charger, static rUAVs, 0 <= kept <= lost <= step."""
+    tr = m.transit
+    if tr is None:
+        return
+    if not m.is_paper_shaped:
+        raise _err(src, "transit", "only for one charger and static rUAVs (the fleet engine does not model it)")
+    for kind in ("orthogonal", "diagonal"):
+        lost, kept = getattr(tr, f"{kind}_lost_s"), getattr(tr, f"{kind}_kept_s")
+        if lost > m.step_s:
+            raise _err(src, f"transit.{kind}_lost_s", f"{lost} s is longer than the step (step_s {m.step_s} s)")
+        if kept > lost:
+            raise _err(src, f"transit.{kind}_kept_s", f"{kept} s is more than {kind}_lost_s ({lost} s): the charger "
+                                                      "cannot harvest over both cells at once")
+
+
 def check_model(m: Mission, src: str) -> None:
     """Cross-field rules: rUAVs on the grid and apart, battery ranges, an episode that ends."""
     g = m.grid
@@ -607,6 +649,7 @@ def check_model(m: Mission, src: str) -> None:
     if d.start_cell is not None and not (0 <= d.start_cell[0] < g.rows and 0 <= d.start_cell[1] < g.cols):
         raise _err(src, "deployment.start_cell", f"{list(d.start_cell)} is outside the {g.rows} x {g.cols} grid")
     check_hover_error(m, src)
+    check_transit(m, src)
     f = m.failsafe
     if f.altitude_min_m >= f.altitude_max_m:
         raise _err(src, "failsafe.altitude_min_m", f"must be below failsafe.altitude_max_m ({f.altitude_max_m})")

@@ -1,5 +1,6 @@
-# Scenario 1 for PX4 SIH: scenario-1.yaml plus the charger's hover error measured on PX4 SIH (the
-# `hover_error` section, docs/model.md "Hover error"). Same name, so the shipped scenario-1 policy flies it.
+# Scenario 1 for PX4 SIH: scenario-1.yaml plus PX4 SIH's measured hover error and hop between cells
+# (the `hover_error` and `transit` sections, docs/model.md). Same name and fingerprint, so the shipped
+# scenario-1 policy flies it; the companion and the rUAV emulator ignore both sections.
 name: scenario-1
 grid:
   rows: 3
@@ -53,15 +54,20 @@ failsafe:
   altitude_max_m: 50.0
   command_retries: 3              # COMMAND_LONG resends without an ACK, then fail
   command_timeout_s: 1.0
-# (D) PX4 SIH (v1.16.0-alpha0, ../shared/sitl) does not hold the charger exactly on its OFFBOARD
-# setpoint; at h = 1 m the Friis power is sensitive to that. `tuav simulate` and `tuav evaluate`
-# then use the expected power over these offsets; the companion flies the same setpoints as ever.
-# Measured with `tuav hover-error` on three calibration flights at 5x (scenario-1, -2, -3, batteries
-# 22.5/21.5/23.5 and 23.2/22.8/23.6 Wh), not the flights of results/sitl_accuracy.md:
-# 12680 hover samples, 633 s of 779 s of episode (the rest: the 5 s after each setpoint change);
-# horizontal offset median 0.313 m, p95 0.822 m; vertical |offset| median 0.095 m, p95 0.279 m.
+# (D) Measured with `tuav hover-error --mission mission_configs/scenario-1.yaml` on three calibration
+# flights of PX4 SIH (v1.16.0-alpha0, ../shared/sitl) at 5x: scenario-1 (batteries 22.5/21.5/23.5 Wh),
+# scenario-2 and -3 (23.2/22.8/23.6 Wh); none of them is in results/sitl_accuracy.md.
+# Hover: 6880 samples, 343 s of 779 s of episode (15 s after each setpoint change left out);
+# horizontal offset median 0.296 m, p95 0.811 m; vertical |offset| median 0.101 m, p95 0.286 m.
 hover_error:
-  horizontal_rms_m: 0.431         # sqrt(E[dn^2 + de^2]), isotropic normal
-  vertical_mean_m: 0.027          # up: the charger hovers this much above its setpoint on average
-  vertical_sd_m: 0.140
-  measured_on: "PX4 SIH 5x, tuav hover-error --settle-s 5 on 3 calibration flights (2026-12-15)"
+  horizontal_rms_m: 0.401         # sqrt(E[dn^2 + de^2]), isotropic normal
+  vertical_mean_m: 0.037          # up: the charger hovers this much above its setpoint on average
+  vertical_sd_m: 0.147
+  measured_on: "PX4 SIH 5x, tuav hover-error, 3 calibration flights (2026-12-15)"
+# Hops: 3 orthogonal, 23 diagonal, at the mission's 12 m/s and 8 m/s2 (set on the autopilot).
+transit:
+  orthogonal_lost_s: 1.77         # seconds of the new cell's power a one-cell hop costs
+  orthogonal_kept_s: 0.87         # seconds of the old cell's power still received on the way
+  diagonal_lost_s: 2.82
+  diagonal_kept_s: 0.74
+  measured_on: "PX4 SIH 5x, tuav hover-error, 3 calibration flights (2026-12-15)"

@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from companion import grid
+from companion.errors import UserError
 from sim.model import ModelArrays, model_arrays
 
 # The grid's constants and its action rule, as numba sees them: module globals are folded into
@@ -50,6 +51,9 @@ class EngineArrays:
 
 def engine_arrays(mission_or_arrays) -> EngineArrays:
     m = mission_or_arrays if isinstance(mission_or_arrays, ModelArrays) else model_arrays(mission_or_arrays)
+    if m.step_power_w is not None:  # the kernels take the power of the new cell only
+        raise UserError("the mission's transit term is modelled by `tuav simulate` and the reference step "
+                        "(sim/model.py), not by the compiled engine (evaluate, train): drop transit: for them")
     cells = m.n_cells
     avail = np.full((cells, grid.N_ACTIONS), -1, dtype=np.int64)
     n_avail = np.zeros(cells, dtype=np.int64)

@@ -127,7 +127,7 @@ def simulate_episode(mission, policy, battery_wh, start_cell, seed: int = 0) -> 
     pol = policy if isinstance(policy, ResolvedPolicy) else resolve_policy(mission, policy)
     m = model.model_arrays(mission)
     if not pol.charges:
-        m = dataclasses.replace(m, harvest_w=np.zeros_like(m.harvest_w))
+        m = dataclasses.replace(m, harvest_w=np.zeros_like(m.harvest_w), step_power_w=None)
     b0 = check_batteries(mission, battery_wh)
     asked_cell = parse_start_cell(mission, start_cell)
     cell0 = asked_cell if pol.fixed_start_cell is None else pol.fixed_start_cell

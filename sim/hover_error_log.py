@@ -1,11 +1,19 @@
-"""The charger's hover error measured from companion flight logs (``tuav hover-error LOG ...``).
+"""The charger's hover error and hops measured from companion flight logs (``tuav hover-error LOG ...``).
 
 A companion log directory holds ``flight_log.jsonl`` (each decision's vehicle time and position
 setpoint, the episode start, the rUAVs leaving) and ``flight.tlog`` (every MAVLink frame, among
 them the autopilot's LOCAL_POSITION_NED). The offsets are position minus setpoint, during the
 episode (from its first decision until the last rUAV left), at hover: once the setpoint has not
-changed for ``settle_s`` vehicle seconds, so a hop between cells is not counted as hover error.
+changed for ``settle_s`` (15) vehicle seconds, so a hop between cells is not counted as hover error
+(ArduCopter's approach to a new setpoint takes ~10 s to settle to its 0.02 m: those seconds belong
+to the hop, the ``transit`` block below).
 Their figures make a mission's ``hover_error`` block (docs/model.md, "Hover error").
+
+The hops make its ``transit`` block (docs/model.md, "Transit"): for every step that starts with a
+move from cell a to cell b, the power-weighted seconds the charger spends over a and over b, as
+seen by receivers h under the two setpoints (``h^2 / max(h^2, d^2)``, the Friis shape relative to
+the overhead power): ``kept_s`` is the one over a, ``lost_s`` the step's length minus the one over
+b (divided by the hover error's overhead factor, which the model applies on its own).
 """
 
 from __future__ import annotations
@@ -22,7 +30,7 @@ from companion.errors import UserError
 from companion.flight_log import LOG_NAME, TLOG_NAME
 
 AUTOPILOT_SYSID = 1
-DEFAULT_SETTLE_S = 5.0
+DEFAULT_SETTLE_S = 15.0
 
 
 @dataclass(frozen=True)
@@ -128,6 +136,69 @@ def measure(log_dirs: list[str | Path], settle_s: float = DEFAULT_SETTLE_S) -> H
                         f"with the setpoint unchanged for {settle_s:g} s) during the episode")
     return HoverOffsets(np.array(north), np.array(east), np.array(up), episode_s, hover_s,
                         tuple(str(d) for d in log_dirs))
+
+
+@dataclass(frozen=True)
+class Hops:
+    """Per hop kind (orthogonal, diagonal): the lost and kept seconds of every measured hop."""
+
+    lost_s: dict[str, list[float]]
+    kept_s: dict[str, list[float]]
+
+
+def measure_hops(log_dirs: list[str | Path], mission, overhead: float = 1.0) -> Hops:
+    """The hops of full-length steps in the given logs (see the module's docstring)."""
+    h = mission.radio.separation_m
+    lost: dict[str, list[float]] = {"orthogonal": [], "diagonal": []}
+    kept: dict[str, list[float]] = {"orthogonal": [], "diagonal": []}
+    for d in map(Path, log_dirs):
+        times, setpoints, _t_start, t_end = _setpoints(d)
+        pos = np.array(_positions(d / TLOG_NAME))
+        if pos.size == 0:
+            continue
+        for k in range(1, len(times)):
+            a, b = setpoints[k - 1], setpoints[k]
+            if a == b:
+                continue
+            t0, t1 = times[k], times[k + 1] if k + 1 < len(times) else t_end
+            if t1 - t0 < 0.9 * mission.step_s:
+                continue  # the episode ended within the step
+            sel = pos[(pos[:, 0] >= t0) & (pos[:, 0] <= t1)]
+            if len(sel) < 10:
+                continue
+            dn, de = abs(b[0] - a[0]), abs(b[1] - a[1])
+            kind = "diagonal" if min(dn, de) > 0.5 * mission.grid.cell_size_m else "orthogonal"
+
+            def over(sp, sel=sel):
+                d2 = (sel[:, 1] - sp[0]) ** 2 + (sel[:, 2] - sp[1]) ** 2 + (sel[:, 3] - (sp[2] + h)) ** 2
+                return float(np.trapezoid(h**2 / np.maximum(d2, h**2), sel[:, 0]))
+
+            kept[kind].append(over(a))
+            lost[kind].append((t1 - t0) - over(b) / overhead)
+    return Hops(lost, kept)
+
+
+def transit_figures(hops: Hops) -> dict[str, float]:
+    """The mission's ``transit`` keys; a kind with no hop measured takes the other kind's figures."""
+    out = {}
+    for kind, other in (("orthogonal", "diagonal"), ("diagonal", "orthogonal")):
+        src = kind if hops.lost_s[kind] else other
+        if not hops.lost_s[src]:
+            raise UserError("no hop between cells in a full-length step of these logs: nothing to measure "
+                            "the transit from")
+        lost = max(0.0, float(np.mean(hops.lost_s[src])))
+        out[f"{kind}_lost_s"] = lost
+        out[f"{kind}_kept_s"] = min(lost, max(0.0, float(np.mean(hops.kept_s[src]))))
+    return out
+
+
+def format_transit_block(hops: Hops, label: str) -> str:
+    f = transit_figures(hops)
+    counts = ", ".join(f"{len(hops.lost_s[k])} {k}" for k in ("orthogonal", "diagonal"))
+    lines = [f"# hops measured: {counts} (a kind with none takes the other's figures)", "transit:"]
+    lines += [f"  {k}: {v:.2f}" for k, v in f.items()]
+    lines.append(f"  measured_on: {json.dumps(label)}")
+    return "\n".join(lines) + "\n"
 
 
 def hover_error_figures(off: HoverOffsets) -> dict[str, float]:

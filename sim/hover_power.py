@@ -32,6 +32,16 @@ def _normal_nodes(mean: float, sd: float) -> tuple[np.ndarray, np.ndarray]:
     return mean + sd * x, w / math.sqrt(2.0 * math.pi)
 
 
+def overhead_factor(he, h: float) -> float:
+    """E[Pr] / Pr directly over an rUAV, for a hover error ``he`` at separation ``h``."""
+    s = he.horizontal_rms_m / math.sqrt(2.0)
+    xh, wh = _normal_nodes(0.0, s)
+    xv, wv = _normal_nodes(he.vertical_mean_m, he.vertical_sd_m)
+    d2 = xh[:, None, None] ** 2 + xh[None, :, None] ** 2 + ((h + xv) ** 2)[None, None, :]
+    weight = wh[:, None, None] * wh[None, :, None] * wv[None, None, :]
+    return float((weight * h**2 / np.maximum(d2, h**2)).sum())
+
+
 def expected_harvest_power_table(mission) -> np.ndarray:
     """float64 [cells, n_ruavs]: E[Pr] over the mission's hover error; the nominal table without one."""
     he = mission.hover_error

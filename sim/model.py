@@ -13,6 +13,7 @@ import numpy as np
 from companion import grid
 from companion.errors import UserError
 from sim.hover_power import expected_harvest_power_table
+from sim.transit_power import step_power_table
 
 # The reference policies (docs/model.md, "Reference policies"), by the names the CLI and the evaluator take.
 POLICY_NAMES = ("random", "static", "oracle", "no-charge")
@@ -39,6 +40,9 @@ class ModelArrays:
     nu: float
     centre_cell: int
     ruav_cells: np.ndarray  # int64 [n_ruavs] cell index of each rUAV
+    # float64 [cells, 9, n_ruavs]: the mean power over a step from a cell with an action, the hop
+    # included (the mission's transit term, sim/transit_power.py); None: the charger moves at once
+    step_power_w: np.ndarray | None = None
 
     @property
     def n_cells(self) -> int:
@@ -62,15 +66,17 @@ def model_arrays(mission) -> ModelArrays:
     if mission.hover_error is not None and harvest_w.max() >= b.consumption_w:  # the loader checked the nominal
         raise UserError(f"{mission.source}: hover_error: the expected overhead power {harvest_w.max():.3g} W must be "
                         f"below battery.consumption_w ({b.consumption_w} W), or the episode never ends")
+    next_cell = grid.transition_table(g.rows, g.cols)
     return ModelArrays(
         rows=g.rows, cols=g.cols, n_ruavs=mission.n_ruavs, levels=b.levels,
         harvest_w=harvest_w,
-        next_cell=grid.transition_table(g.rows, g.cols),
+        next_cell=next_cell,
         capacity_wh=b.capacity_wh, consumption_w=b.consumption_w, reserve_wh=b.reserve_wh,
         init_lo_wh=b.init_range_wh[0], init_hi_wh=b.init_range_wh[1],
         step_s=mission.step_s, mu=mission.reward.mu, nu=mission.reward.nu,
         centre_cell=grid.centre_cell(g.rows, g.cols),
         ruav_cells=np.array(mission.ruav_cell_indices, dtype=np.int64),
+        step_power_w=step_power_table(mission, harvest_w, next_cell),
     )
 
 
@@ -121,7 +127,7 @@ def available(m: ModelArrays, cell: int) -> np.ndarray:
 
 def step(m: ModelArrays, s: EpisodeState, action: int) -> StepResult:
     """Move, then hold the new cell for one step of T seconds; mutates ``s``."""
-    new_cell = int(m.next_cell[s.cell, action])
+    old_cell, new_cell = s.cell, int(m.next_cell[s.cell, action])
     if new_cell < 0:
         raise ValueError(f"action {action} ({grid.ACTION_NAMES[action]}) is unavailable in cell {s.cell}")
     s.cell = new_cell
@@ -130,7 +136,7 @@ def step(m: ModelArrays, s: EpisodeState, action: int) -> StepResult:
     for i in range(m.n_ruavs):
         if not s.live[i]:
             continue
-        pr = m.harvest_w[new_cell, i]
+        pr = m.harvest_w[new_cell, i] if m.step_power_w is None else m.step_power_w[old_cell, action, i]
         after = min(m.capacity_wh, s.battery_wh[i] + (pr - m.consumption_w) * m.step_s / 3600.0)
         if after < m.reserve_wh:
             # Leaves at the interpolated crossing time; harvests only until then.

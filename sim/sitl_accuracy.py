@@ -2,10 +2,13 @@
 
 Short scenario-1, -2 and -3 missions (5 battery sets each, episodes of 1-4 min) flown by
 ``tuav demo --autopilot-sitl`` on ArduCopter SITL and PX4 SIH, each compared with ``tuav simulate``
-from the same batteries and start cell: every rUAV's flying time within 0.25 min, the total harvest
-within 10 % on ArduCopter (the plain model) and within 5 % on PX4 of the hover-error model (the
-mission with PX4 SIH's measured ``hover_error`` block, ``mission_configs/scenario-1-px4-sih.yaml``;
-docs/model.md, "Hover error"). The table goes to results/sitl_accuracy.md.
+from the same batteries and start cell, twice: the plain model, and the autopilot's model (the
+scenario plus the autopilot's measured ``hover_error`` and ``transit`` blocks, from
+``mission_configs/scenario-1-px4-sih.yaml`` and ``scenario-1-arducopter-sitl.yaml``; docs/model.md,
+"Hover error" and "Transit"). A flight passes with every rUAV's flying time within 0.25 min and the
+total harvest within 10 % (ArduCopter) or 5 % (PX4) of the autopilot's model. The table goes to
+results/sitl_accuracy.md; each flight's ``tuav demo --json`` object is kept beside its logs, and
+``--recompare DIR`` rebuilds the table from them against the current models (no flying).
 
     python -m sim.sitl_accuracy [--autopilot px4|ardupilot] [--scenario N] [--sets K] [--out FILE]
 """
@@ -13,6 +16,7 @@ docs/model.md, "Hover error"). The table goes to results/sitl_accuracy.md.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -26,8 +30,10 @@ from companion.mission import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "mission_configs"
-# PX4 SIH's hover error, measured with `tuav hover-error` on calibration flights (not these ones).
-PX4_HOVER_MISSION = MISSIONS / "scenario-1-px4-sih.yaml"
+# Each autopilot's measured blocks, from `tuav hover-error` on calibration flights (not these ones).
+MODEL_MISSION = {"ardupilot": MISSIONS / "scenario-1-arducopter-sitl.yaml",
+                 "px4": MISSIONS / "scenario-1-px4-sih.yaml"}
+MODEL_BLOCKS = ("hover_error", "transit")
 AUTOPILOTS = ("ardupilot", "px4")
 SCENARIOS = (1, 2, 3)
 # The autopilots' own speed-ups (../shared/sitl/README.md: ArduCopter reaches 10x on 2 cores, PX4
@@ -43,8 +49,7 @@ BATTERY_SETS = (
 )
 FLYING_TOL_MIN = 0.25
 HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.05}
-# What the harvest is compared with: the plain model on ArduCopter, the hover-error model on PX4.
-REFERENCE = {"ardupilot": "plain", "px4": "hover-error"}
+NAME = {"ardupilot": "ArduCopter SITL", "px4": "PX4 SIH"}
 
 
 @dataclass(frozen=True)
@@ -58,53 +63,77 @@ def flights(autopilots=AUTOPILOTS, scenarios=SCENARIOS, sets: int = len(BATTERY_
     return [Flight(a, s, BATTERY_SETS[k]) for a in autopilots for s in scenarios for k in range(sets)]
 
 
-def hover_error_block() -> dict:
-    """PX4 SIH's ``hover_error`` mapping, as shipped in its scenario-1 variant."""
-    data = yaml.safe_load(PX4_HOVER_MISSION.read_text(encoding="utf-8"))
-    return data["hover_error"]
+def model_blocks(autopilot: str) -> dict:
+    """The autopilot's measured ``hover_error`` / ``transit`` mappings, as shipped in its scenario-1 variant."""
+    data = yaml.safe_load(MODEL_MISSION[autopilot].read_text(encoding="utf-8"))
+    return {k: data[k] for k in MODEL_BLOCKS if k in data}
 
 
-def mission_path(autopilot: str, scenario: int, work_dir: Path) -> Path:
-    """The mission flown: the shipped scenario, on PX4 with the hover-error block added (same policy)."""
-    base = MISSIONS / f"scenario-{scenario}.yaml"
-    if REFERENCE[autopilot] == "plain":
-        return base
-    data = yaml.safe_load(base.read_text(encoding="utf-8"))
-    data["hover_error"] = hover_error_block()
+def model_mission_path(autopilot: str, scenario: int, work_dir: Path) -> Path:
+    """The scenario with the autopilot's blocks added (same name and fingerprint: the shipped policy flies it)."""
+    data = yaml.safe_load((MISSIONS / f"scenario-{scenario}.yaml").read_text(encoding="utf-8"))
+    data.update(model_blocks(autopilot))
     p = Path(work_dir) / f"scenario-{scenario}-{autopilot}.yaml"
     p.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return p
 
 
 def fly(f: Flight, log_dir: Path) -> dict:
-    """One flight and its comparison: a row of the table."""
+    """One flight (the autopilot's model mission: the companion and the emulator ignore its blocks) and
+    its comparison: a row of the table. The demo's --json object goes to ``log_dir/demo.json``."""
     from sim.demo import DemoOptions, run_demo
-    from sim.episode import simulate_episode
 
     log_dir.mkdir(parents=True, exist_ok=True)
-    mpath = mission_path(f.autopilot, f.scenario, log_dir)
+    mpath = model_mission_path(f.autopilot, f.scenario, log_dir)
     out = run_demo(DemoOptions(mission_path=mpath, autopilot_sitl=f.autopilot, speedup=SPEEDUP[f.autopilot],
                                batteries_wh=list(f.batteries), log_dir=log_dir / "demo"),
                    say=lambda _text: None)
-    e2e, sim, run = out["e2e"], out["sim"], out["run"]
+    (log_dir / "demo.json").write_text(json.dumps({"flight": [f.autopilot, f.scenario, list(f.batteries)],
+                                                   "demo": out}, default=str), encoding="utf-8")
+    return compare(f, out, log_dir)
+
+
+def compare(f: Flight, out: dict, log_dir: Path) -> dict:
+    """A flight's ``tuav demo --json`` object against ``tuav simulate`` (plain and the autopilot's model)
+    from the same batteries and start cell."""
+    from sim.episode import simulate_episode
+
+    e2e, run = out["e2e"], out["run"]
+    start = tuple(run["start_cell"])
     plain = simulate_episode(load_mission(MISSIONS / f"scenario-{f.scenario}.yaml"), run["policy"],
-                             run["battery_wh"], tuple(run["start_cell"]))
+                             run["battery_wh"], start)
+    model = simulate_episode(load_mission(model_mission_path(f.autopilot, f.scenario, log_dir)), run["policy"],
+                             run["battery_wh"], start)
     ft_diff = [None if a is None else a - b
-               for a, b in zip(e2e["flying_time_min"], sim["flying_time_min"], strict=True)]
+               for a, b in zip(e2e["flying_time_min"], model["flying_time_min"], strict=True)]
     harvest = e2e["harvested_wh"]
-    gap = None if harvest is None else harvest / sim["harvested_wh"] - 1.0
+    gap = None if harvest is None else harvest / model["harvested_wh_total"] - 1.0
     gap_plain = None if harvest is None else harvest / plain["harvested_wh_total"] - 1.0
     ok = (bool(e2e["completed"]) and all(d is not None and abs(d) <= FLYING_TOL_MIN for d in ft_diff)
           and gap is not None and abs(gap) <= HARVEST_TOL[f.autopilot])
     return {
         "scenario": f"scenario-{f.scenario}", "autopilot": f.autopilot, "batteries": list(f.batteries),
-        "reference": REFERENCE[f.autopilot], "completed": bool(e2e["completed"]), "passed": ok,
-        "flying_time_e2e_min": e2e["flying_time_min"], "flying_time_sim_min": sim["flying_time_min"],
+        "completed": bool(e2e["completed"]), "passed": ok,
+        "flying_time_e2e_min": e2e["flying_time_min"], "flying_time_model_min": model["flying_time_min"],
         "flying_time_diff_min": ft_diff,
-        "harvest_e2e_wh": harvest, "harvest_reference_wh": sim["harvested_wh"],
+        "harvest_e2e_wh": harvest, "harvest_model_wh": model["harvested_wh_total"],
         "harvest_plain_wh": plain["harvested_wh_total"], "harvest_gap": gap, "harvest_gap_plain": gap_plain,
-        "speedup": SPEEDUP[f.autopilot], "wall_s": run["wall_s"], "log_dir": str(log_dir),
+        "moves": sum(1 for st in model["steps"] if st["action"] != 4),
+        "steps": len(model["steps"]),
+        "speedup": run["speedup"], "wall_s": run["wall_s"], "log_dir": str(log_dir),
     }
+
+
+def recompare(base: Path) -> list[dict]:
+    """Rows rebuilt from the ``demo.json`` files a run left under ``base`` (no flying)."""
+    rows = []
+    for p in sorted(Path(base).glob("*/demo.json")):
+        rec = json.loads(p.read_text(encoding="utf-8"))
+        a, s, b = rec["flight"]
+        rows.append(compare(Flight(a, int(s), tuple(b)), rec["demo"], p.parent))
+    if not rows:
+        raise UserError(f"--recompare {base}: no */demo.json under it (a sitl-accuracy run's --log-dir)")
+    return rows
 
 
 def _signed(x, nd: int = 3, pct: bool = False) -> str:
@@ -113,36 +142,68 @@ def _signed(x, nd: int = 3, pct: bool = False) -> str:
     return f"{100 * x:+.1f} %" if pct else f"{x:+.{nd}f}"
 
 
-def format_table(rows: list[dict], when: str, total_wall_s: float) -> str:
-    n_pass = sum(r["passed"] for r in rows)
-    hover = hover_error_block()
+def _blocks_text(autopilot: str) -> str:
+    b = model_blocks(autopilot)
+    parts = []
+    if "hover_error" in b:
+        he = b["hover_error"]
+        parts.append(f"hover error {he['horizontal_rms_m']} m RMS horizontal, vertical {he['vertical_mean_m']:+} m "
+                     f"mean / {he['vertical_sd_m']} m sd")
+    if "transit" in b:
+        tr = b["transit"]
+        parts.append(f"transit lost/kept {tr['orthogonal_lost_s']}/{tr['orthogonal_kept_s']} s (orthogonal hop), "
+                     f"{tr['diagonal_lost_s']}/{tr['diagonal_kept_s']} s (diagonal)")
+    return "; ".join(parts) or "none"
+
+
+def format_table(rows: list[dict], when: str, total_wall_s: float | None) -> str:
     lines = [
         "# End to end on the real autopilots vs the offline model",
         "",
         f"`make sitl-accuracy` ({when}): `tuav demo --autopilot-sitl` with each scenario's shipped policy, short "
         "episodes (initial batteries 21-23.5 Wh), compared with `tuav simulate` from the same batteries and start "
-        f"cell. Limits: every rUAV within {FLYING_TOL_MIN} min; harvest within "
-        f"{HARVEST_TOL['ardupilot']:.0%} of the plain model on ArduCopter SITL, within {HARVEST_TOL['px4']:.0%} of "
-        "the hover-error model on PX4 SIH (the mission plus PX4 SIH's measured `hover_error`: horizontal RMS "
-        f"{hover['horizontal_rms_m']} m, vertical mean {hover['vertical_mean_m']} m, sd {hover['vertical_sd_m']} m; "
-        "docs/model.md, \"Hover error\"). The model's flying times are the reference's.",
+        "cell: the plain model, and the autopilot's model (the scenario plus the autopilot's measured blocks, "
+        "docs/model.md \"Hover error\" and \"Transit\", measured on calibration flights that are not in this "
+        f"table). A flight passes when it completes, every rUAV is within {FLYING_TOL_MIN} min of the autopilot's "
+        f"model and the harvest within {HARVEST_TOL['ardupilot']:.0%} (ArduCopter) or {HARVEST_TOL['px4']:.0%} "
+        "(PX4) of it.",
         "",
-        f"{n_pass} of {len(rows)} flights pass; {total_wall_s / 60:.1f} min of wall time "
-        f"({total_wall_s / max(1, len(rows)):.0f} s a flight, SITL start-up included).",
+    ]
+    for a in AUTOPILOTS:
+        mine = [r for r in rows if r["autopilot"] == a]
+        if not mine:
+            continue
+        tol = HARVEST_TOL[a]
+        n_model = sum(r["passed"] for r in mine)
+        n_plain = sum(r["completed"] and r["harvest_gap_plain"] is not None and abs(r["harvest_gap_plain"]) <= tol
+                      for r in mine)
+        lines.append(f"- {NAME[a]} ({mine[0]['speedup']:g}x; its model: {_blocks_text(a)}): {n_model} of {len(mine)} "
+                     f"pass; harvest within {tol:.0%} of the plain model: {n_plain} of {len(mine)}.")
+    if total_wall_s is not None:
+        lines.append(f"- Wall time: {total_wall_s / 60:.1f} min for {len(rows)} flights "
+                     f"({total_wall_s / max(1, len(rows)):.0f} s a flight, SITL start-up and landing included).")
+    lines += [
         "",
-        "| mission | autopilot | speed-up | batteries Wh | outcome | flying time e2e - sim (min) | harvest e2e Wh "
-        "| model Wh | e2e / model - 1 | plain model Wh | e2e / plain - 1 | wall s |",
+        "| mission | autopilot | batteries Wh | moves / steps | outcome | flying time e2e - model (min) "
+        "| harvest e2e Wh | model Wh | e2e / model - 1 | plain Wh | e2e / plain - 1 | wall s |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         outcome = "PASS" if r["passed"] else ("FAIL" if r["completed"] else "FAIL (not completed)")
         e2e = "-" if r["harvest_e2e_wh"] is None else f"{r['harvest_e2e_wh']:.4f}"
         lines.append(
-            f"| {r['scenario']} | {r['autopilot']} | {r['speedup']:g} | {'/'.join(f'{b:g}' for b in r['batteries'])} "
-            f"| {outcome} | {', '.join(_signed(d) for d in r['flying_time_diff_min'])} | {e2e} "
-            f"| {r['harvest_reference_wh']:.4f} ({r['reference']}) | {_signed(r['harvest_gap'], pct=True)} "
+            f"| {r['scenario']} | {r['autopilot']} | {'/'.join(f'{b:g}' for b in r['batteries'])} "
+            f"| {r['moves']} / {r['steps']} | {outcome} | {', '.join(_signed(d) for d in r['flying_time_diff_min'])} "
+            f"| {e2e} | {r['harvest_model_wh']:.4f} | {_signed(r['harvest_gap'], pct=True)} "
             f"| {r['harvest_plain_wh']:.4f} | {_signed(r['harvest_gap_plain'], pct=True)} | {r['wall_s']:.0f} |")
     return "\n".join(lines) + "\n"
+
+
+def _line(k: int, n: int, row: dict) -> str:
+    return (f"[{k}/{n}] {row['scenario']} {row['autopilot']} {row['batteries']}: "
+            f"{'PASS' if row['passed'] else 'FAIL'}, harvest {_signed(row['harvest_gap'], pct=True)} (model) "
+            f"{_signed(row['harvest_gap_plain'], pct=True)} (plain), flying time "
+            f"{', '.join(_signed(d) for d in row['flying_time_diff_min'])} min, {row['wall_s']:.0f} s")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,7 +214,25 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"battery sets per scenario (default {len(BATTERY_SETS)})")
     p.add_argument("--out", default=str(ROOT / "results" / "sitl_accuracy.md"), help="the table (Markdown)")
     p.add_argument("--log-dir", default=None, help="keep every flight's logs here (default: a temp dir)")
+    p.add_argument("--recompare", default=None, metavar="DIR",
+                   help="no flying: rebuild the table from a run's --log-dir against the current models")
     args = p.parse_args(argv)
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    try:
+        if args.recompare is not None:
+            rows = recompare(Path(args.recompare))
+            Path(args.out).write_text(format_table(rows, f"recompared {when} from {args.recompare}", None),
+                                      encoding="utf-8")
+            for k, row in enumerate(rows):
+                print(_line(k + 1, len(rows), row), file=sys.stderr)
+            return 0 if all(r["passed"] for r in rows) else 1
+        return _fly_all(args, when)
+    except UserError as e:
+        print(f"sitl-accuracy: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _fly_all(args, when: str) -> int:
     from sim.standins.sitl import missing_reason
 
     todo = flights(args.autopilot or AUTOPILOTS, args.scenario or SCENARIOS, args.sets)
@@ -163,20 +242,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sitl-accuracy: {a}: did not run: {why}", file=sys.stderr)
             return 2
     base = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="tuav-sitl-accuracy-"))
-    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     rows = []
     wall0 = time.monotonic()
     try:
         for k, f in enumerate(todo):
-            row = fly(f, base / f"{k:02d}-{f.autopilot}-scenario-{f.scenario}")
-            rows.append(row)
-            print(f"[{k + 1}/{len(todo)}] {row['scenario']} {row['autopilot']} {row['batteries']}: "
-                  f"{'PASS' if row['passed'] else 'FAIL'}, harvest {_signed(row['harvest_gap'], pct=True)} "
-                  f"({row['reference']}), flying time {', '.join(_signed(d) for d in row['flying_time_diff_min'])} "
-                  f"min, {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
-    except UserError as e:
-        print(f"sitl-accuracy: error: {e}", file=sys.stderr)
-        return 2
+            rows.append(fly(f, base / f"{k:02d}-{f.autopilot}-scenario-{f.scenario}"))
+            print(_line(k + 1, len(todo), rows[-1]), file=sys.stderr, flush=True)
     finally:
         if rows:
             Path(args.out).write_text(format_table(rows, when, time.monotonic() - wall0), encoding="utf-8")

@@ -3,23 +3,31 @@ ArduCopter SITL (short scenario-1 episodes: batteries 22.5/21.5/23.5 Wh, 1.8-4.2
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from sim.commands.demo import format_summary
 from sim.demo import DemoOptions, run_demo
 from tests.sitl_support import require_sitl
 
+ROOT = Path(__file__).resolve().parents[1]
 BATTERIES = [22.5, 21.5, 23.5]
-# The harvest gap on PX4 SIH: it hovers 0.29 m (median) off the setpoint, and at h = 1 m the Friis
-# power falls fast with that offset (measured -14..-16 %, docs/end-to-end.md). ArduCopter: ~1-3 %.
-HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.25}
+# PX4 SIH hovers ~0.3 m (median) off the setpoint, and at h = 1 m the Friis power falls fast with that
+# offset (-24 % against the plain model here): on PX4 the comparison is with the hover-error model,
+# the mission with PX4 SIH's measured hover_error (docs/model.md, "Hover error"). ArduCopter hovers
+# within ~0.02 m: the plain model.
+MISSION = {"ardupilot": ROOT / "mission_configs" / "scenario-1.yaml",
+           "px4": ROOT / "mission_configs" / "scenario-1-px4-sih.yaml"}
+HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.05}
 
 
 @pytest.mark.sitl
 @pytest.mark.parametrize("autopilot,speedup", [("ardupilot", 10.0), ("px4", 5.0)])
 def test_demo_on_real_autopilot_matches_simulation(tmp_path, autopilot, speedup):
     require_sitl(autopilot)
-    out = run_demo(DemoOptions(autopilot_sitl=autopilot, speedup=speedup, batteries_wh=BATTERIES,
+    out = run_demo(DemoOptions(mission_path=MISSION[autopilot], autopilot_sitl=autopilot, speedup=speedup,
+                               batteries_wh=BATTERIES,
                                log_dir=tmp_path, timeout_s=240.0))
     text = format_summary(out)
     e2e, sim = out["e2e"], out["sim"]
