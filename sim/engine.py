@@ -52,8 +52,8 @@ class EngineArrays:
 def engine_arrays(mission_or_arrays) -> EngineArrays:
     m = mission_or_arrays if isinstance(mission_or_arrays, ModelArrays) else model_arrays(mission_or_arrays)
     if m.step_power_w is not None:  # the kernels take the power of the new cell only
-        raise UserError("the mission's transit term is modelled by `tuav simulate` and the reference step "
-                        "(sim/model.py), not by the compiled engine (evaluate, train): drop transit: for them")
+        raise UserError("transit: the hop between cells is modelled by `tuav simulate` (the reference step), not by "
+                        "the compiled engine of evaluate and train; use the mission without its transit section")
     cells = m.n_cells
     avail = np.full((cells, grid.N_ACTIONS), -1, dtype=np.int64)
     n_avail = np.zeros(cells, dtype=np.int64)

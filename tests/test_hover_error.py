@@ -1,7 +1,9 @@
-"""The optional ``hover_error`` mission section: validation, the expected-power table, the log tool.
+"""The optional ``hover_error`` and ``transit`` mission sections: validation, the model's power
+tables, the reference step, the log tool (``tuav hover-error``).
 
-docs/model.md, "Hover error": with it the model's power table is E[Pr] over the charger's measured
-hover offsets; without it every number is today's, bit for bit.
+docs/model.md, "Hover error" and "Transit": with them the model's power is E[Pr] over the charger's
+measured hover offsets, and a step that starts with a hop loses / keeps the measured seconds;
+without them every number is today's, bit for bit.
 """
 
 from __future__ import annotations
@@ -19,16 +21,18 @@ import yaml
 
 from companion.errors import UserError
 from companion.mavlink import mavlink
-from companion.mission import HoverError, load_mission, mission_from_dict
+from companion.mission import HoverError, Transit, load_mission, mission_from_dict
 from companion.power import harvest_power_table, received_power_w
 from sim import model
+from sim.engine import engine_arrays
 from sim.episode import simulate_episode
-from sim.hover_error_log import format_block, hover_error_figures, measure
+from sim.hover_error_log import format_block, hover_error_figures, measure, measure_hops, transit_figures
 from sim.hover_power import expected_harvest_power_table
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN1 = ROOT / "mission_configs" / "scenario-1.yaml"
 PX4_VARIANT = ROOT / "mission_configs" / "scenario-1-px4-sih.yaml"
+ARDU_VARIANT = ROOT / "mission_configs" / "scenario-1-arducopter-sitl.yaml"
 BASE = yaml.safe_load(SCEN1.read_text())
 POLICY = str(ROOT / "policies" / "scenario-1.npz")
 PX4_LIKE = HoverError(horizontal_rms_m=0.43, vertical_sd_m=0.14, vertical_mean_m=0.03)
@@ -40,6 +44,13 @@ def _with(**block) -> dict:
     return d
 
 
+def _transit(**block) -> dict:
+    d = copy.deepcopy(BASE)
+    d["transit"] = {"orthogonal_lost_s": 2.0, "orthogonal_kept_s": 0.8, "diagonal_lost_s": 3.0,
+                    "diagonal_kept_s": 0.7, **block}
+    return d
+
+
 def test_absent_hover_error_leaves_the_power_table_bit_for_bit():
     m = load_mission(SCEN1)
     assert m.hover_error is None
@@ -47,7 +58,8 @@ def test_absent_hover_error_leaves_the_power_table_bit_for_bit():
     as_null = mission_from_dict({**copy.deepcopy(BASE), "hover_error": None}, "null.yaml")
     assert as_null.hover_error is None
     assert np.array_equal(model.model_arrays(as_null).harvest_w, harvest_power_table(m))
-    assert "hover_error" not in m.to_dict()  # a mission without one keeps its config as it was
+    assert "hover_error" not in m.to_dict() and "transit" not in m.to_dict()  # its config stays as it was
+    assert model.model_arrays(m).step_power_w is None
 
 
 def test_zero_hover_error_is_the_nominal_table():
@@ -90,10 +102,36 @@ def test_hover_error_lowers_the_overhead_power_and_the_predicted_harvest():
     assert [x["action"] for x in e["steps"]][:5] == [x["action"] for x in a["steps"]][:5]
 
 
-def test_hover_error_round_trips_through_to_dict():
+def test_hover_error_and_transit_round_trip_through_to_dict():
     px4 = load_mission(PX4_VARIANT)
     again = mission_from_dict(px4.to_dict(), "again.yaml")
-    assert again.hover_error == px4.hover_error
+    assert again.hover_error == px4.hover_error and again.transit == px4.transit is not None
+
+
+def test_transit_step_power_is_the_formula_and_hover_is_unchanged():
+    tr = Transit(orthogonal_lost_s=2.0, orthogonal_kept_s=0.8, diagonal_lost_s=3.0, diagonal_kept_s=0.7)
+    m = load_mission(SCEN1).replace(transit=tr)
+    arr = model.model_arrays(m)
+    p, t = arr.harvest_w, m.step_s
+    np.testing.assert_array_equal(arr.step_power_w[4, 4], p[4])  # hover: the cell's power
+    # cell 0 -> 1 (east, orthogonal), cell 0 -> 4 (north-east, diagonal)
+    np.testing.assert_allclose(arr.step_power_w[0, 5], ((t - 2.0) * p[1] + 0.8 * p[0]) / t)
+    np.testing.assert_allclose(arr.step_power_w[0, 8], ((t - 3.0) * p[4] + 0.7 * p[0]) / t)
+    assert np.all(arr.step_power_w[0, 0] == 0.0)  # south-west of cell 0: unavailable
+
+
+def test_transit_lowers_the_harvest_of_a_policy_that_moves_and_the_engine_refuses_it():
+    plain = load_mission(ROOT / "mission_configs" / "scenario-2.yaml")
+    moved = plain.replace(transit=Transit(2.0, 0.8, 3.0, 0.7))
+    pol = str(ROOT / "policies" / "scenario-2.npz")
+    b = [23.0, 22.0, 22.5]
+    a, e = simulate_episode(plain, pol, b, (0, 0)), simulate_episode(moved, pol, b, (0, 0))
+    moves = sum(st["action"] != 4 for st in a["steps"])
+    assert moves >= len(a["steps"]) // 2  # scenario-2's policy hops almost every step
+    assert e["harvested_wh_total"] < 0.95 * a["harvested_wh_total"]
+    with pytest.raises(UserError, match="transit"):
+        engine_arrays(moved)
+    engine_arrays(load_mission(PX4_VARIANT).replace(transit=None))  # a hover error alone: the engine takes it
 
 
 BAD = [
@@ -106,6 +144,12 @@ BAD = [
      "radio.separation_m"),
     ({**copy.deepcopy(BASE), "hover_error": [0.3, 0.1]}, "hover_error", "mapping"),
     ({**_with(horizontal_rms_m=0.3, vertical_sd_m=0.1), "chargers": {"count": 2}}, "hover_error", "one charger"),
+    (_transit(diagonal_lost_s=25.0), "transit.diagonal_lost_s", "longer than the step"),
+    (_transit(orthogonal_kept_s=2.5), "transit.orthogonal_kept_s", "more than orthogonal_lost_s"),
+    (_transit(diagonal_kept_s=-1.0), "transit.diagonal_kept_s", ">= 0.0"),
+    ({k: v for k, v in _transit().items()} | {"transit": {"orthogonal_lost_s": 1.0}}, "transit.orthogonal_kept_s",
+     "missing key"),
+    ({**_transit(), "chargers": {"count": 2}}, "transit", "one charger"),
 ]
 
 
@@ -157,7 +201,7 @@ def _synthetic_log(d: Path, offset=(0.3, -0.4, -0.1), transit_s=3.0) -> None:
 
 def test_hover_offsets_from_a_flight_log_skip_the_hops(tmp_path):
     _synthetic_log(tmp_path / "log")
-    off = measure([tmp_path / "log"], settle_s=5.0)
+    off = measure([tmp_path / "log"], settle_s=5.0)  # the synthetic hover settles after 3 s
     f = hover_error_figures(off)
     assert f["horizontal_rms_m"] == pytest.approx(0.5, abs=1e-4)
     assert f["vertical_mean_m"] == pytest.approx(0.1, abs=1e-4)  # z 0.1 m more negative: 0.1 m above
@@ -167,15 +211,32 @@ def test_hover_offsets_from_a_flight_log_skip_the_hops(tmp_path):
     assert with_hops["horizontal_rms_m"] > 1.0  # the 5 m hop counted as hover error
 
 
+def test_hops_from_a_flight_log_are_power_weighted_seconds(tmp_path):
+    _synthetic_log(tmp_path / "log", offset=(0.0, 0.0, 0.0))
+    mission = load_mission(SCEN1)
+    hops = measure_hops([tmp_path / "log"], mission)
+    # one orthogonal hop (5,5) -> (15,5) in a 20 s step: 3 s at 5 m from both setpoints (h^2 / (5^2 + h^2)
+    # of the overhead power each), then 17 s exactly over the new one (10 m from the old)
+    assert len(hops.lost_s["orthogonal"]) == 1 and not hops.lost_s["diagonal"]
+    mid, far = 1.0 / 26.0, 1.0 / 101.0
+    # (to within the trapezoid's half sample, 0.05 s, at the jump back over the new cell)
+    assert hops.kept_s["orthogonal"][0] == pytest.approx(3.0 * mid + 17.0 * far, abs=0.06)
+    assert hops.lost_s["orthogonal"][0] == pytest.approx(20.0 - (3.0 * mid + 17.0), abs=0.06)
+    f = transit_figures(hops)
+    assert f["diagonal_lost_s"] == f["orthogonal_lost_s"]  # no diagonal hop: the orthogonal figures
+
+
 def test_hover_error_cli_prints_a_block_a_mission_loads(tmp_path):
     _synthetic_log(tmp_path / "log")
-    r = subprocess.run([sys.executable, "-m", "sim.cli", "hover-error", str(tmp_path / "log"), "--label", "synthetic"],
+    r = subprocess.run([sys.executable, "-m", "sim.cli", "hover-error", str(tmp_path / "log"), "--label", "synthetic",
+                        "--mission", str(SCEN1), "--settle-s", "5"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == 0, r.stderr
-    block = yaml.safe_load(r.stdout)
-    m = mission_from_dict({**copy.deepcopy(BASE), **block}, "with-block.yaml")
+    blocks = yaml.safe_load(r.stdout)
+    m = mission_from_dict({**copy.deepcopy(BASE), **blocks}, "with-blocks.yaml")
     assert m.hover_error.measured_on == "synthetic" and m.hover_error.horizontal_rms_m == pytest.approx(0.5)
-    assert r.stdout == format_block(measure([tmp_path / "log"]), "synthetic")
-    bad = subprocess.run([sys.executable, "-m", "sim.cli", "hover-error", str(tmp_path / "nothing")], cwd=ROOT,
-                         capture_output=True, text=True, timeout=60, check=False)
+    assert m.transit.orthogonal_lost_s > 2.0
+    assert r.stdout.startswith(format_block(measure([tmp_path / "log"], 5.0), "synthetic"))
+    bad = subprocess.run([sys.executable, "-m", "sim.cli", "hover-error", str(tmp_path / "nothing"), "--mission",
+                          str(SCEN1)], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "not a directory" in bad.stderr
