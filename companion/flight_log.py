@@ -81,3 +81,18 @@ class FlightLog:
         if self._lines is not None:
             self._lines.close()
             self._lines = None
+
+
+def tlog_messages(path: str | os.PathLike, mtype: str):
+    """Every message of type ``mtype`` in a .tlog (ours or any other), in file order."""
+    from companion.mavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(path))
+    try:
+        while True:
+            m = mlog.recv_match(type=mtype)
+            if m is None:
+                return
+            yield m
+    finally:
+        mlog.close()

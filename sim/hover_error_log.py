@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.errors import UserError
-from companion.flight_log import LOG_NAME, TLOG_NAME
+from companion.flight_log import LOG_NAME, TLOG_NAME, tlog_messages
 
 AUTOPILOT_SYSID = 1
 DEFAULT_SETTLE_S = 15.0
@@ -84,22 +84,10 @@ def _setpoints(log_dir: Path) -> tuple[list[float], list[tuple[float, float, flo
 
 def _positions(tlog: Path) -> list[tuple[float, float, float, float]]:
     """(vehicle s, north, east, down) of every LOCAL_POSITION_NED the autopilot sent."""
-    from companion.mavlink import mavutil
-
     if not tlog.exists():
         raise UserError(f"{tlog}: no such file (the companion writes it beside {LOG_NAME})")
-    out = []
-    mlog = mavutil.mavlink_connection(str(tlog))
-    try:
-        while True:
-            m = mlog.recv_match(type="LOCAL_POSITION_NED")
-            if m is None:
-                break
-            if m.get_srcSystem() == AUTOPILOT_SYSID:
-                out.append((m.time_boot_ms / 1000.0, float(m.x), float(m.y), float(m.z)))
-    finally:
-        mlog.close()
-    return out
+    return [(m.time_boot_ms / 1000.0, float(m.x), float(m.y), float(m.z))
+            for m in tlog_messages(tlog, "LOCAL_POSITION_NED") if m.get_srcSystem() == AUTOPILOT_SYSID]
 
 
 def measure(log_dirs: list[str | Path], settle_s: float = DEFAULT_SETTLE_S) -> HoverOffsets:

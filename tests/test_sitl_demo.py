@@ -14,9 +14,9 @@ from tests.sitl_support import require_sitl
 ROOT = Path(__file__).resolve().parents[1]
 BATTERIES = [22.5, 21.5, 23.5]
 # PX4 SIH hovers ~0.3 m (median) off the setpoint, and at h = 1 m the Friis power falls fast with that
-# offset (-24 % against the plain model here): on PX4 the comparison is with the hover-error model,
-# the mission with PX4 SIH's measured hover_error (docs/model.md, "Hover error"). ArduCopter hovers
-# within ~0.02 m: the plain model.
+# offset (-24 % against the plain model here): on PX4 the comparison is with PX4's model, the mission
+# with PX4 SIH's measured hover_error and transit (docs/model.md, "Hover error", "Transit"). ArduCopter
+# hovers within ~0.02 m and scenario-1's policy seldom hops: the plain model.
 MISSION = {"ardupilot": ROOT / "mission_configs" / "scenario-1.yaml",
            "px4": ROOT / "mission_configs" / "scenario-1-px4-sih.yaml"}
 HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.05}
