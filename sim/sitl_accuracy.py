@@ -124,15 +124,22 @@ def compare(f: Flight, out: dict, log_dir: Path) -> dict:
     }
 
 
-def recompare(base: Path) -> list[dict]:
-    """Rows rebuilt from the ``demo.json`` files a run left under ``base`` (no flying)."""
+def not_flown(f: Flight, log_dir: Path, why: str) -> dict:
+    """A row for a flight whose SITL or demo did not start (an infrastructure failure, not a result)."""
+    return {"scenario": f"scenario-{f.scenario}", "autopilot": f.autopilot, "batteries": list(f.batteries),
+            "completed": False, "passed": False, "not_flown": why, "log_dir": str(log_dir)}
+
+
+def recompare(bases: list[Path]) -> list[dict]:
+    """Rows rebuilt from the ``demo.json`` files runs left under ``bases`` (no flying)."""
     rows = []
-    for p in sorted(Path(base).glob("*/demo.json")):
+    for p in sorted(q for base in bases for q in Path(base).glob("*/demo.json")):
         rec = json.loads(p.read_text(encoding="utf-8"))
         a, s, b = rec["flight"]
         rows.append(compare(Flight(a, int(s), tuple(b)), rec["demo"], p.parent))
     if not rows:
-        raise UserError(f"--recompare {base}: no */demo.json under it (a sitl-accuracy run's --log-dir)")
+        raise UserError(f"--recompare {' '.join(map(str, bases))}: no */demo.json under it (a sitl-accuracy run's "
+                        "--log-dir)")
     return rows
 
 
@@ -169,8 +176,9 @@ def format_table(rows: list[dict], when: str, total_wall_s: float | None) -> str
         "(PX4) of it.",
         "",
     ]
+    flown = [r for r in rows if "not_flown" not in r]
     for a in AUTOPILOTS:
-        mine = [r for r in rows if r["autopilot"] == a]
+        mine = [r for r in flown if r["autopilot"] == a]
         if not mine:
             continue
         tol = HARVEST_TOL[a]
@@ -179,16 +187,24 @@ def format_table(rows: list[dict], when: str, total_wall_s: float | None) -> str
                       for r in mine)
         lines.append(f"- {NAME[a]} ({mine[0]['speedup']:g}x; its model: {_blocks_text(a)}): {n_model} of {len(mine)} "
                      f"pass; harvest within {tol:.0%} of the plain model: {n_plain} of {len(mine)}.")
+    for a in AUTOPILOTS:
+        walls = [r["wall_s"] for r in flown if r["autopilot"] == a]
+        if walls:
+            lines.append(f"- Wall time, {NAME[a]}: {sum(walls) / 60:.1f} min for {len(walls)} flights "
+                         f"({min(walls):.0f}-{max(walls):.0f} s a flight, SITL start-up and landing included).")
     if total_wall_s is not None:
-        lines.append(f"- Wall time: {total_wall_s / 60:.1f} min for {len(rows)} flights "
-                     f"({total_wall_s / max(1, len(rows)):.0f} s a flight, SITL start-up and landing included).")
+        lines.append(f"- The whole run: {total_wall_s / 60:.1f} min.")
+    for r in rows:
+        if "not_flown" in r:
+            lines.append(f"- Not flown: {r['scenario']} on {r['autopilot']}, batteries {r['batteries']}: "
+                         f"{r['not_flown']}")
     lines += [
         "",
         "| mission | autopilot | batteries Wh | moves / steps | outcome | flying time e2e - model (min) "
         "| harvest e2e Wh | model Wh | e2e / model - 1 | plain Wh | e2e / plain - 1 | wall s |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
+    for r in flown:
         outcome = "PASS" if r["passed"] else ("FAIL" if r["completed"] else "FAIL (not completed)")
         e2e = "-" if r["harvest_e2e_wh"] is None else f"{r['harvest_e2e_wh']:.4f}"
         lines.append(
@@ -200,6 +216,8 @@ def format_table(rows: list[dict], when: str, total_wall_s: float | None) -> str
 
 
 def _line(k: int, n: int, row: dict) -> str:
+    if "not_flown" in row:
+        return f"[{k}/{n}] {row['scenario']} {row['autopilot']} {row['batteries']}: not flown: {row['not_flown']}"
     return (f"[{k}/{n}] {row['scenario']} {row['autopilot']} {row['batteries']}: "
             f"{'PASS' if row['passed'] else 'FAIL'}, harvest {_signed(row['harvest_gap'], pct=True)} (model) "
             f"{_signed(row['harvest_gap_plain'], pct=True)} (plain), flying time "
@@ -214,14 +232,14 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"battery sets per scenario (default {len(BATTERY_SETS)})")
     p.add_argument("--out", default=str(ROOT / "results" / "sitl_accuracy.md"), help="the table (Markdown)")
     p.add_argument("--log-dir", default=None, help="keep every flight's logs here (default: a temp dir)")
-    p.add_argument("--recompare", default=None, metavar="DIR",
-                   help="no flying: rebuild the table from a run's --log-dir against the current models")
+    p.add_argument("--recompare", nargs="+", default=None, metavar="DIR",
+                   help="no flying: rebuild the table from runs' --log-dir against the current models")
     args = p.parse_args(argv)
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     try:
         if args.recompare is not None:
-            rows = recompare(Path(args.recompare))
-            Path(args.out).write_text(format_table(rows, f"recompared {when} from {args.recompare}", None),
+            rows = recompare([Path(d) for d in args.recompare])
+            Path(args.out).write_text(format_table(rows, f"recompared {when} from the flights' demo.json", None),
                                       encoding="utf-8")
             for k, row in enumerate(rows):
                 print(_line(k + 1, len(rows), row), file=sys.stderr)
@@ -246,7 +264,11 @@ def _fly_all(args, when: str) -> int:
     wall0 = time.monotonic()
     try:
         for k, f in enumerate(todo):
-            rows.append(fly(f, base / f"{k:02d}-{f.autopilot}-scenario-{f.scenario}"))
+            log_dir = base / f"{k:02d}-{f.autopilot}-scenario-{f.scenario}"
+            try:
+                rows.append(fly(f, log_dir))
+            except RuntimeError as e:  # the SITL did not start or get ready: say so, fly the rest
+                rows.append(not_flown(f, log_dir, " ".join(str(e).split())[:300]))
             print(_line(k + 1, len(todo), rows[-1]), file=sys.stderr, flush=True)
     finally:
         if rows:
