@@ -163,7 +163,7 @@ def _blocks_text(autopilot: str) -> str:
     return "; ".join(parts) or "none"
 
 
-def format_table(rows: list[dict], when: str, total_wall_s: float | None) -> str:
+def format_table(rows: list[dict], when: str, total_wall_s: float | None, note: str | None = None) -> str:
     lines = [
         "# End to end on the real autopilots vs the offline model",
         "",
@@ -176,6 +176,8 @@ def format_table(rows: list[dict], when: str, total_wall_s: float | None) -> str
         "(PX4) of it.",
         "",
     ]
+    if note:
+        lines += [note, ""]
     flown = [r for r in rows if "not_flown" not in r]
     for a in AUTOPILOTS:
         mine = [r for r in flown if r["autopilot"] == a]
@@ -234,13 +236,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--log-dir", default=None, help="keep every flight's logs here (default: a temp dir)")
     p.add_argument("--recompare", nargs="+", default=None, metavar="DIR",
                    help="no flying: rebuild the table from runs' --log-dir against the current models")
+    p.add_argument("--note", default=None,
+                   help="a line for the table's introduction (e.g. where the flights came from)")
     args = p.parse_args(argv)
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     try:
         if args.recompare is not None:
             rows = recompare([Path(d) for d in args.recompare])
-            Path(args.out).write_text(format_table(rows, f"recompared {when} from the flights' demo.json", None),
-                                      encoding="utf-8")
+            Path(args.out).write_text(format_table(rows, f"recompared {when} from the flights' demo.json", None,
+                                                   args.note), encoding="utf-8")
             for k, row in enumerate(rows):
                 print(_line(k + 1, len(rows), row), file=sys.stderr)
             return 0 if all(r["passed"] for r in rows) else 1
