@@ -112,16 +112,17 @@ def _setns(pid: int) -> None:
 def _free_px4_instance(limit: int = 8) -> int:
     """The lowest PX4 instance number whose lock (/tmp/px4_lock-N) nobody holds.
 
-    px4 takes a POSIX record lock on it (fcntl F_SETLK), which flock() does not see: test with lockf.
+    px4 holds a POSIX record lock on it (fcntl F_SETLK, exclusive), which flock() does not see: a
+    shared lockf on a read-only descriptor conflicts with it, and needs no write permission.
     """
     for n in range(limit):
         path = PX4_TMP / f"px4_lock-{n}"
         try:
-            fd = os.open(path, os.O_RDWR)
+            fd = os.open(path, os.O_RDONLY)
         except FileNotFoundError:
             return n
         try:
-            fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.lockf(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
             fcntl.lockf(fd, fcntl.LOCK_UN)
             return n
         except OSError:
