@@ -57,6 +57,9 @@ def save_policy(path: str | Path, q: np.ndarray, mission, training: dict[str, An
     return write_npz_atomically(path, meta, q=q)
 
 
+_FIXED_ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # the earliest date a zip entry can hold
+
+
 def write_npz_atomically(path: str | Path, meta: dict[str, Any], **arrays: np.ndarray) -> Path:
     """``meta`` (as a JSON string) and ``arrays`` in one .npz, through a temp file and a rename, so an
     interrupted write never leaves a broken file (tables and network policies alike)."""
@@ -64,8 +67,13 @@ def write_npz_atomically(path: str | Path, meta: dict[str, Any], **arrays: np.nd
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+        with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_STORED, allowZip64=True) as z:
+            for name, arr in {"meta": np.array(json.dumps(meta, sort_keys=True)), **arrays}.items():
+                # np.savez would stamp each entry with the current time; a fixed date makes the same
+                # policy the same file, byte for byte (the same seed gives the same file).
+                entry = zipfile.ZipInfo(f"{name}.npy", date_time=_FIXED_ZIP_DATE)
+                with z.open(entry, "w", force_zip64=True) as out:
+                    np.lib.format.write_array(out, np.asanyarray(arr), allow_pickle=False)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

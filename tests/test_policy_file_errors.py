@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,15 @@ def test_good_file_round_trips(good):
     pol = load_policy(good, SCEN1)
     assert np.array_equal(pol.q, _q(SCEN1)) and pol.meta["training"] == TRAINING
 
+
+def test_same_policy_same_bytes(tmp_path):
+    """The file holds no write time: the same table saved twice is the same file, byte for byte."""
+    a = save_policy(tmp_path / "a.npz", _q(SCEN1), SCEN1, TRAINING)
+    time.sleep(2.1)  # zip entries keep time to 2 s: a time stamp would differ now
+    b = save_policy(tmp_path / "b.npz", _q(SCEN1), SCEN1, TRAINING)
+    assert a.read_bytes() == b.read_bytes()
+    with np.load(b, allow_pickle=False) as z:  # and numpy still reads it as an ordinary .npz
+        assert np.array_equal(z["q"], _q(SCEN1))
 
 def _refused(path, match, mission=SCEN1):
     with pytest.raises(UserError, match=match) as e:
