@@ -151,13 +151,14 @@ def next_masks(fa: fe.FleetArrays, obs: np.ndarray) -> np.ndarray:
     return mask
 
 
-def greedy_mean_flying_min(fa: fe.FleetArrays, weights, battery, cells, keys) -> float:
+def greedy_mean_flying_min(fa: fe.FleetArrays, weights, battery, cells, keys, kind: int = fe.KIND_NETWORK) -> float:
+    """Mean flying time (min) of the greedy network (or of the baseline ``kind``, weights None)."""
     e = battery.shape[0]
     ft = np.empty((e, fa.n_ruavs))
     hv = np.empty(e)
     st = np.empty(e, dtype=np.int64)
-    flat, sizes = fe.net_flat(weights)
-    fe.evaluate_kernel(fe.KIND_NETWORK, np.zeros((1, 1)), battery, cells, keys, np.random.default_rng(0),
+    flat, sizes = fe.NO_NET if weights is None else fe.net_flat(weights)
+    fe.evaluate_kernel(kind, np.zeros((1, 1)), battery, cells, keys, np.random.default_rng(0),
                        fe.kernel_args(fa), ft, hv, st, flat, sizes)
     return float(ft.mean())
 
