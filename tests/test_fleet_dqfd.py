@@ -81,3 +81,18 @@ def test_dqfd_is_seeded_and_reproducible(monkeypatch, tmp_path):
     assert loaded.meta["training"] == b.metadata
     for x, y in zip(loaded.weights, b.network.weights, strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+def test_cli_train_dqfd_writes_a_network_policy(monkeypatch, tmp_path, capsys):
+    from sim.cli import main
+
+    for name, value in {"PRETRAIN_UPDATES": 10, "SPREAD_STATES": 500, "DEMO_EPISODES": 2, "BATCH": 32,
+                        "SPREAD_BATCH": 32, "EVAL_EPISODES": 4}.items():
+        monkeypatch.setattr(dqfd, name, value)
+    out = tmp_path / "pair-dqfd.npz"
+    cfg = CONFIGS / "pair-3x3-dropout.yaml"
+    assert main(["train", "--mission", str(cfg), "--learner", "dqfd", "--episodes", "8", "--out", str(out),
+                 "--no-progress"]) == 0
+    assert "(dqfd, seed 0)" in capsys.readouterr().out
+    policy = load_network_policy(out, load_mission(cfg))
+    assert policy.meta["training"]["parameters"]["demonstrations"] == "most-battery-first"

@@ -22,9 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or 'decay' (learning rate 1/visits^0.6, the shipped policies' protocol)")
     p.add_argument("--out", required=True, metavar="FILE", help="policy file to write (.npz)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--learner", default="table", choices=("table", "dqn"),
-                   help="fleet missions: 'table' (joint tabular Q-learning, where the table fits; the default) or "
-                        "'dqn' (the network learner, sim.fleet.dqn)")
+    p.add_argument("--learner", default="table", choices=("table", "dqn", "dqfd"),
+                   help="fleet missions: 'table' (joint tabular Q-learning, where the table fits; the default), "
+                        "'dqn' (the network learner, sim.fleet.dqn) or 'dqfd' (the network learner taught by "
+                        "most-battery-first, sim.fleet.dqfd)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,13 +61,15 @@ def _run_fleet(args: argparse.Namespace, mission) -> int:
     from sim.fleet import engine as fe
 
     fa = fe.fleet_arrays(mission)
-    if args.learner == "dqn":
+    if args.learner in ("dqn", "dqfd"):
         from companion.network_policy import save_network_policy
+        from sim.fleet.dqfd import train_dqfd
         from sim.fleet.dqn import train_dqn
 
-        result = train_dqn(mission, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
+        train_network = train_dqfd if args.learner == "dqfd" else train_dqn
+        result = train_network(mission, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
         path = _save(args, save_network_policy, result.network, mission, result.metadata)
-        print(f"trained {mission.name} (dqn, seed {args.seed}): {result.env_steps} env steps "
+        print(f"trained {mission.name} ({args.learner}, seed {args.seed}): {result.env_steps} env steps "
               f"in {result.seconds:.1f} s; "
               f"greedy evaluation {result.metadata['final_greedy_mean_flying_time_min']:.2f} min; wrote {path}")
         return 0

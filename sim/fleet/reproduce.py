@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.mission import load_mission
-from sim.fleet import dqn, tabular
+from sim.fleet import dqfd, dqn, tabular
 from sim.fleet import engine as fe
 from sim.fleet.baselines import FLEET_POLICY_NAMES
 from sim.fleet.evaluate import METRICS, FleetResult, evaluate_fleet, sample_fleet_conditions
@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "mission_configs"
 # mission -> learner (D): the table where it fits, the network where it does not or where the
 # rUAVs move (the table does not see where they are).
+NETWORK_LEARNERS = ("dqn", "dqfd")
 LEARNERS = {"fleet-2x6": "dqn", "city-10x10": "dqn", "mobile-5x5": "dqn", "pair-3x3-dropout": "table"}
 
 
@@ -64,17 +65,18 @@ def run_mission(name: str, seeds: list[int], eval_episodes: int, dqn_episodes: i
             chunk = max(1, k.size // 50)
             curve = (k[::chunk], np.array([r.episode_flying_time_min[i:i + chunk].mean() for i in k[::chunk]]))
         else:
-            r = dqn.train_dqn(mission, seed=seed, episodes=dqn_episodes)
+            train_network = dqfd.train_dqfd if learner == "dqfd" else dqn.train_dqn
+            r = train_network(mission, seed=seed, episodes=dqn_episodes)
             policy = r.network
             curve = (r.curve_episodes, r.curve_greedy_min)
         run.train_seconds.append(time.perf_counter() - t0)
         if run.first_policy is None:
             run.first_policy = policy
-            if learner == "dqn":
+            if learner in NETWORK_LEARNERS:
                 from companion.network_policy import save_network_policy
 
                 (ROOT / "policies" / "fleet").mkdir(parents=True, exist_ok=True)
-                save_network_policy(ROOT / "policies" / "fleet" / f"{name}-dqn-seed{seed}.npz", policy, mission,
+                save_network_policy(ROOT / "policies" / "fleet" / f"{name}-{learner}-seed{seed}.npz", policy, mission,
                                     r.metadata)
         run.curves.append(curve)
         run.per_seed.append(evaluate_fleet(mission, policy, cond, fa=fa))
@@ -164,7 +166,8 @@ def figures(summaries: list[dict], out: Path) -> list[Path]:
         for ref_name, style in (("most-battery-first", "--"), ("static", ":")):
             ax.axhline(sm["policies"][ref_name]["mean_min"]["mean"], ls=style, color="k", lw=0.8, label=ref_name)
         ax.set_xlabel("training episodes")
-        ax.set_ylabel("greedy mean flying time (min)" if sm["learner"] == "dqn" else "training mean flying time (min)")
+        ax.set_ylabel("greedy mean flying time (min)" if sm["learner"] in NETWORK_LEARNERS
+                      else "training mean flying time (min)")
         ax.set_title(sm["mission"], fontsize=9)
         ax.legend(fontsize=6)
     fig.tight_layout()
@@ -226,11 +229,13 @@ def episode_figure(mission_name: str, policy, out: Path, battery=None, key: int 
 
 
 def reproduce(out: Path, missions: list[str], seeds: list[int], eval_episodes: int, dqn_episodes: int | None,
-              table_episodes: int | None, log=print) -> dict:
-    """Train, evaluate and write ``fleet_<mission>.json`` per mission, then render everything in ``out``."""
+              table_episodes: int | None, log=print, network_learner: str = "dqn") -> dict:
+    """Train, evaluate and write ``fleet_<mission>.json`` per mission, then render everything in ``out``;
+    ``network_learner`` (dqn | dqfd) trains the missions whose learner is a network."""
     out.mkdir(parents=True, exist_ok=True)
     for m in missions:
-        run = run_mission(m, seeds, eval_episodes, dqn_episodes, table_episodes, log=log)
+        learner = network_learner if LEARNERS.get(m, "dqn") in NETWORK_LEARNERS else None
+        run = run_mission(m, seeds, eval_episodes, dqn_episodes, table_episodes, learner=learner, log=log)
         run.summary["dqn_episodes"] = dqn_episodes
         run.summary["table_episodes"] = table_episodes
         (out / f"fleet_{m}.json").write_text(json.dumps(run.summary, indent=1) + "\n")
@@ -247,8 +252,8 @@ def render(out: Path) -> dict:
         {k: v for k, v in s.items() if k != "curves"} for s in summaries]}, indent=1) + "\n")
     figures(summaries, out)
     for s in summaries:
-        policy = ROOT / "policies" / "fleet" / f"{s['mission']}-dqn-seed{s['seeds'][0]}.npz"
-        if s["learner"] == "dqn" and policy.exists():
+        policy = ROOT / "policies" / "fleet" / f"{s['mission']}-{s['learner']}-seed{s['seeds'][0]}.npz"
+        if s["learner"] in NETWORK_LEARNERS and policy.exists():
             episode_figure(s["mission"], str(policy), out)
         elif s["learner"] == "table":
             mission = load_mission(CONFIGS / f"{s['mission']}.yaml")
