@@ -22,7 +22,6 @@ the minibatches and the evaluation episodes.
 
 from __future__ import annotations
 
-import sys
 import time
 
 import numpy as np
@@ -37,7 +36,6 @@ HIDDEN = (128, 128)
 GAMMA = 0.99
 REWARD_SCALE = 1.0 - GAMMA  # the learning reward x this: Q in [0, 1]
 LEARNING_RATE = 1e-3
-GRAD_CLIP = 10.0
 BATCH = 256  # transitions per gradient step
 BUFFER = 200_000
 TARGET_EVERY = 1000
@@ -242,7 +240,6 @@ def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bo
     batch_rng = np.random.default_rng(s_batch)
     explore_rng = np.random.default_rng(s_explore)
     eval_cond = dqn._episodes(fa, mission, np.random.default_rng(s_eval), EVAL_EPISODES)
-    W = fe.kernel_args(fa)
     t_max = fa.max_steps()
     d_obs = sizes[0]
     t0 = time.perf_counter()
@@ -253,15 +250,8 @@ def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bo
     del d_obs_rows
     sp_obs, sp_label, sp_mask = spread_states(fa, np.random.default_rng(s_spread), demo.obs[:demo.size], SPREAD_STATES)
     agent = Replay(BUFFER, d_obs, k)
-    rows_per_collect = EPISODES_PER_COLLECT * (t_max + 1)
-    out_obs = np.zeros((rows_per_collect, d_obs))
-    out_action = np.zeros(rows_per_collect, dtype=np.int64)
-    out_reward = np.zeros(rows_per_collect)
-    out_done = np.zeros(rows_per_collect, dtype=np.bool_)
-    out_steps = np.zeros(EPISODES_PER_COLLECT, dtype=np.int64)
-    out_ft = np.zeros((EPISODES_PER_COLLECT, n))
+    batches = dqn.EpisodeBatches(fa, mission)
     train_flying = np.zeros(episodes)
-    curve_x, curve_y = [], []
     env_steps = updates = 0
 
     def update(n_demo: int):
@@ -280,13 +270,7 @@ def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bo
         m_now = np.concatenate([demo.mask_now[bd], agent.mask_now[ba], sp_mask[bs]])
         lab = np.concatenate([demo.label[bd], agent.label[ba], sp_label[bs]])
         rows = BATCH + SPREAD_BATCH
-        q_next_online = dqn.forward_all(weights, o2)[-1].reshape(BATCH, k, 9)
-        q_next_target = dqn.forward_all(target, o2)[-1].reshape(BATCH, k, 9)
-        # argmax over the moves available after the step only: the others are never taken, so never
-        # trained, and their arbitrary values would inflate every target
-        a2 = np.where(m2, q_next_online, -np.inf).argmax(axis=2)
-        nxt = np.take_along_axis(q_next_target, a2[:, :, None], axis=2)[:, :, 0].sum(axis=1)
-        y = r + gamma * np.where(d, 0.0, nxt)
+        y = dqn.double_dqn_targets(weights, target, o2, m2, r, d, gamma, k)
         acts = dqn.forward_all(weights, o)
         q = acts[-1].reshape(rows, k, 9)
         q_sa = np.take_along_axis(q[:BATCH], a[:, :, None], axis=2)[:, :, 0]
@@ -305,11 +289,7 @@ def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bo
         np.put_along_axis(g, a_star[:, :, None], w, axis=2)
         np.put_along_axis(g, lab[:, :, None], np.take_along_axis(g, lab[:, :, None], axis=2) - w, axis=2)
         d_out += g
-        grads = dqn._grads(weights, acts, d_out.reshape(rows, 9 * k))
-        norm = np.sqrt(sum(float((g * g).sum()) for g in grads))
-        if norm > GRAD_CLIP:
-            grads = [g * (GRAD_CLIP / norm) for g in grads]
-        opt.step(weights, grads)
+        dqn.clipped_adam_step(opt, weights, dqn._grads(weights, acts, d_out.reshape(rows, 9 * k)))
         updates += 1
         if updates % TARGET_EVERY == 0:
             target = [w.copy() for w in weights]
@@ -318,35 +298,23 @@ def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bo
         update(BATCH)
     pretrain_s = time.perf_counter() - t0
     demo_score = dqn.greedy_mean_flying_min(fa, None, *eval_cond, kind=DEMO_KIND)
-    best_score, best_weights = -np.inf, [w.copy() for w in weights]
+    curve = dqn.GreedyCurve(fa, eval_cond, weights)
     pending = 0.0
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=episodes, file=sys.stderr, unit="ep", desc=f"train {mission.name} (dqfd)", dynamic_ncols=True,
-                   mininterval=0.5)
+    bar = dqn.progress_bar(progress, episodes, f"train {mission.name} (dqfd)")
     done_eps = 0
     next_eval = 0
     n_demo = round(BATCH * DEMO_SHARE)
     try:
         while done_eps < episodes:
             if done_eps >= next_eval:
-                score = dqn.greedy_mean_flying_min(fa, weights, *eval_cond)
-                curve_x.append(done_eps)
-                curve_y.append(score)
-                if score > best_score:
-                    best_score, best_weights = score, [w.copy() for w in weights]
+                curve.evaluate(done_eps, weights)
                 next_eval += EVAL_EVERY
             count = min(EPISODES_PER_COLLECT, episodes - done_eps)
             eps = EPS_START + (EPS_END - EPS_START) * min(1.0, done_eps / max(1.0, EPS_FRACTION * episodes))
-            battery, cells, keys = dqn._episodes(fa, mission, env_rng, count)
-            flat, net_sizes = fe.net_flat(weights)
-            rows = fe.collect_kernel(flat, net_sizes, eps, battery, cells, keys, explore_rng, W, t_max, out_obs,
-                                     out_action, out_reward, out_done, out_steps[:count], out_ft[:count])
-            train_flying[done_eps:done_eps + count] = out_ft[:count].mean(axis=1)
+            rows = batches.collect(weights, eps, count, env_rng, explore_rng)
+            train_flying[done_eps:done_eps + count] = batches.flying_min[:count].mean(axis=1)
             done_eps += count
-            m = agent.add(fa, out_obs, out_action, out_done, rows, n)
+            m = agent.add(fa, batches.obs, batches.action, batches.done, rows, n)
             env_steps += m
             pending += m / STEPS_PER_UPDATE
             while pending >= 1.0 and agent.size >= BATCH:
@@ -354,22 +322,19 @@ def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bo
                 update(n_demo)
             if bar is not None:
                 bar.update(count)
-                bar.set_postfix_str(f"greedy {curve_y[-1]:.2f} min, eps {eps:.2f}", refresh=False)
+                bar.set_postfix_str(f"greedy {curve.y[-1]:.2f} min, eps {eps:.2f}", refresh=False)
     finally:
         if bar is not None:
             bar.close()
-    score = dqn.greedy_mean_flying_min(fa, weights, *eval_cond)
-    curve_x.append(done_eps)
-    curve_y.append(score)
-    if score > best_score:
-        best_score, best_weights = score, [w.copy() for w in weights]
+    curve.evaluate(done_eps, weights)
+    best_score, best_weights = curve.best_score, curve.best_weights
     seconds = time.perf_counter() - t0
     net = NetworkPolicy(tuple(best_weights), k, {})
     meta = {"learner": "dqfd", "seed": int(seed), "episodes": int(episodes), "env_steps": int(env_steps),
             "updates": int(updates),
             "architecture": architecture_of(best_weights, k),
             "parameters": {"hidden": list(hidden), "learning_rate": LEARNING_RATE, "reward_scale": REWARD_SCALE,
-                           "batch": BATCH, "grad_clip": GRAD_CLIP, "buffer": BUFFER, "target_every": TARGET_EVERY,
+                           "batch": BATCH, "grad_clip": dqn.GRAD_CLIP, "buffer": BUFFER, "target_every": TARGET_EVERY,
                            "eps_start": EPS_START, "eps_end": EPS_END, "eps_fraction": EPS_FRACTION,
                            "steps_per_update": STEPS_PER_UPDATE, "gamma": gamma,
                            "demonstrations": DEMO_NAME, "demo_episodes": DEMO_EPISODES,
@@ -381,6 +346,6 @@ def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bo
             "final_greedy_mean_flying_time_min": float(best_score),
             "trainer": "sim.fleet.dqfd (numpy; episodes by sim.fleet.engine)"}
     # (the wall-clock times stay out of the file's metadata: the same seed then gives the same contents)
-    res = dqn.DQNResult(net, np.array(curve_x), np.array(curve_y), train_flying, env_steps, updates, seconds, meta)
+    res = dqn.DQNResult(net, np.array(curve.x), np.array(curve.y), train_flying, env_steps, updates, seconds, meta)
     res.pretrain_seconds = pretrain_s
     return res

@@ -120,6 +120,26 @@ class Adam:
             w -= self.lr * (m / c1) / (np.sqrt(v / c2) + eps)
 
 
+def double_dqn_targets(weights, target, o2, next_mask, r, d, gamma: float, k: int) -> np.ndarray:
+    """``r + gamma * sum_k Q_target_k(o2, argmax_a Q_k(o2, a))`` (0 after the last step), the argmax over the
+    moves available after the step only: the others are never taken, so never trained, and their
+    arbitrary values would inflate every target."""
+    m = o2.shape[0]
+    q_next_online = forward_all(weights, o2)[-1].reshape(m, k, 9)
+    q_next_target = forward_all(target, o2)[-1].reshape(m, k, 9)
+    a2 = np.where(next_mask, q_next_online, -np.inf).argmax(axis=2)
+    nxt = np.take_along_axis(q_next_target, a2[:, :, None], axis=2)[:, :, 0].sum(axis=1)
+    return r + gamma * np.where(d, 0.0, nxt)
+
+
+def clipped_adam_step(opt: Adam, weights, grads) -> None:
+    """One Adam step with the global gradient norm clipped at ``GRAD_CLIP``."""
+    norm = np.sqrt(sum(float((g * g).sum()) for g in grads))
+    if norm > GRAD_CLIP:
+        grads = [g * (GRAD_CLIP / norm) for g in grads]
+    opt.step(weights, grads)
+
+
 def _episodes(fa: fe.FleetArrays, mission, rng: np.random.Generator, count: int):
     lo, hi = fa.init_lo_wh, fa.init_hi_wh
     battery = rng.uniform(lo, hi, size=(count, fa.n_ruavs))
@@ -163,6 +183,56 @@ def greedy_mean_flying_min(fa: fe.FleetArrays, weights, battery, cells, keys, ki
     return float(ft.mean())
 
 
+class EpisodeBatches:
+    """Up to ``EPISODES_PER_COLLECT`` episodes of a network at a time, stepped by the compiled engine
+    (``collect_kernel``) into these arrays: row r of ``obs`` is the observation before step r."""
+
+    def __init__(self, fa: fe.FleetArrays, mission):
+        self.fa, self.mission = fa, mission
+        self.t_max = fa.max_steps()
+        self.W = fe.kernel_args(fa)
+        rows = EPISODES_PER_COLLECT * (self.t_max + 1)
+        self.obs = np.zeros((rows, 3 * fa.n_chargers + 4 * fa.n_ruavs))
+        self.action = np.zeros(rows, dtype=np.int64)
+        self.reward = np.zeros(rows)
+        self.done = np.zeros(rows, dtype=np.bool_)
+        self.steps = np.zeros(EPISODES_PER_COLLECT, dtype=np.int64)
+        self.flying_min = np.zeros((EPISODES_PER_COLLECT, fa.n_ruavs))
+
+    def collect(self, weights, eps: float, count: int, env_rng, explore_rng) -> int:
+        """``count`` new episodes with exploration ``eps``; returns the rows used."""
+        battery, cells, keys = _episodes(self.fa, self.mission, env_rng, count)
+        flat, net_sizes = fe.net_flat(weights)
+        return fe.collect_kernel(flat, net_sizes, eps, battery, cells, keys, explore_rng, self.W, self.t_max,
+                                 self.obs, self.action, self.reward, self.done, self.steps[:count],
+                                 self.flying_min[:count])
+
+
+class GreedyCurve:
+    """The greedy network's evaluations on fixed episodes during training, and the best network so far."""
+
+    def __init__(self, fa: fe.FleetArrays, eval_cond, weights):
+        self.fa, self.cond = fa, eval_cond
+        self.x: list[int] = []
+        self.y: list[float] = []
+        self.best_score, self.best_weights = -np.inf, [w.copy() for w in weights]
+
+    def evaluate(self, episode: int, weights) -> None:
+        score = greedy_mean_flying_min(self.fa, weights, *self.cond)
+        self.x.append(episode)
+        self.y.append(score)
+        if score > self.best_score:
+            self.best_score, self.best_weights = score, [w.copy() for w in weights]
+
+
+def progress_bar(progress: bool, episodes: int, desc: str):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=episodes, file=sys.stderr, unit="ep", desc=desc, dynamic_ncols=True, mininterval=0.5)
+
+
 def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: bool = False,
               hidden=HIDDEN) -> DQNResult:
     episodes = DEFAULT_EPISODES if episodes is None else episodes
@@ -181,10 +251,7 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
     batch_rng = np.random.default_rng(s_batch)
     explore_rng = np.random.default_rng(s_explore)
     eval_cond = _episodes(fa, mission, np.random.default_rng(s_eval), EVAL_EPISODES)
-    W = fe.kernel_args(fa)
-    t_max = fa.max_steps()
     d_obs = sizes[0]
-    rows_per_collect = EPISODES_PER_COLLECT * (t_max + 1)
     buf_obs = np.zeros((BUFFER, d_obs))
     buf_next = np.zeros((BUFFER, d_obs))
     buf_act = np.zeros((BUFFER, k), dtype=np.int64)
@@ -193,43 +260,26 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
     buf_mask = np.zeros((BUFFER, k, 9), dtype=bool)  # the moves each charger could take after the step
     size = 0
     head = 0
-    out_obs = np.zeros((rows_per_collect, d_obs))
-    out_action = np.zeros(rows_per_collect, dtype=np.int64)
-    out_reward = np.zeros(rows_per_collect)
-    out_done = np.zeros(rows_per_collect, dtype=np.bool_)
-    out_steps = np.zeros(EPISODES_PER_COLLECT, dtype=np.int64)
-    out_ft = np.zeros((EPISODES_PER_COLLECT, fa.n_ruavs))
+    batches = EpisodeBatches(fa, mission)
+    out_obs, out_action, out_reward, out_done = batches.obs, batches.action, batches.reward, batches.done
     pow9 = 9 ** np.arange(k - 1, -1, -1)
     train_flying = np.zeros(episodes)
-    curve_x, curve_y = [], []
-    best_score, best_weights = -np.inf, [w.copy() for w in weights]
+    curve = GreedyCurve(fa, eval_cond, weights)
     env_steps = updates = 0
     pending = 0.0
     t0 = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=episodes, file=sys.stderr, unit="ep", desc=f"train {mission.name} (dqn)", dynamic_ncols=True,
-                   mininterval=0.5)
+    bar = progress_bar(progress, episodes, f"train {mission.name} (dqn)")
     done_eps = 0
     next_eval = 0
     try:
         while done_eps < episodes:
             if done_eps >= next_eval:
-                score = greedy_mean_flying_min(fa, weights, *eval_cond)
-                curve_x.append(done_eps)
-                curve_y.append(score)
-                if score > best_score:
-                    best_score, best_weights = score, [w.copy() for w in weights]
+                curve.evaluate(done_eps, weights)
                 next_eval += EVAL_EVERY
             count = min(EPISODES_PER_COLLECT, episodes - done_eps)
             eps = max(EPS_END, 1.0 - (1.0 - EPS_END) * done_eps / max(1.0, EPS_FRACTION * episodes))
-            battery, cells, keys = _episodes(fa, mission, env_rng, count)
-            flat, net_sizes = fe.net_flat(weights)
-            rows = fe.collect_kernel(flat, net_sizes, eps, battery, cells, keys, explore_rng, W, t_max, out_obs,
-                                     out_action, out_reward, out_done, out_steps[:count], out_ft[:count])
-            train_flying[done_eps:done_eps + count] = out_ft[:count].mean(axis=1)
+            rows = batches.collect(weights, eps, count, env_rng, explore_rng)
+            train_flying[done_eps:done_eps + count] = batches.flying_min[:count].mean(axis=1)
             done_eps += count
             starts = np.flatnonzero(out_action[:rows] >= 0)  # rows that begin a transition
             m = starts.size
@@ -248,13 +298,7 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
                 pending -= 1.0
                 b = batch_rng.integers(size, size=BATCH)
                 o, o2, a, r, d = buf_obs[b], buf_next[b], buf_act[b], buf_rew[b], buf_done[b]
-                q_next_online = forward_all(weights, o2)[-1].reshape(BATCH, k, 9)
-                q_next_target = forward_all(target, o2)[-1].reshape(BATCH, k, 9)
-                # argmax over the moves available after the step only: the others are never taken, so
-                # never trained, and their arbitrary values would inflate every target
-                a2 = np.where(buf_mask[b], q_next_online, -np.inf).argmax(axis=2)
-                nxt = np.take_along_axis(q_next_target, a2[:, :, None], axis=2)[:, :, 0].sum(axis=1)
-                y = r + gamma * np.where(d, 0.0, nxt)
+                y = double_dqn_targets(weights, target, o2, buf_mask[b], r, d, gamma, k)
                 acts = forward_all(weights, o)
                 q = acts[-1].reshape(BATCH, k, 9)
                 q_sa = np.take_along_axis(q, a[:, :, None], axis=2)[:, :, 0]
@@ -262,25 +306,18 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
                 g_err = np.clip(err, -1.0, 1.0) / BATCH  # Huber's derivative
                 d_out = np.zeros((BATCH, k, 9))
                 np.put_along_axis(d_out, a[:, :, None], g_err[:, None, None] * np.ones((BATCH, k, 1)), axis=2)
-                grads = _grads(weights, acts, d_out.reshape(BATCH, 9 * k))
-                norm = np.sqrt(sum(float((g * g).sum()) for g in grads))
-                if norm > GRAD_CLIP:
-                    grads = [g * (GRAD_CLIP / norm) for g in grads]
-                opt.step(weights, grads)
+                clipped_adam_step(opt, weights, _grads(weights, acts, d_out.reshape(BATCH, 9 * k)))
                 updates += 1
                 if updates % TARGET_EVERY == 0:
                     target = [w.copy() for w in weights]
             if bar is not None:
                 bar.update(count)
-                bar.set_postfix_str(f"greedy {curve_y[-1]:.2f} min, eps {eps:.2f}", refresh=False)
+                bar.set_postfix_str(f"greedy {curve.y[-1]:.2f} min, eps {eps:.2f}", refresh=False)
     finally:
         if bar is not None:
             bar.close()
-    score = greedy_mean_flying_min(fa, weights, *eval_cond)
-    curve_x.append(done_eps)
-    curve_y.append(score)
-    if score > best_score:
-        best_score, best_weights = score, [w.copy() for w in weights]
+    curve.evaluate(done_eps, weights)
+    best_score, best_weights = curve.best_score, curve.best_weights
     seconds = time.perf_counter() - t0
     net = NetworkPolicy(tuple(best_weights), k, {})
     meta = {"learner": "dqn", "seed": int(seed), "episodes": int(episodes), "env_steps": int(env_steps),
@@ -293,4 +330,4 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
                            "eval_every": EVAL_EVERY, "eval_episodes": EVAL_EPISODES},
             "final_greedy_mean_flying_time_min": float(best_score),
             "trainer": "sim.fleet.dqn (numpy; episodes by sim.fleet.engine.collect_kernel)"}
-    return DQNResult(net, np.array(curve_x), np.array(curve_y), train_flying, env_steps, updates, seconds, meta)
+    return DQNResult(net, np.array(curve.x), np.array(curve.y), train_flying, env_steps, updates, seconds, meta)
