@@ -21,6 +21,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("sim.commands.sweep", "train and evaluate every point of a sweep spec, locally or on a Ray cluster"),
     "fleet-reproduce": ("sim.commands.fleet_reproduce", "the fleet table and figures (beyond the paper)"),
     "mock-vehicle": ("sim.commands.mock_vehicle", "run the MAVLink mock multicopter (PX4 or ArduPilot flavour)"),
+    "fault-proxy": ("sim.commands.fault_proxy", "apply link faults (loss, latency, blackout, ...) between a companion "
+                    "and an autopilot"),
     "ruavs": ("sim.commands.ruavs", "emulate the mission's rUAVs' MAVLink battery telemetry"),
     "companion": ("companion.cli", "fly a trained policy through a MAVLink autopilot"),
     "demo": ("sim.commands.demo", "end-to-end demo: mock vehicle + rUAV emulator + companion on loopback"),
