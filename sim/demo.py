@@ -176,12 +176,18 @@ class DemoOptions:
     # A real autopilot instead of the mock: "px4" (PX4 SIH) or "ardupilot" (ArduCopter SITL), from
     # sim/standins/sitl.py, in its own network namespace; the companion and the emulator join it.
     autopilot_sitl: str | None = None
+    # Parameters set on the SITL (and read back) once it is ready, before the companion starts,
+    # e.g. {"COM_OBL_RC_ACT": 5}, what the companion's pre-flight check asks for on PX4.
+    sitl_params: dict[str, float] | None = None
     batteries_wh: list[float] | None = None  # initial batteries instead of the seed's draw (short episodes)
 
 
 # A SITL's own speed-up when none is given: modest, the machine's other work shares its cores.
 SITL_DEFAULT_SPEEDUP = 5.0
 SITL_RUAV_PORT = 14600  # the rUAV link inside the SITL's namespace (no SITL port; nothing else lives there)
+# With --faults on a SITL, the companion's autopilot link goes through the fault proxy
+# (sim/standins/fault_proxy.py), which takes the SITL's companion port; the companion listens here.
+SITL_PROXY_COMPANION_PORT = 14640
 
 
 def longest_episode_s(mission) -> float:
@@ -285,6 +291,10 @@ class DemoPlan:
     def mock_events(self) -> Path:
         return self.log_dir / "mock-events.jsonl"
 
+    @property
+    def proxy_events(self) -> Path:
+        return self.log_dir / "fault-proxy-events.jsonl"
+
 
 def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     """Fly one mission end to end and simulate it offline from the same conditions; the --json object."""
@@ -326,8 +336,13 @@ def prepare(opt: DemoOptions, say) -> DemoPlan:
 
     mission = load_mission(opt.mission_path)
     if opt.autopilot_sitl is not None:
-        if opt.faults or opt.injector:
-            raise UserError("--autopilot-sitl: --faults and --intruder act on the mock vehicle; not with a SITL")
+        if opt.injector:
+            raise UserError("--autopilot-sitl: --intruder acts on the mock vehicle's link; not with a SITL")
+        if opt.faults:  # applied by the fault proxy, which does link faults only
+            from sim.faults import parse_faults
+            from sim.standins.fault_proxy import check_link_faults_only
+
+            check_link_faults_only(parse_faults(opt.faults), "--faults with --autopilot-sitl")
         opt.flavour = opt.autopilot_sitl
         opt.lockstep = False  # a real autopilot keeps its own time
     if opt.flavour not in ("px4", "ardupilot"):
@@ -403,6 +418,13 @@ def start_sitl(plan: DemoPlan, say):
     say(f"starting {opt.autopilot_sitl} SITL at {plan.speedup:g}x and waiting until it is ready to arm ...")
     sitl = Sitl(opt.autopilot_sitl, speedup=plan.speedup).start()
     say(f"{opt.autopilot_sitl} SITL: {sitl.ready_line}")
+    if opt.sitl_params:
+        try:
+            got = sitl.set_params(opt.sitl_params)
+        except RuntimeError as e:
+            sitl.stop()
+            raise UserError(str(e)) from None
+        say(f"{opt.autopilot_sitl} SITL parameters set and read back: {got}")
     return sitl
 
 
@@ -415,6 +437,8 @@ def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, 
     ap_url, emu_vehicle_url = f"udpin:127.0.0.1:{p_comp}", f"udpin:127.0.0.1:{p_emu}"
     if sitl is not None:
         ap_url, emu_vehicle_url, p_ruav = sitl.companion_url, sitl.second_url, SITL_RUAV_PORT
+        if opt.faults:
+            ap_url = f"udpin:127.0.0.1:{SITL_PROXY_COMPANION_PORT}"
 
     def wrap(argv: list[str]) -> list[str]:  # the children join a SITL's namespace, if there is one
         return argv if sitl is None else sitl.nsenter_argv(argv)
@@ -433,6 +457,12 @@ def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, 
         "--speedup", f"{speedup:g}", "--summary-json", str(plan.emu_summary),
         "--max-wall-s", f"{plan.timeout_s + ORPHAN_GRACE_S:g}", *sign, *lockstep)), plan.log_dir)
     if sitl is not None:
+        if opt.faults:  # after the companion, whose port it sends to
+            children.start("fault-proxy", wrap(_tuav(
+                "fault-proxy", "--autopilot", sitl.companion_url, "--companion",
+                f"udpout:127.0.0.1:{SITL_PROXY_COMPANION_PORT}", "--faults", opt.faults,
+                "--speedup", f"{speedup:g}", "--seed", str(opt.seed), "--events", str(plan.proxy_events),
+                "--max-wall-s", f"{plan.timeout_s + ORPHAN_GRACE_S:g}")), plan.log_dir)
         return companion, emulator, None
     home_n, home_e, _ = grid.cell_setpoint_ned(plan.mission, plan.start_cell)
     mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}",
@@ -492,7 +522,7 @@ def collect(plan: DemoPlan, children: Children, status: dict, wall_s: float) -> 
     if plan.tap is not None:
         status["injector"] = plan.tap.result()
     e2e = _e2e_figures(mission, comp_summary, emu, status)
-    e2e["events"] = _events(plan.comp_log, comp_summary, plan.mock_events, emu)
+    e2e["events"] = _events(plan.comp_log, comp_summary, plan.mock_events, emu, plan.proxy_events)
     return {
         "e2e": e2e,
         "sim": {"flying_time_min": sim["flying_time_min"], "harvested_wh": sim["harvested_wh_total"],
@@ -506,7 +536,7 @@ def collect(plan: DemoPlan, children: Children, status: dict, wall_s: float) -> 
             "start_cell": list(grid.cell_rowcol(plan.start_cell, mission.grid.cols)),
             "wall_s": round(wall_s, 2), "log_dir": str(plan.log_dir),
             "exit_codes": {c.name: c.proc.returncode for c in children.children},
-            "mock_stats": _mock_stop(plan.mock_events), **status,
+            "mock_stats": _stop_record(plan.mock_events), "proxy_stats": _stop_record(plan.proxy_events), **status,
         },
     }
 
@@ -551,10 +581,11 @@ def _e2e_figures(mission, comp: dict, emu: dict, status: dict) -> dict[str, Any]
 _MOCK_ROUTINE = ("message_interval", "peer", "param_set", "start", "stop", "lockstep_peer_left")
 
 
-def _mock_stop(mock_events: Path) -> dict | None:
-    """The mock's closing statistics (messages, bad frames, signing rejections), if it wrote them."""
+def _stop_record(events_path: Path) -> dict | None:
+    """The closing statistics the mock (messages, bad frames, signing rejections) or the fault
+    proxy (frames, fault counters) wrote in its last "stop" event, if it did."""
     stop = None
-    for rec in _read_jsonl(mock_events):
+    for rec in _read_jsonl(events_path):
         if rec.get("event") == "stop":
             stop = rec
     return stop
@@ -581,8 +612,9 @@ def setpoint_times_vehicle_s(log_dir: Path) -> list[float]:
     return out
 
 
-def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict) -> list[dict]:
-    """Failsafe and fault events with vehicle times: the companion's log, the mock's log, the emulator's."""
+def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict, proxy_events: Path | None = None) -> list[dict]:
+    """Failsafe and fault events with vehicle times: the companion's log, the mock's log (or the
+    fault proxy's, on a SITL), the emulator's."""
     events: list[dict] = []
     for rec in _read_jsonl(comp_log / "flight_log.jsonl"):
         if rec.get("type") == "event":
@@ -600,6 +632,9 @@ def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict) -> list[di
         if rec.get("event") in _MOCK_ROUTINE:
             continue
         events.append({"source": "mock", **rec})
+    for rec in _read_jsonl(proxy_events) if proxy_events is not None else []:
+        if rec.get("event") not in ("start", "stop"):
+            events.append({"source": "proxy", **rec})
     for rec in emu.get("events", []):
         if rec.get("event") in ("episode_start", "ruav_left", "all_left"):
             events.append({"source": "ruavs", **rec})

@@ -92,6 +92,8 @@ def test_clock_runs_on_between_stamps_and_never_goes_back():
     wall = [100.0]
     c = ClockFromStamps(speedup=10.0, wall=lambda: wall[0])
     assert c.now() == 0.0 and not c.started
+    wall[0] += 0.2  # no stamp yet: from 0 at the start, by the wall clock
+    assert c.now() == pytest.approx(2.0)
     c.stamp(5000)
     wall[0] += 0.1
     assert c.now() == pytest.approx(6.0)

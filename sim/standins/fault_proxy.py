@@ -96,13 +96,15 @@ class FrameStream:
 
 
 class ClockFromStamps:
-    """The autopilot's vehicle time: its last time_boot_ms, run on by wall time x speed-up, never backwards."""
+    """The autopilot's vehicle time: its last time_boot_ms, run on by wall time x speed-up, never
+    backwards. Before the first stamp (ArduPilot streams nothing timed until a client asks) it runs
+    from 0 at the proxy's start: an underestimate, which the first stamp corrects forwards."""
 
     def __init__(self, speedup: float, wall=time.monotonic):
         self.speedup = speedup
         self.wall = wall
         self._stamp_s: float | None = None
-        self._stamp_wall = 0.0
+        self._stamp_wall = wall()
         self._last = 0.0
 
     def stamp(self, t_boot_ms: int) -> None:
@@ -113,8 +115,8 @@ class ClockFromStamps:
         return self._stamp_s is not None
 
     def now(self) -> float:
-        if self._stamp_s is not None:
-            self._last = max(self._last, self._stamp_s + (self.wall() - self._stamp_wall) * self.speedup)
+        base = 0.0 if self._stamp_s is None else self._stamp_s
+        self._last = max(self._last, base + (self.wall() - self._stamp_wall) * self.speedup)
         return self._last
 
     def wall_until(self, t_s: float) -> float:

@@ -299,11 +299,48 @@ class Sitl:
             raise out["error"]
         return out.get("value")
 
+    def set_params(self, values: dict[str, float], timeout_s: float = 10.0) -> dict[str, float]:
+        """Set parameters through the second link (each in the type the autopilot reports for it)
+        and read them back; a RuntimeError names any the autopilot did not take."""
+        return self.in_namespace(_set_params, self.second_url, self.autopilot, self.sysid, values, timeout_s)
+
     def mavlink_connection(self, url: str, **kwargs):
         """A pymavlink connection whose socket lives in the simulator's namespace."""
         from companion.mavlink import mavutil
 
         return self.in_namespace(mavutil.mavlink_connection, url, **kwargs)
+
+
+def _set_params(url: str, flavour: str, sysid: int, values: dict[str, float], timeout_s: float) -> dict[str, float]:
+    from companion import autopilot_params
+    from companion.mavlink import mavutil
+
+    c = mavutil.mavlink_connection(url, source_system=250, source_component=190)
+    got: dict[str, float] = {}
+    try:
+        if c.wait_heartbeat(timeout=timeout_s) is None:
+            raise RuntimeError(f"{flavour} SITL: no HEARTBEAT on {url} within {timeout_s:g} s")
+        for name, value in values.items():
+            deadline = time.monotonic() + timeout_s
+            ptype = None
+            while time.monotonic() < deadline and name not in got:
+                if ptype is None:  # its type first (PX4 INT32 parameters are sent bit-cast)
+                    c.mav.param_request_read_send(sysid, 1, name.encode(), -1)
+                else:
+                    c.mav.param_set_send(sysid, 1, name.encode(), autopilot_params.encode(flavour, value, ptype),
+                                         ptype)
+                m = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+                if m is None or m.param_id != name:
+                    continue
+                v = autopilot_params.decode(flavour, m.param_value, m.param_type)
+                if ptype is not None and abs(v - value) <= 1e-6 * max(1.0, abs(value)):
+                    got[name] = v
+                ptype = m.param_type
+            if name not in got:
+                raise RuntimeError(f"{flavour} SITL did not take {name} = {value:g} within {timeout_s:g} s")
+    finally:
+        c.close()
+    return got
 
 
 def wait_ready(url: str, timeout_s: float, alive=lambda: True) -> dict:
