@@ -55,7 +55,10 @@ LOSS_BAND = (0.07, 0.13)  # the proxy's measured drop fraction, each way, for 10
 BLACKOUT_AFTER_READY_S = 80.0
 BLACKOUT_S = 3.0
 KILL_AFTER_DECISION = 2
-PX4_RESUME_PARAMS = {"COM_OBL_RC_ACT": 5}  # Hold on offboard loss: what the pre-flight check asks for
+# PX4: Hold on offboard loss (what the companion's pre-flight check asks for), after PX4's stock
+# COM_OF_LOSS_T of 1 s: the SITL's rcS sets it to 1 s x PX4_SIM_SPEED_FACTOR (the same wall time at any
+# speed), which would let a 3 s blackout at 4x pass without any fallback.
+PX4_PARAMS = {"COM_OBL_RC_ACT": 5, "COM_OF_LOSS_T": 1.0}
 RUAV_PORT = 14600  # inside the SITL's namespace
 MAX_WALL_S = 400.0  # any one run
 
@@ -167,6 +170,16 @@ def _reentries(out: dict) -> int:
                and e.get("source") == "companion" and "re-entered" in str(e.get("detail", "")))
 
 
+def failsafe_setting(events: list[dict], name: str) -> float | None:
+    """A failsafe parameter's value as the companion read it before arming (event failsafe_params)."""
+    for e in events:
+        if e.get("event") == "failsafe_params":
+            for st in e.get("settings", []):
+                if st.get("param") == name:
+                    return st.get("value")
+    return None
+
+
 def check_blackout_sitl(out: dict, autopilot: str, start_s: float) -> tuple[bool, str]:
     ok, detail = check_blackout(out, start_s)
     started = _ev(out, "episode_start")
@@ -175,14 +188,25 @@ def check_blackout_sitl(out: dict, autopilot: str, start_s: float) -> tuple[bool
               and started["t_vehicle_s"] < start_s and start_s + BLACKOUT_S < over["t_vehicle_s"])
     cleared = _ev(out, "failsafe_cleared", after=start_s)
     how = "" if cleared is None else str(cleared.get("detail", ""))
-    # PX4: 3 s > COM_OF_LOSS_T 1 s, so it fell back to Hold (COM_OBL_RC_ACT 5) and we re-entered OFFBOARD;
-    # ArduCopter: no GCS failsafe (FS_GCS_ENABLE 0), GUIDED held the target and we simply went on.
-    want = "re-entered" if autopilot == "px4" else "still in control"
+    # What the autopilot's parameters (as the companion read them) dictate. PX4: no setpoint for longer
+    # than COM_OF_LOSS_T -> the COM_OBL_RC_ACT fallback (5: Hold), and we re-enter OFFBOARD; shorter ->
+    # it stays in OFFBOARD. ArduCopter with FS_GCS_ENABLE 0: no GCS failsafe, GUIDED holds the target.
+    events = out["e2e"]["events"]
+    if autopilot == "px4":
+        of_loss_t, obl = failsafe_setting(events, "COM_OF_LOSS_T"), failsafe_setting(events, "COM_OBL_RC_ACT")
+        fallback = of_loss_t is not None and of_loss_t < BLACKOUT_S
+        want = "re-entered" if fallback else "still in control"
+        why = (f"COM_OF_LOSS_T {of_loss_t} s {'<' if fallback else '>='} {BLACKOUT_S:g} s, COM_OBL_RC_ACT {obl}: "
+               + ("Hold, then OFFBOARD again" if fallback else "stays in OFFBOARD"))
+        ok = ok and (not fallback or obl == 5)
+    else:
+        fs_gcs = failsafe_setting(events, "FS_GCS_ENABLE")
+        want, why = "still in control", f"FS_GCS_ENABLE {fs_gcs}: GUIDED holds the last target"
+        ok = ok and fs_gcs == 0
     gap = _sim_gap(out["e2e"]["flying_time_min"], out["sim"]["flying_time_min"])
     ok = ok and inside and want in how and gap <= SIM_TOLERANCE_MIN
     return ok, (f"{detail}; blackout inside the episode ({'-' if started is None else started['t_vehicle_s']}"
-                f"..{'-' if over is None else over['t_vehicle_s']} s): {inside}; expected '{want}' "
-                f"({'Hold after COM_OF_LOSS_T' if autopilot == 'px4' else 'GUIDED holds, FS_GCS_ENABLE 0'}); "
+                f"..{'-' if over is None else over['t_vehicle_s']} s): {inside}; {why}: expected '{want}'; "
                 f"max |e2e - sim| = {gap:.3f} min")
 
 
@@ -190,7 +214,7 @@ def _demo(autopilot: str, faults: str, log_dir: Path, speedup: float) -> dict:
     t0 = time.monotonic()
     out = run_demo(DemoOptions(autopilot_sitl=autopilot, speedup=speedup, batteries_wh=list(BATTERIES_WH),
                                faults=faults, log_dir=log_dir, timeout_s=MAX_WALL_S,
-                               sitl_params=PX4_RESUME_PARAMS if autopilot == "px4" else None))
+                               sitl_params=PX4_PARAMS if autopilot == "px4" else None))
     out["run"]["bench_wall_s"] = round(time.monotonic() - t0, 1)
     return out
 
@@ -236,7 +260,7 @@ def restart_run(autopilot: str, log_dir: Path, speedup: float = SPEEDUP) -> dict
     t_wall = time.monotonic()
     with Sitl(autopilot, speedup=speedup) as sitl:
         if autopilot == "px4":
-            sitl.set_params(PX4_RESUME_PARAMS)
+            sitl.set_params(PX4_PARAMS)
         flight = SitlFlight(sitl, log_dir, speedup=speedup, max_wall_s=MAX_WALL_S)
         try:
             first = flight.companion("c1")
