@@ -284,14 +284,26 @@ def restart_run(autopilot: str, log_dir: Path, speedup: float = SPEEDUP) -> dict
         a is not None and b is not None and abs(a - b) <= 0.01 for a, b in zip(e2e_ft, emu_ft, strict=True))
     harvest_ok = bool(emu.get("harvested_wh")) and s2.get("harvested_wh") is not None and math.isclose(
         s2["harvested_wh"], emu["harvested_wh"], rel_tol=TOTALS_REL_TOL)
-    # What the vehicle did meanwhile, as its parameters dictate: PX4 fell back to Hold (AUTO_LOITER)
-    # after COM_OF_LOSS_T, ArduCopter stayed in GUIDED; either way, armed and airborne.
-    want_mode = "AUTO_LOITER" if autopilot == "px4" else "GUIDED"
+    # What the vehicle did meanwhile, as its parameters dictate: PX4, left without setpoints for longer
+    # than COM_OF_LOSS_T, fell back to COM_OBL_RC_ACT's mode (5: Hold, AUTO.LOITER); ArduCopter (no GCS
+    # failsafe) stayed in GUIDED. The gap: from the first companion's last logged record to the
+    # second's first (a lower bound: the process start between them takes seconds).
+    t1 = [r["t_vehicle_s"] for r in flight.flight_log("c1") if isinstance(r.get("t_vehicle_s"), (int, float))]
+    t2 = [r["t_vehicle_s"] for r in recs if isinstance(r.get("t_vehicle_s"), (int, float))]
+    gap_s = (min(t2) - max(t1)) if t1 and t2 else None
+    events2 = [r for r in recs if r.get("type") == "event"]
+    if autopilot == "px4":
+        of_loss_t = failsafe_setting(events2, "COM_OF_LOSS_T")
+        fell_back = of_loss_t is not None and gap_s is not None and gap_s > of_loss_t
+        want_mode = "AUTO.LOITER" if fell_back else "OFFBOARD"
+        why = f"{'-' if gap_s is None else f'{gap_s:.1f}'} s without setpoints, COM_OF_LOSS_T {of_loss_t} s"
+    else:
+        want_mode, why = "GUIDED", f"FS_GCS_ENABLE {failsafe_setting(events2, 'FS_GCS_ENABLE')}"
     ok = (second.proc.returncode == 0 and bool(s2.get("completed")) and resumed is not None
           and resumed["t0_ms"] == start1["t0_ms"] and found == want_mode and in_control is not None
           and ft_match and harvest_ok and gap <= SIM_TOLERANCE_MIN)
     detail = (f"killed after decision {KILL_AFTER_DECISION} (episode t0 {start1['t0_ms'] / 1000:g} s); the restarted "
-              f"companion found {found} (expected {want_mode}), resumed t0 "
+              f"companion found {found} (expected {want_mode}: {why}), resumed t0 "
               f"{'-' if resumed is None else resumed['t0_ms'] / 1000:} s at decision "
               f"{'-' if resumed is None else resumed['next_decision']}, exit {second.proc.returncode}, "
               f"completed={s2.get('completed')}; harvested {s2.get('harvested_wh')} Wh vs the emulator's "
