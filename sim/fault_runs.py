@@ -167,21 +167,28 @@ def fault_runs(mission_path: Path = DEFAULT_MISSION, seed: int = SEED, speedup: 
     return rows
 
 
-def write_markdown(rows: list[dict], path: Path, header: dict) -> None:
-    intro = (f"`make faults` ({header['when']}): mission `{header['mission']}`, flavour {header['flavour']}, "
-             f"seed {header['seed']}, speed-up: {header['speedup']}, one run each (`tuav demo` with the "
-             "fault spec shown). Times are vehicle seconds.")
-    lines = ["# Fault runs (issue 4)", "", intro, "",
+def markdown_section(title: str, intro: str, rows: list[dict]) -> list[str]:
+    """One target's runs: a table of outcomes, then the flying times beside the offline simulation's."""
+    lines = [f"## {title}", "", intro, "",
              "| run | faults | outcome | details | speed-up | wall s |", "|---|---|---|---|---|---|"]
     for r in rows:
         detail = r["detail"].replace("|", "\\|")  # a pipe would end the table cell
+        run = r["out"]["run"]
+        pace = "lockstep" if run.get("lockstep") else f"{run['speedup']:g}x"
         lines.append(f"| {r['name']} | `{r['spec']}` | {'PASS' if r['ok'] else 'FAIL'} | {detail} | "
-                     f"{r['out']['run']['speedup']:g} | {r['out']['run'].get('bench_wall_s', '-')} |")
+                     f"{pace} | {run.get('bench_wall_s', '-')} |")
     lines += ["", "Flying times (min, per rUAV, config order):", "", "| run | e2e | sim |", "|---|---|---|"]
     for r in rows:
         e = ", ".join("-" if x is None else f"{x:.2f}" for x in r["out"]["e2e"]["flying_time_min"])
         s = ", ".join(f"{x:.2f}" for x in r["out"]["sim"]["flying_time_min"])
         lines.append(f"| {r['name']} | {e} | {s} |")
-    lines.append("")
+    return [*lines, ""]
+
+
+def write_markdown(sections: list[tuple[str, str, list[dict]]], path: Path, preface: str) -> None:
+    """results/faults.md: a preface, then one section (title, intro, rows) per target."""
+    lines = ["# Fault runs", "", preface, ""]
+    for title, intro, rows in sections:
+        lines += markdown_section(title, intro, rows)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines), encoding="utf-8")

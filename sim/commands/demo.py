@@ -28,8 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=None, metavar="NPZ",
                    help="policy file (default: the mission's shipped policy under policies/)")
     p.add_argument("--faults", default=None, metavar="SPEC",
-                   help="fault injection for the mock vehicle, "
-                        "e.g. loss=0.1,latency_ms=50,blackout=600:3,override=1200")
+                   help="fault injection, by the mock vehicle: e.g. loss=0.1,latency_ms=50,blackout=600:3,"
+                        "override=1200; with --autopilot-sitl, link faults only (loss, latency_ms, dup, reorder, "
+                        "garbage, blackout) by tuav fault-proxy on the companion's link")
     p.add_argument("--log-dir", default=None, metavar="DIR", help="where the three processes log (default: a temp dir)")
     p.add_argument("--timeout", type=float, default=None,
                    help="wall seconds before the run is abandoned (default: the longest possible episode at "
@@ -42,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--autopilot-sitl", choices=("px4", "ardupilot"), default=None,
                    help="fly a real autopilot instead of the mock: PX4 SIH or ArduCopter SITL from ../shared/sitl "
                         "(or TUAV_SITL_DIR), in its own network namespace (needs root); default speed-up 5")
+    p.add_argument("--sitl-param", action="append", default=None, metavar="NAME=VALUE",
+                   help="with --autopilot-sitl: set this autopilot parameter (and read it back) before the flight, "
+                        "e.g. COM_OBL_RC_ACT=5; repeatable")
     p.add_argument("--batteries", default=None, metavar="WH,WH,...",
                    help="initial rUAV batteries instead of the seed's draw (e.g. 26,24,28: a short episode)")
     add_signing_argument(p)
@@ -85,6 +89,24 @@ def format_summary(out: dict) -> str:
     return "\n".join(lines)
 
 
+def parse_sitl_params(args: argparse.Namespace) -> dict[str, float] | None:
+    if not args.sitl_param:
+        return None
+    if args.autopilot_sitl is None:
+        raise UserError("--sitl-param: only with --autopilot-sitl")
+    out: dict[str, float] = {}
+    for item in args.sitl_param:
+        name, sep, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if not sep or not name or len(name) > 16 or not name.replace("_", "").isalnum() or number is None:
+            raise UserError(f"--sitl-param {item!r}: expected NAME=VALUE, e.g. COM_OBL_RC_ACT=5")
+        out[name.upper()] = number
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.demo import DemoOptions, run_demo
 
@@ -98,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             batteries = [float(x) for x in args.batteries.split(",")]
         except ValueError:
             raise UserError(f"--batteries: expected comma-separated Wh values, got {args.batteries!r}") from None
-    opt = DemoOptions(mission_path=Path(args.mission), flavour=args.flavour,
+    opt = DemoOptions(mission_path=Path(args.mission), flavour=args.flavour, sitl_params=parse_sitl_params(args),
                       autopilot_sitl=args.autopilot_sitl, batteries_wh=batteries, seed=args.seed, speedup=args.speedup,
                       faults=args.faults, signing_key_file=args.signing_key_file,
                       policy_path=Path(args.policy) if args.policy else None,
