@@ -210,27 +210,27 @@ def check_blackout_sitl(out: dict, autopilot: str, start_s: float) -> tuple[bool
                 f"max |e2e - sim| = {gap:.3f} min")
 
 
-def _demo(autopilot: str, faults: str, log_dir: Path, speedup: float) -> dict:
+def _demo(autopilot: str, faults: str, log_dir: Path, speedup: float, batteries_wh) -> dict:
     t0 = time.monotonic()
-    out = run_demo(DemoOptions(autopilot_sitl=autopilot, speedup=speedup, batteries_wh=list(BATTERIES_WH),
+    out = run_demo(DemoOptions(autopilot_sitl=autopilot, speedup=speedup, batteries_wh=list(batteries_wh),
                                faults=faults, log_dir=log_dir, timeout_s=MAX_WALL_S,
                                sitl_params=PX4_PARAMS if autopilot == "px4" else None))
     out["run"]["bench_wall_s"] = round(time.monotonic() - t0, 1)
     return out
 
 
-def loss_run(autopilot: str, log_dir: Path, speedup: float = SPEEDUP) -> dict[str, Any]:
+def loss_run(autopilot: str, log_dir: Path, speedup: float = SPEEDUP, batteries_wh=BATTERIES_WH) -> dict[str, Any]:
     spec = f"loss={LOSS:g},latency_ms={LATENCY_MS:g}"
-    out = _demo(autopilot, spec, log_dir, speedup)
+    out = _demo(autopilot, spec, log_dir, speedup, batteries_wh)
     ok, detail = check_loss_sitl(out)
     return {"name": "loss + latency", "spec": spec, "ok": ok, "detail": detail, "out": out}
 
 
-def blackout_run(autopilot: str, log_dir: Path, speedup: float = SPEEDUP,
+def blackout_run(autopilot: str, log_dir: Path, speedup: float = SPEEDUP, batteries_wh=BATTERIES_WH,
                  after_ready_s: float = BLACKOUT_AFTER_READY_S) -> dict[str, Any]:
     start_s = READY_VEHICLE_S[autopilot] + after_ready_s
     spec = f"blackout={start_s:g}:{BLACKOUT_S:g}"
-    out = _demo(autopilot, spec, log_dir, speedup)
+    out = _demo(autopilot, spec, log_dir, speedup, batteries_wh)
     ok, detail = check_blackout_sitl(out, autopilot, start_s)
     return {"name": "3 s blackout", "spec": spec, "ok": ok, "detail": detail, "out": out}
 
