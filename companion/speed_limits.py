@@ -7,6 +7,12 @@ hop) and the harvest suffers in transit. Before arming, the companion writes the
 ``MPC_XY_VEL_MAX``, ``MPC_ACC_HOR_MAX`` in m/s and m/s²; ArduPilot ``WPNAV_SPEED``, ``WPNAV_ACCEL``
 in cm/s and cm/s²), reads them back, and refuses to fly, naming the values it found, if the
 autopilot did not take them.
+
+PX4's MPC_XY_CRUISE (5 m/s by default) is left alone on purpose: it limits the trajectories PX4
+plans itself (auto modes, its goto interface), not OFFBOARD position setpoints, which go to the position
+controller capped by MPC_XY_VEL_MAX alone (mc_pos_control's setVelocityLimits). Measured on PX4 SIH
+v1.16: a 40 m OFFBOARD hop peaked at 9.4 m/s with MPC_XY_CRUISE 5 and 9.5 m/s with 2
+(docs/end-to-end.md).
 """
 
 from __future__ import annotations

@@ -63,7 +63,8 @@ RUAV_PORT = 14600  # inside the SITL's namespace
 MAX_WALL_S = 400.0  # any one run
 
 
-def _wait(pred, wall_s: float):
+def wait_until(pred, wall_s: float):
+    """pred()'s first true value within wall_s wall seconds (polled every 0.1 s), else its last."""
     deadline = time.monotonic() + wall_s
     while time.monotonic() < deadline:
         v = pred()
@@ -102,7 +103,7 @@ class SitlFlight:
     def kill_after_decision(self, child, k: int, wall_s: float = 150.0) -> dict:
         """SIGKILL the companion once it has logged decision k; its episode_start record."""
         log = self.log_dir / child.name / "flight_log.jsonl"
-        if not _wait(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= k for r in _read_jsonl(log)),
+        if not wait_until(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= k for r in _read_jsonl(log)),
                      wall_s):
             raise RuntimeError(f"{child.name}: no decision {k} within {wall_s:g} s wall:\n"
                                + "\n".join(child.lines[-30:]))
@@ -243,12 +244,8 @@ def _first_autopilot_mode(tlog: Path, flavour: str) -> str | None:
         return None
     m = mavutil.mavlink_connection(str(tlog))
     try:
-        while True:
-            hb = m.recv_match(type="HEARTBEAT")
-            if hb is None:
-                return None
-            if ap.flavour_of(hb) is not None:
-                return ap.mode_name(flavour, hb.custom_mode)
+        beats = iter(lambda: m.recv_match(type="HEARTBEAT"), None)
+        return next((ap.mode_name(flavour, hb.custom_mode) for hb in beats if ap.flavour_of(hb) is not None), None)
     finally:
         m.close()
 

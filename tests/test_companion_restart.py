@@ -8,13 +8,13 @@ from __future__ import annotations
 import json
 import math
 import signal
-import time
 from pathlib import Path
 
 import pytest
 
 from sim.demo import Children, _read_jsonl, _tuav
 from sim.netutil import free_udp_ports
+from sim.sitl_fault_runs import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = str(ROOT / "mission_configs" / "scenario-1.yaml")
@@ -27,16 +27,6 @@ def _companion(children, name, log, p_comp, p_ruav, tmp_path):
                                       "--mission", MISSION, "--autopilot", f"udpin:127.0.0.1:{p_comp}",
                                       "--ruav-link", f"udpin:127.0.0.1:{p_ruav}", "--log", str(log),
                                       "--speedup-hint", f"{SPEEDUP:g}"), tmp_path)
-
-
-def _wait(pred, wall_s):
-    deadline = time.monotonic() + wall_s
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.1)
-    return pred()
 
 
 def test_restart_mid_mission_resumes_the_episode(tmp_path):
@@ -54,7 +44,7 @@ def test_restart_mid_mission_resumes_the_episode(tmp_path):
         first = _companion(children, "companion1", tmp_path / "c1", p_comp, p_ruav, tmp_path)
         log1 = tmp_path / "c1" / "flight_log.jsonl"
         # kill it after decision 3 (60 vehicle s into the episode), while airborne
-        assert _wait(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= 3 for r in _read_jsonl(log1)),
+        assert wait_until(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= 3 for r in _read_jsonl(log1)),
                      90.0), "the first companion never reached decision 3"
         first.proc.send_signal(signal.SIGKILL)
         first.proc.wait(5)

@@ -17,15 +17,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--companion", required=True, metavar="URL",
                    help="the companion's side, e.g. udpout:127.0.0.1:14640 (the companion runs "
                         "--autopilot udpin:127.0.0.1:14640)")
-    p.add_argument("--faults", required=True, metavar="SPEC",
-                   help="link faults, as tuav mock-vehicle --faults: loss, latency_ms, dup, reorder, garbage, "
-                        "blackout (vehicle seconds of the autopilot's clock)")
     p.add_argument("--speedup", type=float, default=1.0,
                    help="the autopilot's speed-up (vehicle s per wall s), to run its clock on between two "
                         "timestamps")
-    p.add_argument("--seed", type=int, default=0, help="seed of the faults' random draws")
+    p.add_argument("--faults", required=True, metavar="SPEC",
+                   help="link faults, as tuav mock-vehicle --faults: loss, latency_ms, dup, reorder, garbage, "
+                        "blackout (vehicle seconds of the autopilot's clock)")
     p.add_argument("--events", default=None, metavar="FILE",
                    help="append JSON-lines events (start, blackout start/end, stop with counters) here")
+    p.add_argument("--seed", type=int, default=0, help="seed of the faults' random draws")
     p.add_argument("--max-wall-s", type=float, default=None, help="stop after this many wall seconds")
 
 
