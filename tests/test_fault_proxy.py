@@ -272,3 +272,45 @@ def test_fault_proxy_between_the_mock_and_a_client(tmp_path):
     f, ap = recs[-1]["faults"], recs[-1]["autopilot"]
     assert 0.05 < f["dropped_out"] / ap["received_frames"] < 0.15
     assert f["blackout_out"] > 0 and f["delayed"] > 0
+
+
+# ------------------------------------------------------------------ tuav demo --autopilot-sitl --faults
+@pytest.mark.parametrize("opts, match", [
+    ({"faults": "loss=0.1,override=30"}, "override act inside the vehicle"),
+    ({"faults": "refuse_mode=offboard"}, "refuse_mode"),
+    ({"injector": "unsigned"}, "--intruder"),
+])
+def test_demo_on_a_sitl_refuses_faults_the_proxy_cannot_apply_before_anything_starts(opts, match):
+    from sim.demo import DemoOptions, prepare
+
+    with pytest.raises(UserError, match=match):
+        prepare(DemoOptions(autopilot_sitl="px4", **opts), say=lambda _t: None)
+
+
+def test_demo_sitl_param_argument():
+    import argparse
+
+    from sim.commands.demo import parse_sitl_params
+
+    ns = argparse.Namespace(sitl_param=["com_obl_rc_act=5", "COM_OF_LOSS_T=1.5"], autopilot_sitl="px4")
+    assert parse_sitl_params(ns) == {"COM_OBL_RC_ACT": 5.0, "COM_OF_LOSS_T": 1.5}
+    for bad in (["X"], ["=3"], ["A B=1"], ["COM_OBL_RC_ACT=five"]):
+        with pytest.raises(UserError, match="--sitl-param"):
+            parse_sitl_params(argparse.Namespace(sitl_param=bad, autopilot_sitl="px4"))
+    with pytest.raises(UserError, match="only with --autopilot-sitl"):
+        parse_sitl_params(argparse.Namespace(sitl_param=["A=1"], autopilot_sitl=None))
+
+
+def test_the_proxys_events_join_the_demos_and_its_counters_are_read(tmp_path):
+    from sim.demo import _events, _stop_record
+
+    path = tmp_path / "fault-proxy-events.jsonl"
+    recs = [{"t_vehicle_s": 0.3, "src": "fault_proxy", "event": "start"},
+            {"t_vehicle_s": 85.0, "src": "fault_proxy", "event": "fault_blackout_start"},
+            {"t_vehicle_s": 88.0, "src": "fault_proxy", "event": "fault_blackout_end"},
+            {"t_vehicle_s": 200.0, "src": "fault_proxy", "event": "stop", "faults": {"blackout_in": 23}}]
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    ev = _events(tmp_path / "none", {}, tmp_path / "no-mock.jsonl", {}, path)
+    assert [(e["source"], e["event"]) for e in ev] == [("proxy", "fault_blackout_start"),
+                                                       ("proxy", "fault_blackout_end")]
+    assert _stop_record(path)["faults"] == {"blackout_in": 23}
