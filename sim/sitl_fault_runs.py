@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import math
 import signal
+import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
 from companion import autopilot as ap
 from companion import grid
+from companion.errors import UserError
 from companion.mission import load_mission
 from sim.demo import (
     DEFAULT_MISSION,
@@ -319,6 +321,16 @@ RUNS = {"loss": loss_run, "blackout": blackout_run, "restart": restart_run}
 
 def sitl_fault_runs(autopilot: str, log_dir: Path, only: tuple[str, ...] | None = None,
                     speedup: float = SPEEDUP) -> list[dict[str, Any]]:
-    """The SITL fault runs on one autopilot; one row per run (name, spec, ok, detail, out)."""
-    return [RUNS[name](autopilot, Path(log_dir) / name, speedup=speedup) for name in (only or tuple(RUNS))]
+    """The SITL fault runs on one autopilot; one row per run (name, spec, ok, detail, out). A run that
+    could not go to its end (the SITL did not start, a process hung) is a FAIL row saying why."""
+    rows = []
+    for name in only or tuple(RUNS):
+        t0 = time.monotonic()
+        try:
+            rows.append(RUNS[name](autopilot, Path(log_dir) / name, speedup=speedup))
+        except (RuntimeError, UserError, OSError, subprocess.TimeoutExpired) as e:
+            rows.append({"name": name, "spec": "-", "ok": False, "detail": f"did not run to its end: {e}"[:400],
+                         "out": {"e2e": {"flying_time_min": []}, "sim": {"flying_time_min": []},
+                                 "run": {"speedup": speedup, "bench_wall_s": round(time.monotonic() - t0, 1)}}})
+    return rows
 
