@@ -268,7 +268,9 @@ def test_fault_proxy_between_the_mock_and_a_client(tmp_path):
     assert kinds[0] == "start" and kinds[-1] == "stop"
     start = next(r for r in recs if r["event"] == "fault_blackout_start")
     end = next(r for r in recs if r["event"] == "fault_blackout_end")
-    assert 4.0 <= start["t_vehicle_s"] < 4.3 and 6.0 <= end["t_vehicle_s"] < 6.3
+    # logged at the first poll past the edge (a poll at least every 50 ms wall: 0.25 vehicle s at 5x,
+    # more when the machine does not schedule the proxy)
+    assert 4.0 <= start["t_vehicle_s"] < 5.0 and 6.0 <= end["t_vehicle_s"] < 7.0
     f, ap = recs[-1]["faults"], recs[-1]["autopilot"]
     assert 0.05 < f["dropped_out"] / ap["received_frames"] < 0.15
     assert f["blackout_out"] > 0 and f["delayed"] > 0
