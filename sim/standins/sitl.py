@@ -46,7 +46,6 @@ READY_VEHICLE_S = {"ardupilot": 42.0, "px4": 5.0}
 # PX4 keeps its instance lock and its client socket in /tmp whatever TMPDIR says.
 PX4_TMP = Path("/") / "tmp"
 ARDUPILOT_HOME = "-35.363261,149.165230,584,353"
-PX4_START_ATTEMPTS = 3
 
 
 @dataclass(frozen=True)
@@ -110,11 +109,9 @@ def _setns(pid: int) -> None:
         os.close(fd)
 
 
-def _free_px4_instance(limit: int = 8, skip: set[int] | frozenset = frozenset()) -> int:
-    """The lowest PX4 instance number (not in ``skip``) whose lock (/tmp/px4_lock-N, flock) nobody holds."""
+def _free_px4_instance(limit: int = 8) -> int:
+    """The lowest PX4 instance number whose lock (/tmp/px4_lock-N, flock) nobody holds."""
     for n in range(limit):
-        if n in skip:
-            continue
         path = PX4_TMP / f"px4_lock-{n}"
         try:
             fd = os.open(path, os.O_RDONLY)
@@ -195,36 +192,12 @@ class Sitl:
             raise UserError(f"SITL speed-up: expected a positive number, got {self.speedup}")
         b = find_binaries(self.autopilot)
         self.run_dir = Path(tempfile.mkdtemp(prefix=f"tuav-sitl-{self.autopilot}-"))
-        taken: set[int] = set()
-        for attempt in range(PX4_START_ATTEMPTS if self.autopilot == "px4" else 1):
-            self._launch(b, taken)
-            try:
-                self._wait_exec(b.binary)
-            except RuntimeError:
-                # Another PX4 may have taken the instance between our lock check and its own (the
-                # lock and socket live in /tmp, outside the namespaces): the next instance, then.
-                if "already running" in self.log_text() and attempt + 1 < PX4_START_ATTEMPTS:
-                    taken.add(self.instance)
-                    self._log.close()
-                    continue
-                self.stop()
-                raise
-            break
-        try:
-            if self.wait_ready:
-                self._wait_ready(b)
-        except BaseException:
-            self.stop()
-            raise
-        return self
-
-    def _launch(self, b: SitlBinaries, taken_px4_instances: set[int]) -> None:
         env = dict(os.environ)
         if self.autopilot == "ardupilot":
             sim_argv = [str(b.binary), "--model", "+", "--speedup", f"{self.speedup:g}", "--defaults", str(b.data),
                         "-I0", "--home", ARDUPILOT_HOME, "--wipe", "--serial0", "tcp:0"]
         else:
-            self.instance = _free_px4_instance(skip=taken_px4_instances)
+            self.instance = _free_px4_instance()
             sim_argv = [str(b.binary), "-d", "-i", str(self.instance), str(b.data)]
             env.update(PX4_SIM_MODEL="sihsim_quadx", PX4_SIMULATOR="sihsim")
             if self.speedup != 1:  # set to 1 it changes COM_RC_LOSS_T (the SITL folder's README)
@@ -238,6 +211,14 @@ class Sitl:
             cwd=self.run_dir, env=env, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
             start_new_session=True)
         self.pid = self._proc.pid
+        try:
+            self._wait_exec(b.binary)
+            if self.wait_ready:
+                self._wait_ready(b)
+        except BaseException:
+            self.stop()
+            raise
+        return self
 
     def _wait_exec(self, binary: Path, timeout_s: float = 10.0) -> None:
         """Until exec has happened, the PID is the launcher, maybe not yet in the new namespace."""
