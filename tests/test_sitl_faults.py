@@ -3,7 +3,7 @@ runs all three runs on both, with longer episodes):
 
 * ArduCopter SITL, 10 % loss + 50 ms both ways: completes, flying times within 0.25 min of
   ``tuav simulate``, the proxy dropped 7-13 % of the frames each way;
-* PX4 SIH, a 3 s blackout mid-episode (COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 5): the companion's
+* PX4 SIH at 8x, a 3 s blackout mid-episode (COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 5): the companion's
   heartbeat failsafe within 1.5 s, PX4 falls back to Hold, the companion re-enters OFFBOARD and
   the mission completes, flying times as above.
 """
@@ -15,8 +15,10 @@ import pytest
 from sim import sitl_fault_runs as runs
 from tests.sitl_support import require_sitl
 
-# flying times ~1.2, 0.7, 1.7 min: short, so that both runs together stay under two minutes
-BATTERIES_WH = (21.0, 20.6, 21.4)
+# flying times ~1.0, 0.6, 1.2 min: short, so that both runs together stay well under two minutes
+BATTERIES_WH = (20.8, 20.5, 21.0)
+# PX4's blackout run has no loss, hence no lost command to retry (see sim/sitl_fault_runs.py): 8x
+PX4_SPEEDUP = 8.0
 
 
 @pytest.mark.sitl
@@ -31,7 +33,7 @@ def test_loss_and_latency_through_the_proxy_on_arducopter(tmp_path):
 @pytest.mark.sitl
 def test_blackout_through_the_proxy_on_px4_falls_back_to_hold_and_resumes(tmp_path):
     require_sitl("px4")
-    row = runs.blackout_run("px4", tmp_path, batteries_wh=BATTERIES_WH)
+    row = runs.blackout_run("px4", tmp_path, speedup=PX4_SPEEDUP, batteries_wh=BATTERIES_WH)
     assert row["ok"], row["detail"]
     kinds = [(e.get("source"), e.get("event")) for e in row["out"]["e2e"]["events"]]
     assert ("proxy", "fault_blackout_start") in kinds and ("proxy", "fault_blackout_end") in kinds
