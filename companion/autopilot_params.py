@@ -42,7 +42,8 @@ def encode(flavour: str, value: float, ptype: int) -> float:
 
 def read(comp, names, timeout_s: float | None = None) -> dict[str, float | None]:
     """The named parameters' values (None: no PARAM_VALUE, i.e. not on this autopilot), asked
-    ``command_retries + 1`` times at most, each round waiting ``command_timeout_s`` (wall)."""
+    ``command_retries + 1`` times at most, each round waiting ``command_timeout_s`` (a round trip,
+    timed like a command's ACK)."""
     f = comp.m.failsafe
     names = list(dict.fromkeys(names))
     v = comp.v
@@ -56,7 +57,7 @@ def read(comp, names, timeout_s: float | None = None) -> dict[str, float | None]
         for n in missing:
             comp._send_ap(mavlink.MAVLink_param_request_read_message(v.sysid, v.compid, n.encode(), -1))
         try:
-            comp.wait_for(lambda: all(n in v.params for n in names), f"PARAM_VALUE {missing}", wall_s=wait_s)
+            comp.wait_for(lambda: all(n in v.params for n in names), f"PARAM_VALUE {missing}", reply_s=wait_s)
         except ap.FlightError:
             continue
     return {n: (decode(v.flavour, v.params[n], v.param_types.get(n)) if n in v.params else None) for n in names}
@@ -72,7 +73,7 @@ def write(comp, name: str, value: float, ptype: int = mavlink.MAV_PARAM_TYPE_REA
         comp._send_ap(mavlink.MAVLink_param_set_message(v.sysid, v.compid, name.encode(),
                                                         encode(v.flavour, value, ptype), ptype))
         try:
-            comp.wait_for(lambda: name in v.params, f"PARAM_VALUE {name}", wall_s=f.command_timeout_s)
+            comp.wait_for(lambda: name in v.params, f"PARAM_VALUE {name}", reply_s=f.command_timeout_s)
         except ap.FlightError:
             continue
         return decode(v.flavour, v.params[name], v.param_types.get(name))

@@ -32,9 +32,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="flight log directory, new or empty (default ./flight-logs/<UTC time>/)")
     from companion.signing import add_signing_argument
     add_signing_argument(p)
-    p.add_argument("--speedup-hint", type=float, default=None, metavar="X",
-                   help="vehicle seconds per wall second, for extrapolating vehicle time when no timestamps "
-                        "arrive (default: measured from the autopilot's timestamps)")
     p.add_argument("--sysid", type=int, default=191, help="the companion's MAVLink system id (default 191)")
     p.add_argument("--setpoint-rate-hz", type=float, default=15.0,
                    help="setpoint stream rate in vehicle time (>= 10, default 15)")
@@ -42,13 +39,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="wall seconds to wait for the autopilot's HEARTBEAT (default 30)")
     p.add_argument("--ruav-wait", type=float, default=30.0, metavar="S",
                    help="wall seconds to wait for every rUAV's first BATTERY_STATUS (default 30)")
-    p.add_argument("--failsafe-wall-floor", type=float, default=0.1, metavar="S",
-                   help="(D) a vehicle-time failsafe timeout also waits this many wall seconds (default 0.1; "
-                        "matters only at high speed-ups, where 1.5 vehicle s are a few ms)")
     p.add_argument("--lockstep", action="store_true",
                    help="answer the (simulated) vehicle's TIMESYNC ticks: vehicle time advances only when the "
-                        "companion has handled each tick (tuav mock-vehicle --lockstep); the wall-clock floors "
-                        "are off and the flight log is the same byte for byte at any machine load")
+                        "companion has handled each tick (tuav mock-vehicle --lockstep); the flight log is the "
+                        "same byte for byte at any machine load")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
@@ -58,12 +52,8 @@ def _check_args(args, mission) -> None:
         raise UserError(f"--sysid: expected 1..255, got {args.sysid}")
     if args.sysid in mission.deployment.ruav_system_ids:
         raise UserError(f"--sysid {args.sysid} is one of the rUAVs' ids (deployment.ruav_system_ids)")
-    if args.speedup_hint is not None and not args.speedup_hint > 0:
-        raise UserError(f"--speedup-hint: expected a positive number, got {args.speedup_hint}")
     if not args.setpoint_rate_hz >= 10:
         raise UserError(f"--setpoint-rate-hz: expected >= 10 (vehicle time), got {args.setpoint_rate_hz}")
-    if not args.failsafe_wall_floor >= 0:
-        raise UserError(f"--failsafe-wall-floor: expected >= 0, got {args.failsafe_wall_floor}")
     if not (args.connect_timeout > 0 and args.ruav_wait > 0):
         raise UserError("--connect-timeout and --ruav-wait must be positive")
 
@@ -116,10 +106,8 @@ def prepare(args):
     _check_args(args, mission)
     secret = load_signing_key(args.signing_key_file)
     log_dir = check_log_dir(args.log)
-    common = {"sysid": args.sysid, "speedup_hint": args.speedup_hint, "setpoint_rate_hz": args.setpoint_rate_hz,
-              "connect_timeout_s": args.connect_timeout, "ruav_wait_s": args.ruav_wait}
-    opts = (Options.for_lockstep(**common) if args.lockstep
-            else Options(failsafe_wall_floor_s=args.failsafe_wall_floor, **common))
+    opts = Options(sysid=args.sysid, setpoint_rate_hz=args.setpoint_rate_hz, connect_timeout_s=args.connect_timeout,
+                   ruav_wait_s=args.ruav_wait, lockstep=args.lockstep)
     return mission, policy, opts, secret, log_dir
 
 

@@ -5,11 +5,9 @@ Wall time is read from one :class:`WallClock` (the process's monotonic clock) ha
 companion; tests hand it a :class:`ManualClock` instead and move time by hand, with no real sleep.
 
 Decisions happen every ``T`` seconds of *vehicle* time, so a simulator running faster than real
-time gives the same decisions. Between two timestamps, and when none arrive (link lost), the
-clock extrapolates with wall time times an estimated speed-up: ``--speedup-hint`` if given,
-otherwise measured from the timestamps themselves (vehicle seconds per wall second over the last
-~2 wall seconds). A timestamp older than the newest one (reordered or duplicated packet) is
-ignored; one much older (> 10 s: the autopilot rebooted) resets the clock.
+time gives the same decisions. Vehicle time is the newest timestamp, never an extrapolation: no
+speed-up is assumed or estimated. A timestamp older than the newest one (reordered or duplicated
+packet) is ignored; one much older (> 10 s: the autopilot rebooted) resets the clock.
 """
 
 from __future__ import annotations
@@ -17,7 +15,6 @@ from __future__ import annotations
 import time
 
 REBOOT_JUMP_S = 10.0
-ESTIMATE_WINDOW_WALL_S = 2.0
 
 
 class WallClock:
@@ -50,19 +47,19 @@ class ManualClock(WallClock):
 
 
 class VehicleClock:
-    """``extrapolate=False`` (lockstep): vehicle time is the newest timestamp, nothing between; a
-    vehicle in lockstep does not move on while we have not answered its tick."""
+    """Vehicle time: the newest autopilot timestamp (in lockstep also the tick's time), nothing in
+    between and nothing extrapolated: when no timestamp arrives, vehicle time stands still.
 
-    def __init__(self, speedup_hint: float | None = None, wall=time.perf_counter, extrapolate: bool = True):
+    ``last_wall_s`` is the wall time at which vehicle time last moved: how long the autopilot has
+    been silent (a dead link has no vehicle clock; companion.link_failsafe). ``rate()`` is the
+    vehicle seconds per wall second over the whole flight, reported in the summary only."""
+
+    def __init__(self, wall=time.perf_counter):
         self._wall = wall
-        self.extrapolate = extrapolate
-        self.hint = speedup_hint
-        self.speedup = float(speedup_hint) if speedup_hint else 1.0
         self.last_vehicle_s: float | None = None
         self.last_wall_s = 0.0
-        self._anchor: tuple[float, float] | None = None  # (vehicle_s, wall_s) window start
+        self._first: tuple[float, float] | None = None  # (vehicle_s, wall_s) of the first timestamp
         self.reboots = 0
-        self._last_now = 0.0
 
     @property
     def valid(self) -> bool:
@@ -70,42 +67,33 @@ class VehicleClock:
 
     def update_ms(self, time_boot_ms: int, wall_s: float | None = None) -> bool:
         """Feed a vehicle timestamp; returns False if it is older than the newest (reordered/duplicate)."""
-        w = self._wall() if wall_s is None else wall_s
         v = time_boot_ms / 1000.0
         last = self.last_vehicle_s
         if last is not None and v == last:
             return True  # several messages of the same instant (ATTITUDE, LOCAL_POSITION_NED, ...)
         if last is not None and v < last:
-            if last - v > REBOOT_JUMP_S:
-                self.reboots += 1
-                self._anchor = None
-                self._last_now = 0.0
-            else:
+            if last - v <= REBOOT_JUMP_S:
                 return False
+            self.reboots += 1
+            self._first = None
+        w = self._wall() if wall_s is None else wall_s
         self.last_vehicle_s, self.last_wall_s = v, w
-        if self._anchor is None:
-            self._anchor = (v, w)
-        else:
-            av, aw = self._anchor
-            if w - aw >= ESTIMATE_WINDOW_WALL_S and self.hint is None:
-                self.speedup = max(1e-3, (v - av) / (w - aw))
-                self._anchor = (v, w)
-            elif self.hint is None and w - aw >= 0.2 and self.speedup == 1.0:
-                self.speedup = max(1e-3, (v - av) / (w - aw))  # a first estimate early on
+        if self._first is None:
+            self._first = (v, w)
         return True
 
-    def now(self, wall_s: float | None = None) -> float:
-        """Best estimate of the current vehicle time in seconds (0 before any timestamp)."""
+    def now(self) -> float:
+        """The current vehicle time in seconds: the newest timestamp (0 before any)."""
+        return 0.0 if self.last_vehicle_s is None else self.last_vehicle_s
+
+    def silent_wall_s(self, wall_s: float | None = None) -> float:
+        """Wall seconds since vehicle time last moved (0 before any timestamp)."""
         if self.last_vehicle_s is None:
             return 0.0
-        if not self.extrapolate:
-            return self.last_vehicle_s
-        w = self._wall() if wall_s is None else wall_s
-        t = self.last_vehicle_s + max(0.0, w - self.last_wall_s) * self.speedup
-        # never backwards: a fresh timestamp may land a little behind the extrapolation
-        self._last_now = t = max(t, self._last_now)
-        return t
+        return max(0.0, (self._wall() if wall_s is None else wall_s) - self.last_wall_s)
 
-    def wall_for(self, vehicle_dt_s: float) -> float:
-        """Wall seconds corresponding to ``vehicle_dt_s`` at the current speed-up estimate."""
-        return vehicle_dt_s / self.speedup
+    def rate(self) -> float | None:
+        """Vehicle seconds per wall second since the first timestamp (a report, not used to fly)."""
+        if self._first is None or self.last_wall_s <= self._first[1]:
+            return None
+        return (self.last_vehicle_s - self._first[0]) / (self.last_wall_s - self._first[1])

@@ -107,7 +107,7 @@ class CommandsMixin:
             raise ap.CommandRefused(f"{name}: refused by the autopilot ({result_name(p.result)})")
         return p.result
 
-    def set_mode(self, spec: ap.ModeSpec, confirm_wall_s: float = 5.0) -> None:
+    def set_mode(self, spec: ap.ModeSpec, confirm_vehicle_s: float = 5.0) -> None:
         """DO_SET_MODE, then wait until the HEARTBEAT shows it; a refusal is reported, not retried."""
         try:
             self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -116,4 +116,4 @@ class CommandsMixin:
             self.event("mode_change_refused", mode=spec.name, detail=str(e))
             raise
         self.wait_for(lambda: ap.in_mode(self.v.flavour, self.v.custom_mode, spec),
-                      f"HEARTBEAT to show mode {spec.name}", wall_s=confirm_wall_s)
+                      f"HEARTBEAT to show mode {spec.name}", vehicle_s=confirm_vehicle_s)

@@ -83,10 +83,9 @@ class TransitionError(RuntimeError):
 class Resume:
     """The attempt to re-enter OFFBOARD/GUIDED after a link loss (exists only in RESUMING)."""
 
-    since_v: float  # vehicle time of the HEARTBEAT from which the link has been up again
-    since_wall: float
+    since_v: float | None = None  # vehicle time of the HEARTBEAT from which the link has been up again
     pending: Any = None  # the DO_SET_MODE awaiting its ACK (companion.commands.Pending)
-    acked_wall: float | None = None
+    acked_v: float | None = None  # vehicle time of its ACK
 
 
 class ControlState:

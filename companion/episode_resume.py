@@ -64,8 +64,7 @@ def listen(comp) -> int | None:
     rec = comp.episodes
     if rec.running() is None:
         with contextlib.suppress(ap.FlightError):
-            comp.wait_for(rec.complete, "the rUAVs' episode announcements", vehicle_s=LISTEN_VEHICLE_S,
-                          wall_s=max(0.3, 3.0 * LISTEN_VEHICLE_S / max(comp.clock.speedup, 1e-3)))
+            comp.wait_for(rec.complete, "the rUAVs' episode announcements", vehicle_s=LISTEN_VEHICLE_S)
         # a timeout: no episode running, the normal case
     return rec.running()
 

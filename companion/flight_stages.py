@@ -18,7 +18,7 @@ from companion.errors import UserError
 from companion.mavlink import mavlink
 from companion.readiness import wait_until_ready
 
-# (D) The mission ends on silence only after 3 telemetry timeouts and 1 s of wall time; a stale rUAV
+# (D) The mission ends on silence only after 3 telemetry timeouts of vehicle time; a stale rUAV
 # counts as level 0 (docs/model.md) from the first timeout, but a silent fleet may come back.
 END_SILENCE_FACTOR = 3.0
 
@@ -66,7 +66,7 @@ class FlightStagesMixin:
             wait_until_ready(self, self.opts.ready_timeout_s)  # SYS_STATUS pre-arm, a position
         speed_limits.apply(self)  # the mission's speed/accel limits on the autopilot, read back
         failsafe_params.check(self)  # the autopilot's failsafes against the mission's: reported
-        self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", wall_s=10.0)
+        self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", vehicle_s=10.0)
         alt = self.m.deployment.ruav_altitude_m + self.m.radio.separation_m
         airborne = self.v.armed and -self.v.pos[2] > 1.0
         if airborne:
@@ -79,7 +79,7 @@ class FlightStagesMixin:
             self._set_param("MIS_TAKEOFF_ALT", alt)
         if not self.v.armed:
             self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
-            self.wait_for(lambda: self.v.armed, "HEARTBEAT to show armed", wall_s=5.0)
+            self.wait_for(lambda: self.v.armed, "HEARTBEAT to show armed", vehicle_s=5.0)
             self.event("armed")
         if not airborne:
             self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
@@ -95,10 +95,7 @@ class FlightStagesMixin:
             self.start_streaming(grid.nearest_cell(self.m, x, y))
         if fl == ap.PX4:
             v0 = self.clock.now()
-            w0 = self.wall.now()
-            self.wait_for(lambda: (self.clock.now() - v0 >= self.opts.prestream_s
-                                   and self.wall.now() - w0 >= self.opts.prestream_wall_s),
-                          "setpoint pre-stream", wall_s=30.0)
+            self.wait_for(lambda: self.clock.now() - v0 >= self.opts.prestream_s, "setpoint pre-stream")
         if not ap.in_mode(fl, self.v.custom_mode, self.guided):
             self.set_mode(self.guided)
         self.enter_control()
@@ -149,7 +146,7 @@ class FlightStagesMixin:
                 return self.clock.now() - state["still_v"] > 1.0
             state["still_v"] = None
             return False
-        self.wait_for(done, f"takeoff to {alt:g} m", vehicle_s=120.0, wall_s=60.0)
+        self.wait_for(done, f"takeoff to {alt:g} m", vehicle_s=120.0)
 
     def fly_to_start(self) -> None:
         sp = self.table.setpoints[self.start_cell]
@@ -162,7 +159,7 @@ class FlightStagesMixin:
         dist = math.dist((x, y, z), sp)
         budget_v = 30.0 + 3.0 * dist / self.m.deployment.max_speed_m_s
         self.wait_for(lambda: self.control.passive or arrived(), f"the charger to reach start cell {self.start_cell}",
-                      vehicle_s=budget_v + 60.0, wall_s=budget_v + 60.0)
+                      vehicle_s=budget_v + 60.0)
         if self.control.passive:
             raise ap.FlightError("pilot took over before the start cell was reached")
         t0_running = self.episodes.running()
@@ -194,8 +191,7 @@ class FlightStagesMixin:
     def fly_mission(self) -> None:
         self.start_mission()
         gc.freeze()  # O(1): what exists now lives all flight; keep it out of the collector's scans
-        while not self.ruavs.all_left(self.clock.now(), self.wall.now(), END_SILENCE_FACTOR,
-                                      self.opts.end_silence_wall_s):
+        while not self.ruavs.all_left(self.clock.now(), END_SILENCE_FACTOR):
             self.spin()
         self.completed = not self.control.passive
         self.event("mission_over", completed=self.completed)
@@ -223,8 +219,7 @@ class FlightStagesMixin:
         self.event("landing", limit_vehicle_s=round(limit_v, 1))
         try:
             self.wait_for(lambda: not self.v.armed or self.v.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
-                          "the vehicle to land", vehicle_s=limit_v,
-                          wall_s=30.0 + 3.0 * limit_v / max(self.clock.speedup, 1e-3))
+                          "the vehicle to land", vehicle_s=limit_v)
             self.event("landed")
         except ap.FlightError:
             self.event("landing_unconfirmed", detail=f"not on the ground after {limit_v:.0f} vehicle s")

@@ -55,7 +55,7 @@ class FlightSummaryMixin:
             "setpoints_sent": self.sp_sent, "setpoints_sent_mission": self.mission_sp,
             "max_setpoint_gap_vehicle_s": round(self.max_sp_gap_v, 3),
             "setpoint_rate_hz_vehicle": sp_rate_v, "setpoint_rate_hz_wall": sp_rate_wall,
-            "speedup_estimate": round(self.clock.speedup, 3),
+            "vehicle_s_per_wall_s": None if self.clock.rate() is None else round(self.clock.rate(), 3),
             "ignored": dict(self.ignored), "links": links,
             "event_counts": dict(self._event_counts), "events": list(self.log.events),
         }

@@ -15,22 +15,21 @@ STREAM_PAUSE_S = 1.0  # vehicle: a setpoint pause this long lets PX4 leave OFFBO
 # (D) After our stream resumes (from a pause or a link loss) PX4 may still report a fallback it
 # decided before our setpoints reached it again. The watch for it ends once this many HEARTBEATs
 # sent after the resume (by the vehicle timestamp received just before them) showed the vehicle
-# still in OFFBOARD/GUIDED, and at least the failsafe wall floor (0.1 s) has passed (for the
-# uplink's latency, large in vehicle seconds at high speed-ups); in any case after
-# FALLBACK_WATCH_MAX_S vehicle seconds (a vehicle that sends no timestamps). Counting HEARTBEATs
-# rather than timing a window keeps it at about 2 vehicle s at any speed-up and under stalls.
+# still in OFFBOARD/GUIDED; in any case after FALLBACK_WATCH_MAX_S vehicle seconds. Counting
+# HEARTBEATs rather than timing a window keeps it at about 2 vehicle s at any speed-up.
 FALLBACK_WATCH_HEARTBEATS = 2
 FALLBACK_WATCH_MAX_S = 5.0
+MODE_CONFIRM_S = 5.0  # vehicle: an acknowledged mode change not shown by a HEARTBEAT within this failed
 
 
 class LinkFailsafeMixin:
-    def _mode_changed(self, now: float, wall: float, gap: bool) -> None:
+    def _mode_changed(self, now: float, gap: bool, silent_s: float) -> None:
         """The HEARTBEAT shows the vehicle out of OFFBOARD/GUIDED while we were in control: right after
         a link outage or a pause of our stream it is the autopilot's failsafe, otherwise a pilot."""
         v = self.v
         mode = ap.mode_name(v.flavour, v.custom_mode)
-        paused_now = self._stream_pause_s(now, wall) is not None
-        watching = self._fallback_watch_active(now, wall)
+        paused_now = self._stream_pause_s(now, silent_s) is not None
+        watching = self._fallback_watch_active(now)
         if gap or ((paused_now or watching) and ap.is_setpoint_loss_fallback(v.flavour, v.custom_mode)):
             # (D) Right after a link outage, or into PX4's fallback mode during or just after a pause
             # of our stream: the autopilot's own setpoint-loss failsafe (COM_OF_LOSS_T), decided
@@ -42,26 +41,18 @@ class LinkFailsafeMixin:
         else:
             self._pilot_override(f"mode changed to {mode}")
 
-    def _stream_pause_s(self, now: float, wall: float) -> float | None:
+    def _stream_pause_s(self, now: float, silent_s: float = 0.0) -> float | None:
         """Vehicle seconds since our last setpoint, if that is long enough for PX4's COM_OF_LOSS_T
-        fallback (and longer than the wall floor); else None.
-
-        (D) The vehicle time between is the larger of our clock's difference and the wall time times
-        the speed-up: after a stall of this process (and of the vehicle's, which then sends the
-        states it skipped in one burst) the queued timestamps hold our clock back. Measured at 100x
-        on a loaded machine: 0.2 s of wall time without a setpoint read as 0.7 vehicle s, PX4 (the
-        mock) fell back, and its POSCTL was taken for a pilot."""
+        fallback; else None. ``silent_s``: how long the autopilot has been silent (free-running, in
+        wall time; companion.runner): the stream, clocked by its timestamps, stood still as long."""
         if self.last_sp_v is None:
             return None
-        wall_gap = wall - self.last_sp_wall
-        if self.opts.lockstep:  # vehicle time stood still while we were not scheduled
-            return now - self.last_sp_v if now - self.last_sp_v > STREAM_PAUSE_S else None
-        gap = max(now - self.last_sp_v, wall_gap * self.clock.speedup)
-        return gap if gap > STREAM_PAUSE_S and wall_gap > self.opts.failsafe_wall_floor_s else None
+        pause = max(now - self.last_sp_v, silent_s)
+        return pause if pause > STREAM_PAUSE_S else None
 
-    def _watch_for_fallback(self, now: float, wall: float) -> None:
+    def _watch_for_fallback(self, now: float) -> None:
         """Our setpoints flow again (after a pause or a link loss): start (or restart) the watch."""
-        self.fallback_watch = {"from_v": now, "from_wall": wall, "seen": 0}
+        self.fallback_watch = {"from_v": now, "seen": 0}
 
     def _saw_in_control(self, stamp_v: float) -> None:
         """A HEARTBEAT showed the vehicle in OFFBOARD/GUIDED, sent at about vehicle time ``stamp_v``."""
@@ -69,29 +60,34 @@ class LinkFailsafeMixin:
         if w is not None and stamp_v > w["from_v"]:
             w["seen"] += 1
 
-    def _fallback_watch_active(self, now: float, wall: float) -> bool:
+    def _fallback_watch_active(self, now: float) -> bool:
         """Could a mode change now still be a fallback decided before our stream resumed? (A watch
         that is over is dropped.)"""
         w = self.fallback_watch
         if w is None:
             return False
-        if wall - w["from_wall"] >= self.opts.failsafe_wall_floor_s and (
-                w["seen"] >= FALLBACK_WATCH_HEARTBEATS or now - w["from_v"] > FALLBACK_WATCH_MAX_S):
+        if w["seen"] >= FALLBACK_WATCH_HEARTBEATS or now - w["from_v"] > FALLBACK_WATCH_MAX_S:
             self.fallback_watch = None
             return False
         return True
 
     def _check_link(self, now: float) -> None:
+        """HEARTBEAT lost: none for failsafe.heartbeat_timeout_s of vehicle time; or, free-running,
+        vehicle time itself stood still that long in wall time (no message from the autopilot at
+        all: a dead link has no vehicle clock). In lockstep the vehicle's ticks keep vehicle time
+        moving through a telemetry blackout, so vehicle time alone decides."""
         if self.v.hb_v is None or self.v.hb_lost:
             return
+        timeout = self.m.failsafe.heartbeat_timeout_s
         age = now - self.v.hb_v
-        if (age > self.m.failsafe.heartbeat_timeout_s
-                and self.wall.now() - self.v.hb_wall > self.opts.failsafe_wall_floor_s):
+        silent_s = self._autopilot_silent_s()
+        if age > timeout or silent_s > timeout:
             self.v.hb_lost = True
+            why = f"no HEARTBEAT for {age:.3f} s" if age > timeout else f"no message for {silent_s:.3f} s (wall)"
             if self.control.state not in (State.PASSIVE, State.DONE):
-                self.control.go(State.LINK_LOST, f"no HEARTBEAT for {age:.3f} s")
-            self.event("failsafe_heartbeat_lost", heartbeat_age_s=round(age, 3),
-                       detail="stopped commanding", speedup_estimate=round(self.clock.speedup, 3))
+                self.control.go(State.LINK_LOST, why)
+            self.event("failsafe_heartbeat_lost", heartbeat_age_s=round(age, 3), detail="stopped commanding",
+                       **({} if age > timeout else {"silent_wall_s": round(silent_s, 3)}))
 
     def _link_regained(self) -> None:
         v = self.v
@@ -122,7 +118,7 @@ class LinkFailsafeMixin:
             return
         if self.m.failsafe.resume_after_link_loss:
             self.control.go(State.RESUMING, f"{mode} is the autopilot's setpoint-loss fallback",
-                            resume=Resume(since_v=v.hb_v, since_wall=self.timer()))
+                            resume=Resume())
             self.event("failsafe_resume_wait", mode=mode, link_stable_s=self.m.failsafe.link_stable_s)
         else:
             self._passive(f"vehicle left {self.guided.name} during the link loss "
@@ -136,12 +132,15 @@ class LinkFailsafeMixin:
 
     def _resume_tick(self, now: float) -> None:
         r = self.control.resume
+        if r.since_v is None:
+            if self.v.hb_unstamped:
+                return  # the link is up from the HEARTBEAT's vehicle time: the next timestamp
+            r.since_v = self.v.hb_v
         if r.pending is None:
             need = self.m.failsafe.link_stable_s
             if self.v.flavour == ap.PX4:
                 need = max(need, self.opts.prestream_s)  # the stream (sent meanwhile) must precede OFFBOARD
-            if now - r.since_v >= need and (self.v.flavour != ap.PX4
-                                            or self.wall.now() - r.since_wall >= self.opts.prestream_wall_s):
+            if now - r.since_v >= need:
                 r.pending = self.start_command(mavlink.MAV_CMD_DO_SET_MODE,
                                                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                                self.guided.param2, self.guided.param3)
@@ -157,9 +156,9 @@ class LinkFailsafeMixin:
             self.control.go(BACK_TO_STAGE, f"{self.guided.name} re-entered")
             self.event("failsafe_cleared", mode=self.guided.name, detail="re-entered after the link loss")
             return
-        if r.acked_wall is None:
-            r.acked_wall = self.timer()
-        elif self.timer() - r.acked_wall > 5.0:
+        if r.acked_v is None:
+            r.acked_v = now
+        elif now - r.acked_v > MODE_CONFIRM_S:
             self._passive(f"{self.guided.name} acknowledged but not reported by HEARTBEAT")
 
     def _pilot_override(self, why: str) -> None:

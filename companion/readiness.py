@@ -63,8 +63,7 @@ def wait_until_ready(comp, limit_vehicle_s: float = READY_TIMEOUT_VEHICLE_S) -> 
         return 0.0
     comp.event("waiting_for_readiness", missing=r.missing(comp.v))
     try:
-        comp.wait_for(lambda: not r.missing(comp.v), "the autopilot's readiness to arm", vehicle_s=limit_vehicle_s,
-                      wall_s=30.0 + 3.0 * limit_vehicle_s / max(comp.clock.speedup, 1e-3))
+        comp.wait_for(lambda: not r.missing(comp.v), "the autopilot's readiness to arm", vehicle_s=limit_vehicle_s)
     except ap.FlightError as e:
         said = "; ".join(r.texts) if r.texts else "no STATUSTEXT"
         raise ap.FlightError(f"the autopilot did not become ready to arm within {limit_vehicle_s:g} vehicle s: "

@@ -76,13 +76,11 @@ class RuavTracker:
         r.left_s = float(value_s)
         return r
 
-    def check_stale(self, now_v: float, wall: float = 0.0, wall_floor_s: float = 0.0) -> list[RuavState]:
-        """rUAVs that just became stale (silent > timeout vehicle s and > wall_floor_s wall s)."""
+    def check_stale(self, now_v: float) -> list[RuavState]:
+        """rUAVs that just became stale (silent for more than the timeout, in vehicle time)."""
         out = []
         for r in self.ruavs:
             if r.gone or r.stale:
-                continue
-            if wall_floor_s > 0 and r.last_report_v is not None and wall - r.last_report_wall <= wall_floor_s:
                 continue
             if r.last_report_v is None or now_v - r.last_report_v > self.timeout_s:
                 if r.last_report_v is None and now_v < self.timeout_s:
@@ -98,18 +96,16 @@ class RuavTracker:
         """Every rUAV has reported a battery, or (a restart mid-episode) that it has already left."""
         return all(r.battery_wh is not None or r.left_s is not None for r in self.ruavs)
 
-    def all_left(self, now_v: float | None = None, wall: float | None = None,
-                 end_factor: float = 1.0, end_wall_s: float = 0.0) -> bool:
+    def all_left(self, now_v: float | None = None, end_factor: float = 1.0) -> bool:
         """Mission over: every rUAV has left, or has been silent for ``end_factor`` timeouts of
-        vehicle time and ``end_wall_s`` of wall time (all silent at once is more likely a link or
-        process hiccup than the whole fleet leaving: give it time to come back)."""
+        vehicle time (all silent at once is more likely a link or process hiccup than the whole
+        fleet leaving: give it time to come back)."""
         for r in self.ruavs:
             if r.gone:
                 continue
             if not r.stale:
                 return False
             if now_v is not None and r.last_report_v is not None and (
-                    now_v - r.last_report_v < end_factor * self.timeout_s
-                    or (wall is not None and wall - r.last_report_wall < end_wall_s)):
+                    now_v - r.last_report_v < end_factor * self.timeout_s):
                 return False
         return True

@@ -45,6 +45,9 @@ CATCH_UP_PERIODS = 3  # setpoint periods a late stream may make up at once
 POLL_READS = 40  # socket reads per link per loop pass
 LOCKSTEP_IDLE_WALL_S = 0.1  # lockstep: the periodic work runs after this long without a tick ...
 LOCKSTEP_TICK_WALL_S = 5.0  # ... or, once a tick has begun, only after this long without its end
+# (D) A wait gives up when vehicle time has stood still this long: the autopilot (or the simulated
+# vehicle) is silent, so no vehicle-time limit could ever end it (docs/companion.md, "Wall time").
+AUTOPILOT_SILENT_WALL_S = 10.0
 
 
 class Interrupted(Exception):
@@ -57,7 +60,6 @@ class Interrupted(Exception):
 class Options:
     sysid: int = 191
     compid: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-    speedup_hint: float | None = None
     setpoint_rate_hz: float = 15.0  # vehicle time; >= 10 Hz
     position_rate_hz: float = 20.0
     connect_timeout_s: float = 30.0  # wall
@@ -65,23 +67,10 @@ class Options:
     arrive_tol_m: float = 0.5
     decision_grace_s: float = 0.5  # vehicle: how long a decision waits for the reports at its time
     prestream_s: float = 1.5  # vehicle: PX4 wants > 1 s of setpoints before OFFBOARD
-    # (D) ... and at least this much wall time: at speed-up 100, 1.5 vehicle s are 15 ms, about one
-    # scheduling slice of the vehicle's own loop, which then sees a shorter stream (measured: refused).
-    prestream_wall_s: float = 0.3
     ready_timeout_s: float = 120.0  # vehicle: how long to wait for the autopilot's readiness to arm
-    # (D) A vehicle-time timeout that ends in a failsafe also needs this much wall time: at a high
-    # speed-up 1.5 vehicle s are a few ms, less than a process may go unscheduled. No effect at 1x.
-    failsafe_wall_floor_s: float = 0.1
-    ruav_stale_wall_floor_s: float = 0.5  # (D) the same for rUAV silence: an emulator stall is not a departure
-    end_silence_wall_s: float = 1.0  # (D) and for the end of the mission on silence
     # Lockstep (companion.lockstep): answer the vehicle's TIMESYNC ticks, read the rUAV link only
-    # at a tick, no extrapolated vehicle time; the wall floors above then have nothing to do.
+    # at a tick; the ticks are vehicle time too.
     lockstep: bool = False
-
-    @classmethod
-    def for_lockstep(cls, **kw) -> Options:
-        return cls(lockstep=True, prestream_wall_s=0.0, failsafe_wall_floor_s=0.0, ruav_stale_wall_floor_s=0.0,
-                   end_silence_wall_s=0.0, **kw)
 
 
 @dataclass
@@ -92,7 +81,9 @@ class Vehicle:
     custom_mode: int = 0
     armed: bool = False
     hb_v: float | None = None  # vehicle time of the latest autopilot HEARTBEAT
-    hb_wall: float = 0.0  # wall-clock time of its receipt
+    # A HEARTBEAT carries no timestamp: it is stamped with the next one (after a silence the newest
+    # timestamp received is from before it, and would make it look old).
+    hb_unstamped: bool = False
     hb_count: int = 0
     hb_lost: bool = False  # no HEARTBEAT for failsafe.heartbeat_timeout_s (observed; the state says what we do)
     pos: tuple[float, float, float] | None = None
@@ -118,9 +109,10 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
         self.say = say or (lambda s: None)
         self.fence = Geofence.for_mission(mission)
         self.table = DecisionTable(mission, policy.q, self.fence)
-        self.clock = VehicleClock(self.opts.speedup_hint, wall=self.wall.now, extrapolate=not self.opts.lockstep)
-        # What our own HEARTBEAT, command retries and resume timeouts are timed by: wall time; in
-        # lockstep vehicle time, so that a run is the same whatever the machine's load.
+        self.clock = VehicleClock(wall=self.wall.now)
+        # What our own HEARTBEAT and the answers' round trips (command ACKs, PARAM_VALUEs) are timed
+        # by: wall time, which also runs when the link is dead; in lockstep vehicle time, so that a
+        # run is the same whatever the machine's load (docs/companion.md, "Wall time").
         self.timer = self.clock.now if self.opts.lockstep else self.wall.now
         self._answer_due = None  # lockstep: the tick handled, answered at the next spin (after our reaction)
         self._tick_request = None  # lockstep: the vehicle's TIMESYNC request not answered yet
@@ -139,7 +131,6 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
         self.next_sp_v = 0.0
         self.sp_sent = 0
         self.last_sp_v: float | None = None
-        self.last_sp_wall = 0.0
         self.max_sp_gap_v = 0.0  # longest pause of the stream during the mission (vehicle s)
         self.sp_first_v: float | None = None
         self.sp_first_wall = 0.0
@@ -197,7 +188,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
                 return  # handled; the answer goes out once we have reacted to it
             self._tick_request = msg  # answered by the next spin, after our reaction to this tick
             if msg.ts1 >= 0 and self.clock.update_ms(msg.ts1 // 1_000_000, wall):
-                pass  # the tick's time is vehicle time too (it still moves in a telemetry blackout)
+                self._stamp_heartbeat()  # the tick's time is vehicle time too (it moves in a telemetry blackout)
             return
         if src in self.ruav_ids:
             self.on_ruav_message(msg, wall)
@@ -224,6 +215,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
             if not self.clock.update_ms(msg.time_boot_ms, wall):
                 self.ignored["stale_timestamp"] += 1
                 return
+            self._stamp_heartbeat()
             if mtype == "LOCAL_POSITION_NED" and msg.time_boot_ms >= self.v.pos_ms:
                 vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
                 if all(math.isfinite(x) for x in vals):
@@ -259,16 +251,15 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
         v.custom_mode = hb.custom_mode
         if not self.clock.valid:
             return  # no vehicle time yet: loss detection starts with the first timestamp
-        now, wall = self.clock.now(), self.wall.now()
-        prev_v, prev_wall = v.hb_v, v.hb_wall
-        v.hb_v, v.hb_wall = now, wall
-        f = self.m.failsafe
+        now = self.clock.now()
+        silent_s = self._autopilot_silent_s()
+        prev_v, v.hb_v, v.hb_unstamped = v.hb_v, now, True
         # the link was silent longer than the heartbeat timeout (we may not have ticked meanwhile)
-        gap = (prev_v is not None and now - prev_v > f.heartbeat_timeout_s
-               and wall - prev_wall > self.opts.failsafe_wall_floor_s)
+        timeout = self.m.failsafe.heartbeat_timeout_s
+        gap = prev_v is not None and (now - prev_v > timeout or silent_s > timeout)
         if v.hb_lost:
             v.hb_lost = False
-            self._watch_for_fallback(now, wall)
+            self._watch_for_fallback(now)
             self._link_regained()
             return
         if not self.control.flying:
@@ -277,10 +268,21 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
             self._pilot_override("disarmed")
         elif not ap.in_mode(v.flavour, v.custom_mode, self.guided):
             if self.control.in_control:
-                self._mode_changed(now, wall, gap)
+                self._mode_changed(now, gap, silent_s)
         else:
             # sent after the newest vehicle timestamp received before it (in-order delivery)
             self._saw_in_control(self.clock.last_vehicle_s)
+
+    def _stamp_heartbeat(self) -> None:
+        if self.v.hb_unstamped and self.clock.now() > self.v.hb_v:
+            self.v.hb_v, self.v.hb_unstamped = self.clock.now(), False
+
+    def _autopilot_silent_s(self) -> float:
+        """Free-running: wall seconds since vehicle time last moved, i.e. since the autopilot's last
+        timestamp (the only measure of a dead link, which has no vehicle clock; at 1x it is the
+        vehicle time missed, at a speed-up less). In lockstep always 0: the vehicle's ticks keep
+        vehicle time moving through a telemetry blackout."""
+        return 0.0 if self.opts.lockstep else self.clock.silent_wall_s(self.wall.now())
 
     def on_ruav_message(self, msg, wall: float) -> None:
         src = msg.get_srcSystem()
@@ -341,14 +343,12 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
             POSITION_ONLY_MASK, sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, 0, 0)
         self._send_ap(msg)
         self.sp_sent += 1
-        w = self.wall.now()
-        pause_s = self._stream_pause_s(now_v, w) if self.control.flying else None
+        pause_s = self._stream_pause_s(now_v) if self.control.flying else None
         if pause_s is not None:
             # our own stream paused (this process was not scheduled, or we stopped during a link
             # loss): long enough for PX4's COM_OF_LOSS_T fallback
-            self._watch_for_fallback(now_v, w)
+            self._watch_for_fallback(now_v)
             self.event("setpoint_stream_paused", pause_s=round(pause_s, 3))
-        self.last_sp_wall = w
         if self.control.stage is State.MISSION:
             # the rate is measured over the mission (from the first decision's setpoint on)
             if self.sp_first_v is None:
@@ -387,9 +387,9 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
         if self.opts.lockstep:
             self._spin_tick()
             return
+        # Vehicle time moves only with the autopilot's timestamps, so nothing is due before the
+        # next message: sleep until one comes (or max_wall_s, for our HEARTBEAT and the retries).
         timeout = max_wall_s
-        if self.stream_sp is not None and self.control.streams and self.clock.valid:
-            timeout = min(timeout, max(0.0, self.clock.wall_for(self.next_sp_v - self.clock.now())))
         fds = [x for x in (self.ap_link.fileno(), self.ruav_link.fileno() if self.ruav_link else None)
                if x is not None]
         if timeout > 0:
@@ -475,7 +475,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
             self.event(kind, detail=detail)
         self._last_bad_frames = self.input_counts.malformed
         if self.t0_v is not None:
-            for r in self.ruavs.check_stale(now, wall, self.opts.ruav_stale_wall_floor_s):
+            for r in self.ruavs.check_stale(now):
                 self.event("ruav_telemetry_stale", sysid=r.sysid,
                            silent_s=None if r.last_report_v is None else round(now - r.last_report_v, 3),
                            detail="counts as gone (level 0)")
@@ -486,15 +486,25 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
             self._decision_tick(now, wall)
         self.stream(now)
 
-    def wait_for(self, pred, what: str, wall_s: float | None = None, vehicle_s: float | None = None) -> None:
-        w0 = self.wall.now()
+    def wait_for(self, pred, what: str, vehicle_s: float | None = None, reply_s: float | None = None) -> None:
+        """Spin until ``pred()``. Limits: ``vehicle_s`` of vehicle time; ``reply_s`` on the companion's
+        timer (an answer's round trip, timed like a command's ACK); and always the autopilot's
+        silence: vehicle time standing still for AUTOPILOT_SILENT_WALL_S of wall time (a dead link
+        or vehicle has no clock that could end the wait)."""
         v0 = self.clock.now()
+        r0 = self.timer()
+        w0 = self.wall.now()
         while not pred():
             self.spin()
-            if wall_s is not None and self.wall.now() - w0 > wall_s:
-                raise ap.FlightError(f"timed out after {wall_s:g} s (wall) waiting for {what}")
             if vehicle_s is not None and self.clock.valid and self.clock.now() - v0 > vehicle_s:
                 raise ap.FlightError(f"timed out after {vehicle_s:g} s (vehicle time) waiting for {what}")
+            if reply_s is not None and self.timer() - r0 > reply_s:
+                raise ap.FlightError(f"no answer within {reply_s:g} s waiting for {what}")
+            w = self.wall.now()
+            silent_s = self.clock.silent_wall_s(w) if self.clock.valid else w - w0
+            if silent_s > AUTOPILOT_SILENT_WALL_S and w - w0 > AUTOPILOT_SILENT_WALL_S:
+                raise ap.FlightError(f"the autopilot fell silent (vehicle time stood still for "
+                                     f"{AUTOPILOT_SILENT_WALL_S:g} s of wall time) waiting for {what}")
             if self.control.passive:
                 raise ap.FlightError(f"gave up waiting for {what}: the companion is passive")
 

@@ -156,8 +156,8 @@ class DemoOptions:
     flavour: str = "px4"
     seed: int = 0
     speedup: float | None = None  # None: auto_speedup() for this seed's episode
-    # The companion's failsafe and the mock's offboard-loss wall-clock floors (None: their defaults,
-    # 0.1 s and 0.2 s); a fault run at a high speed-up lowers them to time its failsafes in vehicle time.
+    # Free-running only: the mock's offboard-loss wall-clock floor (None: its default, 0.2 s); a fault
+    # run at a high speed-up lowers it to time the mock's fallback in vehicle time.
     wall_floor_s: float | None = None
     faults: str | None = None
     signing_key_file: str | None = None
@@ -218,18 +218,17 @@ def auto_speedup(episode_s: float) -> float:
 
 
 def _warn_if_blackout_hidden(opt: DemoOptions, mission, speedup: float, say) -> None:
-    """A blackout shorter than the companion's wall-clock floor, in vehicle time, passes without a
-    failsafe: say so rather than let a fault demo look as if the failsafe had not worked."""
-    from companion.runner import Options
+    """Free-running, the companion sees a blackout (no message at all, so no vehicle time) only
+    after the heartbeat timeout in wall time: at a speed-up a shorter one, in vehicle time,
+    passes without a failsafe. Say so rather than let a fault demo look as if it had not worked."""
     from sim.faults import parse_faults
 
     spec = parse_faults(opt.faults)
-    floor_s = opt.wall_floor_s if opt.wall_floor_s is not None else Options().failsafe_wall_floor_s
     timeout_s = mission.failsafe.heartbeat_timeout_s
-    if spec.blackouts and floor_s * speedup > timeout_s:
-        say(f"note: at {speedup:g}x the companion's {floor_s:g} s wall-clock failsafe floor is {floor_s * speedup:g} "
-            f"vehicle s, longer than the {timeout_s:g} s heartbeat timeout: a shorter blackout passes without a "
-            f"failsafe. To see it, use --speedup {math.floor(timeout_s / floor_s):g} or lower.")
+    if spec.blackouts and speedup > 1.0:
+        say(f"note: free-running at {speedup:g}x the companion notices a blackout only after {timeout_s:g} s of "
+            f"wall time ({timeout_s * speedup:g} vehicle s): a shorter one passes without a failsafe. "
+            f"Lockstep (the default) times it in vehicle time.")
 
 
 def _tuav(*args: str) -> list[str]:
@@ -365,7 +364,7 @@ def prepare(opt: DemoOptions, say) -> DemoPlan:
             timeout_s = opt.timeout_s
         else:  # lockstep runs as fast as the CPUs allow: the timeout only catches a hang
             timeout_s = default_timeout_s(mission, LOCKSTEP_MIN_PACE if opt.lockstep else speedup)
-    if opt.faults:
+    if opt.faults and not opt.lockstep:
         _warn_if_blackout_hidden(opt, mission, speedup, say)
     log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -420,12 +419,11 @@ def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, 
         return argv if sitl is None else sitl.nsenter_argv(argv)
 
     sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
-    comp_floor = [] if opt.wall_floor_s is None else ["--failsafe-wall-floor", f"{opt.wall_floor_s:g}"]
     lockstep = ["--lockstep"] if opt.lockstep else []
     companion = children.start("companion", wrap(_tuav(
         "companion", "--policy", str(plan.policy), "--mission", str(opt.mission_path),
         "--autopilot", ap_url, "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
-        "--log", str(plan.comp_log), "--speedup-hint", f"{speedup:g}", *sign, *comp_floor, *lockstep)),
+        "--log", str(plan.comp_log), *sign, *lockstep)),
         plan.log_dir)
     emulator = children.start("ruavs", wrap(_tuav(
         "ruavs", "--mission", str(opt.mission_path), "--vehicle", emu_vehicle_url,

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from companion import autopilot as ap
+from companion import lockstep
 from companion.clock import ManualClock
 from companion.control_state import State
 from companion.flight_log import FlightLog
@@ -21,7 +22,7 @@ from companion.ruav_telemetry import battery_status_fields
 from companion.runner import Companion, Options
 
 MISSION = "mission_configs/scenario-1.yaml"
-SPEEDUP = 20.0
+SPEEDUP = 1.0  # free-running at a real vehicle's pace: a wall second is a vehicle second
 
 
 class FakeLink:
@@ -84,9 +85,11 @@ def queued(t0_ms, modes, autopilot=mavlink.MAV_AUTOPILOT_PX4):
 
 
 class Rig:
-    """A Companion in the MISSION phase, in OFFBOARD, with a scripted vehicle clock."""
+    """A Companion in the MISSION phase, in OFFBOARD, with a scripted vehicle clock: free-running
+    (vehicle time from the timestamps only), or in lockstep (``lockstep=True``: each 50 ms step of
+    the vehicle ends with its TIMESYNC tick, which passes even in a telemetry blackout)."""
 
-    def __init__(self, tmp_path, flavour=ap.PX4, **failsafe):
+    def __init__(self, tmp_path, flavour=ap.PX4, lockstep=False, **failsafe):
         m = load_mission(MISSION)
         if failsafe:
             m = m.replace("failsafe", **failsafe)
@@ -96,8 +99,8 @@ class Rig:
         self.log = FlightLog(tmp_path / "log")
         self.clock = ManualClock(1000.0)
         self.c = Companion(m, Policy(q, {}, "fake.npz"), self.ap, self.ru, self.log,
-                           Options(speedup_hint=SPEEDUP, failsafe_wall_floor_s=0.0, prestream_wall_s=0.0,
-                                   ruav_stale_wall_floor_s=0.0), wall=self.clock)
+                           Options(lockstep=lockstep), wall=self.clock)
+        self.lockstep = lockstep
         self.t_ms = 10_000
         self.mode = ap.guided_mode(flavour)
         self.autopilot = mavlink.MAV_AUTOPILOT_PX4 if flavour == ap.PX4 else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -145,6 +148,8 @@ class Rig:
             msgs = [position(self.t_ms)] if pos else []
             if hb and self.t_ms % 1000 == 0:
                 msgs.append(heartbeat(mode or self.mode, armed, autopilot=self.autopilot))
+            if self.lockstep:
+                msgs.append(wire(lockstep.request(lockstep.tick_ns(self.t_ms / 1000.0))))
             self.feed(*msgs)
             if ruavs and self.t_ms % 1000 == 0:
                 self.feed_ruav(*[battery(s, 80.0) for s in self.m.deployment.ruav_system_ids])
@@ -191,8 +196,12 @@ def test_disarm_is_a_takeover(tmp_path):
     assert r.state is State.PASSIVE and setpoints(r.ap) == [] and "pilot_override" in r.events()
 
 
-def test_heartbeat_loss_stops_commanding_then_goes_on_if_still_offboard(tmp_path):
-    r = Rig(tmp_path)
+@pytest.mark.parametrize("in_lockstep", [False, True], ids=["free-running", "lockstep"])
+def test_heartbeat_loss_stops_commanding_then_goes_on_if_still_offboard(tmp_path, in_lockstep):
+    """A blackout (no message at all). Free-running vehicle time stands still, so the loss is the
+    autopilot's silence in wall time (1x here: the same seconds); in lockstep the ticks go on and
+    the HEARTBEAT's age in vehicle time decides."""
+    r = Rig(tmp_path, lockstep=in_lockstep)
     r.advance(1.0)
     r.ap.clear()
     r.advance(1.4, hb=False, pos=False)  # blackout, shorter than the timeout: nothing happens
@@ -200,7 +209,9 @@ def test_heartbeat_loss_stops_commanding_then_goes_on_if_still_offboard(tmp_path
     r.advance(0.6, hb=False, pos=False)  # now 2 s without a heartbeat
     assert r.state is State.LINK_LOST and "failsafe_heartbeat_lost" in r.events()
     ev = next(e for e in r.log.events if e["event"] == "failsafe_heartbeat_lost")
-    assert 1.5 <= ev["heartbeat_age_s"] < 1.6  # fired within the timeout's resolution
+    waited = ev["heartbeat_age_s"] if in_lockstep else ev["silent_wall_s"]
+    assert 1.5 <= waited < 1.6  # fired within the timeout's resolution (one 50 ms step)
+    assert ("silent_wall_s" in ev) is not in_lockstep
     r.ap.clear()
     r.advance(1.0, hb=False, pos=False)
     assert setpoints(r.ap) == []  # stopped commanding
@@ -261,39 +272,37 @@ def test_mode_left_after_our_own_stall_is_the_autopilots_failsafe(tmp_path):
     assert r.state is State.RESUMING
 
 
-def _stall_then_resume(r, vehicle_s=3.0):
-    """This process is not scheduled for ``vehicle_s``: when it runs again its first setpoint goes
-    out (the stream resumes, stamped by the extrapolated clock) before the queued input is read."""
-    r.wall += vehicle_s / SPEEDUP
-    r.c.stream(r.c.clock.now())  # Companion.spin streams first, then reads, then ticks
-    assert "setpoint_stream_paused" in r.events()
+def _stall_then_backlog(r, modes):
+    """This process is not scheduled for len(modes) vehicle s; then it reads the backlog (a position
+    and a HEARTBEAT per vehicle second, in each of ``modes``) and its stream resumes."""
+    t0 = r.t_ms
+    r.wall += len(modes) / SPEEDUP
+    r.t_ms = t0 + 1000 * len(modes)
+    r.feed(*queued(t0, modes, r.autopilot))  # Companion.spin: the input, then the periodic work
 
 
-def test_fallback_in_the_backlog_read_after_our_stream_resumed_is_the_autopilots(tmp_path):
-    """The queued HEARTBEATs were sent during the stall (stamped before the resume): the POSCTL one
-    among them is PX4's fallback, even though two OFFBOARD ones came before it."""
+def test_fallback_in_the_backlog_read_after_a_stall_is_the_autopilots(tmp_path):
+    """The queued HEARTBEATs were sent during the stall: the POSCTL one among them is PX4's fallback,
+    even though two OFFBOARD ones came before it (our clock, moved by the queued timestamps, shows
+    the pause of our stream)."""
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(1.0)
-    t0 = r.t_ms
-    _stall_then_resume(r)
-    burst = queued(t0, (r.mode, r.mode, posctl))
-    r.t_ms = t0 + 3000
-    r.feed(*burst)
+    _stall_then_backlog(r, (r.mode, r.mode, posctl))
     assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
+    ev = next(e for e in r.log.events if e["event"] == "failsafe_mode_lost")
+    assert ev["reason"] == "our setpoint stream is paused"
     assert r.state is State.RESUMING
 
 
 def test_pilot_two_heartbeats_after_our_stream_resumed_is_a_pilot(tmp_path):
-    """CI saw this at 20x: a stall, then a pilot's switch to Position 4 vehicle s (0.2 s wall) later.
-    Once two HEARTBEATs sent after the resume showed OFFBOARD, no fallback can still be coming."""
+    """CI saw this at 20x: a stall, then a pilot's switch to Position 4 vehicle s later. Once two
+    HEARTBEATs sent after the resume showed OFFBOARD, no fallback can still be coming."""
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(1.0)
-    t0 = r.t_ms
-    _stall_then_resume(r)
-    r.feed(*queued(t0, (r.mode,) * 3))  # the backlog
-    r.t_ms = t0 + 3000
+    _stall_then_backlog(r, (r.mode,) * 3)
+    assert "setpoint_stream_paused" in r.events()
     r.advance(3.0)  # OFFBOARD heartbeats, sent after the resume
     r.ap.clear()
     r.feed(heartbeat(posctl))
@@ -303,22 +312,35 @@ def test_pilot_two_heartbeats_after_our_stream_resumed_is_a_pilot(tmp_path):
     assert setpoints(r.ap) == [] and "COMMAND_LONG" not in r.ap.types()
 
 
-def test_stall_hidden_from_our_clock_by_queued_timestamps_still_counts_as_a_pause(tmp_path):
-    """Seen at 100x on a loaded machine: this process and the vehicle both stalled; the vehicle's
-    catch-up burst held our clock back (the first setpoint after 0.2 s of wall time was stamped
-    0.7 vehicle s after the last), PX4 fell back, and its POSCTL was taken for a pilot. The wall
-    time times the speed-up shows the pause."""
+def test_fallback_after_a_short_blackout_is_the_autopilots(tmp_path):
+    """Free-running, a blackout shorter than the heartbeat timeout: vehicle time stood still (no
+    timestamp), and so did our stream; the first HEARTBEAT after it, before any timestamp, shows
+    POSCTL. The autopilot's silence (wall time, the vehicle's at 1x) is the pause of our stream, so
+    this is PX4's fallback; the resume counts the link as up from the next timestamp."""
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(1.0)
-    r.wall += 0.12  # wall time only: the stream's wall clock (x20: 2.4 vehicle s)
-    r.t_ms += 300
-    r.feed(position(r.t_ms))  # our clock moves 0.3 vehicle s; then a setpoint goes out
-    assert "setpoint_stream_paused" in r.events()
-    r.t_ms += 700
-    r.feed(position(r.t_ms), heartbeat(posctl))
+    r.advance(1.2, hb=False, pos=False)
+    assert r.state is State.MISSION  # under the timeout: no loss
+    r.feed(heartbeat(posctl), position(r.t_ms))
     assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
     assert r.state is State.RESUMING
+    r.ap.clear()
+    r.advance(1.9, mode=posctl)
+    assert "COMMAND_LONG" not in r.ap.types()  # link_stable_s (2 s) from the position after the HEARTBEAT
+    r.advance(0.2, mode=posctl)
+    assert [m.command for m in r.ap.sent if m.get_type() == "COMMAND_LONG"] == [mavlink.MAV_CMD_DO_SET_MODE]
+
+
+def test_pilot_after_a_short_silence_in_lockstep_is_a_pilot(tmp_path):
+    """In lockstep the ticks keep vehicle time exact through a telemetry blackout shorter than the
+    pause a fallback needs: our stream went on, so POSCTL right after it is a pilot's."""
+    r = Rig(tmp_path, lockstep=True)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(1.0)
+    r.advance(0.8, hb=False, pos=False)
+    r.feed(heartbeat(posctl), position(r.t_ms))
+    assert "pilot_override" in r.events() and r.state is State.PASSIVE
 
 
 @pytest.mark.parametrize("flavour, mode", [(ap.PX4, ap.px4_mode("AUTO", "RTL")),
@@ -329,11 +351,10 @@ def test_other_mode_right_after_our_stream_resumed_is_a_takeover(tmp_path, flavo
     ArduPilot (GUIDED has no such fallback), with the link up is a pilot's or GCS's takeover."""
     r = Rig(tmp_path, flavour=flavour)
     r.advance(1.0)
-    t0 = r.t_ms
-    _stall_then_resume(r)
-    r.feed(*queued(t0, (r.mode,) * 2, r.autopilot))
-    r.t_ms = t0 + 3000
-    r.feed(position(r.t_ms), heartbeat(mode, autopilot=r.autopilot))  # still in the backlog, or just after
+    _stall_then_backlog(r, (r.mode,) * 2)
+    assert "setpoint_stream_paused" in r.events()
+    r.t_ms += 50
+    r.feed(position(r.t_ms), heartbeat(mode, autopilot=r.autopilot))  # just after
     assert "pilot_override" in r.events() and "failsafe_mode_lost" not in r.events()
     assert r.state is State.PASSIVE and r.c.control.taken_over
 
@@ -479,7 +500,7 @@ def test_param_set_is_resent_like_a_command_until_param_value(tmp_path):
     r = Rig(tmp_path, command_timeout_s=0.02, command_retries=2)
     r.ap.clear()
     p = r.c.start_param_set("MIS_TAKEOFF_ALT", 11.0)
-    r.advance(0.5)  # 25 ms of wall time: the first resend is due
+    r.advance(0.05)  # 50 ms of wall time: the first resend is due
     r.feed(wire(mavlink.MAVLink_param_value_message(b"MIS_TAKEOFF_ALT", 11.0, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0)))
     sets = [m for m in r.ap.sent if m.get_type() == "PARAM_SET"]
     assert p.done and not p.timed_out and len(sets) == 2 and sets[0].param_value == 11.0

@@ -40,7 +40,7 @@ class _Comp:
     def event(self, kind, **kw):
         self.events.append((kind, kw))
 
-    def wait_for(self, pred, what, wall_s=None, vehicle_s=None):
+    def wait_for(self, pred, what, vehicle_s=None, reply_s=None):
         while not pred():
             if not self.script or self.clock.t > vehicle_s:
                 raise ap.FlightError(f"timed out waiting for {what}")

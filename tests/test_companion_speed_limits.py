@@ -30,7 +30,7 @@ class FakeAutopilot:
         if name in self.values:
             self._due.append(name)
 
-    def wait_for(self, pred, what, wall_s=None, vehicle_s=None):
+    def wait_for(self, pred, what, vehicle_s=None, reply_s=None):
         for name in self._due:
             self.v.params[name] = self.values[name]
             self.v.param_types[name] = mavlink.MAV_PARAM_TYPE_REAL32

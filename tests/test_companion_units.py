@@ -173,22 +173,25 @@ def test_geofence_clamps_and_reports(mission):
 # ------------------------------------------------------------------ clock
 
 
-def test_vehicle_clock_extrapolates_ignores_reordering_and_resets_on_reboot():
-    c = VehicleClock(speedup_hint=20.0)
-    assert not c.valid and c.now(0.0) == 0.0
+def test_vehicle_clock_is_the_newest_timestamp_ignores_reordering_and_resets_on_reboot():
+    c = VehicleClock(wall=lambda: 100.0)
+    assert not c.valid and c.now() == 0.0 and c.silent_wall_s(100.0) == 0.0
     assert c.update_ms(30_000, wall_s=100.0)
-    assert c.now(100.5) == pytest.approx(40.0)  # 30 s + 0.5 s wall * 20
+    assert c.now() == 30.0  # nothing extrapolated: no timestamp, no vehicle time
+    assert c.silent_wall_s(100.5) == pytest.approx(0.5)  # the autopilot silent for 0.5 wall s
+    assert c.update_ms(30_000, wall_s=100.6) and c.silent_wall_s(100.6) == pytest.approx(0.6)  # same instant
     assert not c.update_ms(29_990, wall_s=100.6)  # reordered: ignored
     assert c.last_vehicle_s == 30.0
     assert c.update_ms(500, wall_s=101.0)  # far older: a reboot
     assert c.reboots == 1 and c.last_vehicle_s == 0.5
 
 
-def test_vehicle_clock_measures_speedup():
+def test_vehicle_clock_reports_its_pace():
     c = VehicleClock()
+    assert c.rate() is None
     for i in range(400):  # 50 vehicle ms every 2.5 wall ms = 20x
         c.update_ms(50 * i, wall_s=0.0025 * i)
-    assert c.speedup == pytest.approx(20.0, rel=1e-6)
+    assert c.rate() == pytest.approx(20.0, rel=1e-6)
 
 
 # ------------------------------------------------------------------ decision table
@@ -241,9 +244,8 @@ def test_ruav_tracker_rules(mission):
     tr.battery_status(12, _batt(60.0), now_v=1.0, wall=0.0)
     assert [r.sysid for r in tr.check_stale(6.5)] == [11, 12]
     assert not tr.live(tr.ruavs[0]) and tr.all_left()
-    # ... but the mission ends on silence only after 3 timeouts (and the wall-time floor)
-    assert not tr.all_left(6.5, 0.0, end_factor=3.0) and tr.all_left(16.5, 0.0, end_factor=3.0)
-    assert not tr.all_left(16.5, 0.5, end_factor=3.0, end_wall_s=1.0)
+    # ... but the mission ends on silence only after 3 timeouts
+    assert not tr.all_left(15.9, end_factor=3.0) and tr.all_left(16.5, end_factor=3.0)
     _, ev = tr.battery_status(11, _batt(69.0), now_v=7.0, wall=0.0)
     assert ev == "ruav_telemetry_restored" and tr.live(tr.ruavs[0])
     # below the reserve, or EMERGENCY: gone for good

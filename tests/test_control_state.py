@@ -18,7 +18,7 @@ from companion.control_state import (
 )
 
 S = State
-RESUME = Resume(since_v=1.0, since_wall=0.0)
+RESUME = Resume(since_v=1.0)
 TO_MISSION = [("advance", S.PREPARE), ("advance", S.TO_START), ("advance", S.MISSION)]
 
 
