@@ -1,7 +1,8 @@
-"""The companion against the MAVLink mock vehicle and the rUAV emulator (processes on loopback):
-both flavours fly a short mission to the end and match the offline simulation; logs, .tlog,
-geofence and setpoint rate; signing with hostile bytes and an unsigned intruder; pilot override,
-blackout, a command without ACK and a refused mode change."""
+"""The companion against the MAVLink mock vehicle and the rUAV emulator (processes on loopback, in
+lockstep: vehicle time advances only when the emulator and the companion have handled each tick,
+so a loaded machine changes nothing): both flavours fly a short mission to the end and match the
+offline simulation; logs, .tlog, geofence and setpoint rate; signing with hostile bytes and an
+unsigned intruder; pilot override, blackout, a command without ACK and a refused mode change."""
 
 from __future__ import annotations
 
@@ -28,14 +29,7 @@ HOME = "5,5"  # over cell (0, 0)
 
 pytestmark = pytest.mark.timeout(240)
 
-# (companion --failsafe-wall-floor, mock --loss-wall-floor-s) in wall seconds. At 20x one vehicle
-# second is 50 ms, so a process not scheduled for 0.2-0.3 s on a busy 2-core machine (CI runs two
-# test workers) tripped the heartbeat failsafe and a PX4 fallback, and a pilot override that came
-# soon after was read as that fallback (the rule that did so is gone: companion.link_failsafe
-# now counts HEARTBEATs after the resume). Flights that do not test link loss ignore stalls
-# shorter than these; the companion's floor is the lower so that any stall long enough for the
-# mock's fallback is also seen by the companion as a pause of its own stream.
-STALL_PROOF_FLOORS_S = (0.4, 0.5)
+LOCKSTEP_STEP_S = 0.1  # vehicle seconds per tick, as in `tuav demo`
 
 
 def free_udp_ports(n: int) -> list[int]:
@@ -57,27 +51,27 @@ def _tuav(*args):
 class Flight:
     """Mock vehicle + rUAV emulator + companion; every process in its own group, always killed."""
 
-    def __init__(self, tmp: Path, flavour="px4", speedup=20.0, faults=None, key=None, companion_args=(),
-                 mock_key=True, batteries=BATTERIES, one_link=False, mission=MISSION,
-                 wall_floors_s: tuple[float, float] | None = STALL_PROOF_FLOORS_S):
+    def __init__(self, tmp: Path, flavour="px4", faults=None, key=None, companion_args=(),
+                 mock_key=True, batteries=BATTERIES, one_link=False, mission=MISSION, lockstep=True):
         self.tmp = tmp
-        floors = wall_floors_s or ()
-        comp_floor = ["--failsafe-wall-floor", floors[0]] if floors else []
-        mock_floor = ["--loss-wall-floor-s", floors[1]] if floors else []
+        # free-running (lockstep=False) only where nothing flies: the mock at its default 1x
+        step = ["--lockstep", "1,0", "--lockstep-step-s", LOCKSTEP_STEP_S] if lockstep else []
+        peer = ["--lockstep"] if lockstep else []
         self.p_ap, self.p_veh, self.p_ruav = free_udp_ports(3)
         self.log = tmp / "log"
         sign = ["--signing-key-file", key] if key else []
         mock = _tuav("mock-vehicle", "--link", f"udpout:127.0.0.1:{self.p_ap}", "--link",
-                     f"udpout:127.0.0.1:{self.p_veh}", "--flavour", flavour, "--speedup", speedup,
-                     "--mission", mission, "--home-ned", HOME, "--max-vehicle-s", 3600, *mock_floor,
+                     f"udpout:127.0.0.1:{self.p_veh}", "--flavour", flavour,
+                     *step,  # lockstep: the emulator (link 1) first, then the companion
+                     "--mission", mission, "--home-ned", HOME, "--max-vehicle-s", 3600,
                      *(["--faults", faults] if faults else []), *(sign if mock_key else []))
         emu = _tuav("ruavs", "--mission", mission, "--vehicle", f"udpin:127.0.0.1:{self.p_veh}",
-                    "--link", f"udpout:127.0.0.1:{self.p_ap if one_link else self.p_ruav}", "--speedup", speedup,
+                    "--link", f"udpout:127.0.0.1:{self.p_ap if one_link else self.p_ruav}", *peer,
                     "--batteries", ",".join(map(str, batteries)), "--max-wall-s", 200, *sign)
         self.companion_cmd = _tuav(
             "companion", "--policy", POLICY, "--mission", mission, "--autopilot", f"udpin:127.0.0.1:{self.p_ap}",
             *([] if one_link else ["--ruav-link", f"udpin:127.0.0.1:{self.p_ruav}"]), "--log", self.log, "--json",
-            "--connect-timeout", 20, "--ruav-wait", 20, *comp_floor, *sign, *companion_args)
+            "--connect-timeout", 20, "--ruav-wait", 20, *peer, *sign, *companion_args)
         self.procs: list[subprocess.Popen] = []
         self.mock_cmd, self.emu_cmd = mock, emu
 
@@ -153,21 +147,20 @@ def _check_flight(f: Flight, flavour: str):
     assert np.allclose(s["flying_time_min"], sim["flying_time_min"], atol=0.25), (s["flying_time_min"], sim)
     assert s["harvested_wh"] == pytest.approx(sim["harvested_wh_total"], rel=0.10, abs=0.05)
     assert s["initial_batteries_wh"] == pytest.approx(list(BATTERIES), abs=0.03)
-    # The companion streams 15 Hz of vehicle time (test_companion_failsafe checks the schedule on a
-    # fake clock); the >= 10 Hz reached on a quiet machine is measured by `make bench`. Here, at 20x
-    # beside the rest of the suite on 2 cores, scheduling stalls of over 3 periods (10 ms wall)
-    # drop setpoints: 9.5 Hz was measured once in CI. 5 Hz (2.5 x PX4's OFFBOARD minimum) still
-    # fails a stream that is broken or throttled.
-    assert s["setpoint_rate_hz_vehicle"] >= 5.0
+    # The companion streams 15 Hz of vehicle time; in lockstep no scheduling stall can drop one, so
+    # the rate is the schedule's on the 0.1 s tick grid (at most two sends per tick).
+    assert 14.0 <= s["setpoint_rate_hz_vehicle"] <= 16.0
+    assert s["max_setpoint_gap_vehicle_s"] <= 2 * LOCKSTEP_STEP_S
     assert {"armed", "takeoff", "in_control", "episode_start", "mission_over", "landing"} <= set(f.events())
     dec = f.decisions()
     assert len(dec) == s["decisions"] >= 3
     assert [d["k"] for d in dec] == list(range(len(dec)))
-    # one decision every T = 20 s of vehicle time, from t0 (at the reports for that time, at the latest
-    # 0.5 s after it; a loaded machine adds some: 25 ms of wall time is 0.5 s of vehicle time here)
+    # one decision every T = 20 s of vehicle time, from t0, at the reports for that time (the tick
+    # they are answered in; a decision taken at its deadline, 0.5 s late, would mean a lost report)
     t_ep = np.array([d["t_episode_s"] for d in dec])
     late = t_ep - 20.0 * np.arange(len(dec))
-    assert np.all(late >= -0.5) and np.median(late) < 0.3 and np.mean(late < 1.5) >= 0.8, late
+    assert np.all(np.abs(late) <= LOCKSTEP_STEP_S + 1e-6), late
+    assert all(d["trigger"] == "reports" for d in dec)
     assert all(d["sent"] for d in dec)
     # the .tlog holds both directions and every setpoint is inside the geofence
     msgs = read_tlog(f.log / "flight.tlog")
@@ -267,7 +260,8 @@ def test_pilot_override_stops_commanding(tmp_path):
     s = f.summary
     assert f.rc == 0 and s["completed"] is False and s["pilot_override"] is True, f.stderr[-2500:]
     ev = next(e for e in s["events"] if e["event"] == "pilot_override")
-    assert ev["t_vehicle_s"] > 59.5  # the override is at 60 s (our clock extrapolates between timestamps)
+    # the override at 60 s, seen by the next HEARTBEAT (stamped with the newest timestamp before it)
+    assert 60.0 - LOCKSTEP_STEP_S <= ev["t_vehicle_s"] <= 61.0 + LOCKSTEP_STEP_S
     msgs = read_tlog(f.log / "flight.tlog")
     # after the first HEARTBEAT showing POSCTL once in OFFBOARD, not one setpoint or command went out
     hb = [(i, (m.custom_mode >> 16) & 0xFF) for i, m in enumerate(msgs)
@@ -280,16 +274,16 @@ def test_pilot_override_stops_commanding(tmp_path):
 
 
 def test_blackout_triggers_failsafe_and_mission_resumes(tmp_path):
-    # the products' default floors (0.1 s, 0.2 s): a 3 s blackout at 10x is 0.3 s of wall time
-    with Flight(tmp_path, "px4", speedup=10.0, faults="blackout=80:3", wall_floors_s=None) as f:
+    # in lockstep the ticks go on through the blackout: the failsafe is timed in vehicle time
+    with Flight(tmp_path, "px4", faults="blackout=80:3") as f:
         f.wait()
     s = f.summary
     assert f.rc == 0 and s["completed"] is True, f.stderr[-2000:]
     # The blackout's own failsafe: the first after 80 s (a dict of events kept the last of each kind,
     # so a later stall-induced one on a busy machine hid it).
     lost = next(e for e in s["events"] if e["event"] == "failsafe_heartbeat_lost" and e["t_vehicle_s"] > 80.0)
-    # last heartbeat <= 1 s before, then 1.5 s
-    assert 80.0 < lost["t_vehicle_s"] <= 80.0 + 1.0 + 1.5 + 0.3, (lost, f.stderr[-2500:])
+    # last heartbeat <= 1 s before, then 1.5 s (to the tick)
+    assert 80.0 - 1.0 + 1.5 < lost["t_vehicle_s"] <= 80.0 + 1.0 + 1.5 + LOCKSTEP_STEP_S, (lost, f.stderr[-2500:])
     assert any(e["event"] == "failsafe_cleared" and e["t_vehicle_s"] > lost["t_vehicle_s"] for e in s["events"]), \
         f.stderr[-2500:]
 
@@ -315,7 +309,9 @@ def test_refused_mode_change_is_reported(tmp_path):
 def test_signing_mismatch_is_refused_at_connect(tmp_path):
     key = tmp_path / "key"
     key.write_text("companion only")
-    with Flight(tmp_path, "px4", key=key, mock_key=False, companion_args=("--connect-timeout", 3)) as f:
+    # free-running: a lockstep mock would send nothing before its (signed) peers answer its first tick
+    with Flight(tmp_path, "px4", key=key, mock_key=False, companion_args=("--connect-timeout", 3),
+                lockstep=False) as f:
         f.wait(timeout=60)
     assert f.rc == 2 and "no PX4/ArduPilot HEARTBEAT" in f.stderr
     assert f.summary["links"]["autopilot"]["signing"]["rejected"] > 0
