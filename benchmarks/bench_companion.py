@@ -59,7 +59,7 @@ def run() -> dict:
     rng = np.random.default_rng(np.random.SeedSequence(5))
     with tempfile.TemporaryDirectory(prefix="tuav-bench-companion-") as tmp:
         log = FlightLog(Path(tmp) / "log")
-        c = Companion(m, policy, ap_link, ru_link, log, Options(speedup_hint=1.0))
+        c = Companion(m, policy, ap_link, ru_link, log, Options())
         t_ms = 10_000
 
         def send_vehicle(t):

@@ -225,10 +225,11 @@ def _warn_if_blackout_hidden(opt: DemoOptions, mission, speedup: float, say) -> 
 
     spec = parse_faults(opt.faults)
     timeout_s = mission.failsafe.heartbeat_timeout_s
-    if spec.blackouts and speedup > 1.0:
+    shortest_s = min((dur for _, dur in spec.blackouts), default=None)
+    if shortest_s is not None and shortest_s / speedup <= timeout_s:
         say(f"note: free-running at {speedup:g}x the companion notices a blackout only after {timeout_s:g} s of "
-            f"wall time ({timeout_s * speedup:g} vehicle s): a shorter one passes without a failsafe. "
-            f"Lockstep (the default) times it in vehicle time.")
+            f"wall time ({timeout_s * speedup:g} vehicle s): the {shortest_s:g} s one passes without a failsafe. "
+            f"Lockstep (without --free-running) times it in vehicle time.")
 
 
 def _tuav(*args: str) -> list[str]:

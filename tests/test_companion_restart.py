@@ -1,7 +1,8 @@
 """A companion killed mid-mission and restarted resumes the running episode (companion/
 episode_resume.py): the same t0 and decision phase, from the rUAVs' own episode record, and a
 summary whose totals match the emulator's. Mock vehicle, ArduPilot flavour (GUIDED holds the last
-target while no companion runs, as ArduCopter SITL with FS_GCS_ENABLE 0 does)."""
+target while no companion runs, as ArduCopter SITL with FS_GCS_ENABLE 0 does). In lockstep: while
+no companion answers its ticks the vehicle waits, and the restarted one answers them again."""
 
 from __future__ import annotations
 
@@ -19,14 +20,13 @@ from sim.netutil import free_udp_ports
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = str(ROOT / "mission_configs" / "scenario-1.yaml")
 BATTERIES = "22.5,21.5,23.5"  # a short episode: 1.8-4.2 min
-SPEEDUP = 10.0
 
 
 def _companion(children, name, log, p_comp, p_ruav, tmp_path):
     return children.start(name, _tuav("companion", "--policy", str(ROOT / "policies" / "scenario-1.npz"),
                                       "--mission", MISSION, "--autopilot", f"udpin:127.0.0.1:{p_comp}",
                                       "--ruav-link", f"udpin:127.0.0.1:{p_ruav}", "--log", str(log),
-                                      "--speedup-hint", f"{SPEEDUP:g}"), tmp_path)
+                                      "--lockstep"), tmp_path)
 
 
 def _wait(pred, wall_s):
@@ -45,11 +45,12 @@ def test_restart_mid_mission_resumes_the_episode(tmp_path):
     children = Children()
     try:
         children.start("mock", _tuav("mock-vehicle", "--link", f"udpout:127.0.0.1:{p_comp}", "--link",
-                                     f"udpout:127.0.0.1:{p_emu}", "--flavour", "ardupilot", "--speedup", f"{SPEEDUP:g}",
-                                     "--mission", MISSION, "--max-vehicle-s", "3000"), tmp_path)
+                                     f"udpout:127.0.0.1:{p_emu}", "--flavour", "ardupilot", "--lockstep", "1,0",
+                                     "--lockstep-step-s", "0.1", "--mission", MISSION, "--max-vehicle-s", "3000"),
+                       tmp_path)
         emu = children.start("ruavs", _tuav("ruavs", "--mission", MISSION, "--vehicle", f"udpin:127.0.0.1:{p_emu}",
                                             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", BATTERIES,
-                                            "--speedup", f"{SPEEDUP:g}", "--summary-json", str(emu_summary),
+                                            "--lockstep", "--summary-json", str(emu_summary),
                                             "--max-wall-s", "200"), tmp_path)
         first = _companion(children, "companion1", tmp_path / "c1", p_comp, p_ruav, tmp_path)
         log1 = tmp_path / "c1" / "flight_log.jsonl"

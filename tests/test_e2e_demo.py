@@ -148,14 +148,16 @@ def test_auto_speedup_keeps_every_episode_of_the_shipped_missions_under_a_minute
 
 
 def test_a_fault_demo_says_when_its_blackout_is_too_short_for_the_failsafe_at_this_speedup():
+    """Free-running, a blackout has no vehicle clock: the companion sees it after the heartbeat
+    timeout (1.5 s) of wall time, so a 3 s one only at speed-ups up to 2."""
     from companion.mission import load_mission
     from sim.demo import DemoOptions, _warn_if_blackout_hidden
 
     m = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")
     said: list[str] = []
-    _warn_if_blackout_hidden(DemoOptions(faults="blackout=600:3"), m, 100.0, said.append)
-    assert len(said) == 1 and "--speedup 15 or lower" in said[0]
-    for opt, speedup in ((DemoOptions(faults="blackout=600:3"), 10.0), (DemoOptions(faults="loss=0.1"), 100.0),
-                         (DemoOptions(faults="blackout=600:3", wall_floor_s=0.05), 20.0)):
+    _warn_if_blackout_hidden(DemoOptions(faults="blackout=600:3", lockstep=False), m, 10.0, said.append)
+    assert len(said) == 1 and "the 3 s one passes without a failsafe" in said[0] and "15 vehicle s" in said[0]
+    for opt, speedup in ((DemoOptions(faults="blackout=600:3", lockstep=False), 1.9),
+                         (DemoOptions(faults="loss=0.1", lockstep=False), 100.0)):
         _warn_if_blackout_hidden(opt, m, speedup, said.append)
     assert len(said) == 1  # the failsafe can be seen there: no note

@@ -52,18 +52,17 @@ def test_loss_and_latency_complete_close_to_the_clean_run(mission_path):
 
 
 def test_blackout_fails_safe_then_resumes_and_completes(tmp_path):
-    # At speed-up 10 (the companion's 0.1 s wall floor on its failsafe is then 1 vehicle s): shorter episodes.
+    # shorter episodes: the blackout run is the longest
     r = _run(_mission(tmp_path, 24.0), ("blackout",))["3 s blackout"]
     assert r["ok"], r["detail"]
     assert any(e.get("event") == "fault_blackout_start" for e in r["out"]["e2e"]["events"])
 
 
 def test_pilot_override_stops_commanding_and_is_reported(tmp_path):
-    # At speed-up 5: the check allows one HEARTBEAT (1 vehicle s) from the override to the report,
-    # which at 40x is 25 ms of wall time, less than a busy 2-core machine may leave a process
-    # unscheduled (CI saw 2.9 vehicle s). The companion watches on to the episode's end, so the
+    # The check allows one HEARTBEAT (1 vehicle s) from the override to the report: in lockstep no
+    # scheduling stall can stretch it. The companion watches on to the episode's end, so the
     # episodes are short ([22, 22.5] Wh: about 2 min).
-    r = _run(_mission(tmp_path, 22.5), ("override",), per_run={"override": {"speedup": 5.0}})["pilot override"]
+    r = _run(_mission(tmp_path, 22.5), ("override",))["pilot override"]
     assert r["ok"], r["detail"]
     assert r["out"]["e2e"]["completed"] is False  # the pilot has the vehicle: not a completed mission
 

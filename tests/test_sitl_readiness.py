@@ -27,9 +27,9 @@ def test_companion_waits_for_arducopter_readiness_then_arms(tmp_path):
     with Sitl("ardupilot", speedup=10.0, wait_ready=False) as s:
         link = s.in_namespace(lambda: _open_retrying(s.companion_url))
         comp = Companion(m, Policy(np.zeros((m.n_states, 9)), {}, "zero.npz"), link, None,
-                         FlightLog(tmp_path / "log"), Options(speedup_hint=10.0))
+                         FlightLog(tmp_path / "log"), Options())
         try:
-            comp.wait_for(lambda: comp.v.sysid is not None, "HEARTBEAT", wall_s=20.0)
+            comp.wait_for(lambda: comp.v.sysid is not None, "HEARTBEAT")  # at most 10 s of silence
             comp.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1e6,
                          what="SYS_STATUS rate")
             comp.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5,
@@ -40,7 +40,7 @@ def test_companion_waits_for_arducopter_readiness_then_arms(tmp_path):
             assert comp.v.pos is not None and comp.readiness.prearm_ok
             comp.set_mode(ap.copter_mode("GUIDED"))
             comp.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")  # raises if refused
-            comp.wait_for(lambda: comp.v.armed, "armed", wall_s=5.0)
+            comp.wait_for(lambda: comp.v.armed, "armed", vehicle_s=5.0)
         finally:
             link.conn.close()
 

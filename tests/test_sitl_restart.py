@@ -73,7 +73,7 @@ class Run:
         return self.children.start(name, self.sitl.nsenter_argv(_tuav(
             "companion", "--policy", str(ROOT / "policies" / "scenario-1.npz"), "--mission", MISSION,
             "--autopilot", self.sitl.companion_url, "--ruav-link", f"udpin:127.0.0.1:{RUAV_PORT}",
-            "--log", str(self.tmp / name), "--speedup-hint", f"{SPEEDUP[self.sitl.autopilot]:g}")), self.tmp)
+            "--log", str(self.tmp / name))), self.tmp)
 
     def kill_after_decision(self, child, log: Path, k: int) -> dict:
         assert _wait(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= k for r in _read_jsonl(log)),
