@@ -47,15 +47,6 @@ def split_frames(data: bytes) -> Iterator[tuple[int | None, bytes]]:
             i = j
 
 
-def single_frame_id(data: bytes) -> int | None:
-    """The message id of a datagram that is exactly one whole MAVLink 2 frame, else None."""
-    if len(data) < _V2_HEADER_PLUS_CRC or data[0] != STX_V2:
-        return None
-    frames = split_frames(data)
-    msgid, frame = next(frames)
-    return msgid if msgid is not None and len(frame) == len(data) else None
-
-
 def reset_parser(mav) -> None:
     """Drop whatever a pymavlink parser holds (after a parser exception, or a new TCP client)."""
     mav.buf = bytearray()

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass, field
 
 from companion.errors import UserError
-from companion.framing import reset_parser, single_frame_id
+from companion.framing import reset_parser, split_frames
 from companion.mavlink import mavlink, mavutil
 from companion.signing import enable_signing, signing_counts
 
@@ -102,6 +102,7 @@ class Link:
         self.skip_ids = skip_ids
         # read raw and parse ourselves when it is a real pymavlink connection
         self._raw = isinstance(conn, mavutil.mavfile) and hasattr(conn, "recv")
+        self._batch: bytearray | None = None  # corked (cork()): frames sent, not yet written
 
     def fileno(self) -> int | None:
         for obj in (getattr(self.conn, "port", None), self.conn):
@@ -128,12 +129,25 @@ class Link:
         if not data:
             msgs = mav.parse_buffer(b"") if mav.buf_len() else None
             return msgs or None
-        if self.skip_ids and mav.buf_len() == 0 and single_frame_id(data) in self.skip_ids:
-            self.counters.skipped += 1
-            if self.tlog is not None:
-                self.tlog.write(data)
-            return []
+        if self.skip_ids and mav.buf_len() == 0 and data[:1] == b"\xfd":
+            data = self._drop_skipped(data)
+            if not data:
+                return []
         return mav.parse_buffer(data) or []
+
+    def _drop_skipped(self, data: bytes) -> bytes:
+        """The datagram without its whole frames of ids in ``skip_ids`` (logged raw, counted); junk
+        and the frames we read stay, in order, for the parser (a lockstep vehicle sends a tick's
+        frames in one datagram)."""
+        keep = []
+        for msgid, frame in split_frames(data):
+            if msgid is not None and msgid in self.skip_ids:
+                self.counters.skipped += 1
+                if self.tlog is not None:
+                    self.tlog.write(frame)
+            else:
+                keep.append(frame)
+        return keep[0] if len(keep) == 1 else b"".join(keep)
 
     def poll(self, max_messages: int = 200) -> list:
         """Every message waiting now (at most ``max_messages`` reads); never blocks; BAD_DATA not returned."""
@@ -173,8 +187,16 @@ class Link:
         return out
 
     def send(self, msg) -> bool:
+        mav = self.conn.mav
         try:
-            self.conn.mav.send(msg)
+            if self._batch is None:
+                mav.send(msg)
+            else:
+                out, mav.file = mav.file, self
+                try:
+                    mav.send(msg)  # packed (sequence, signature) as ever, into self.write
+                finally:
+                    mav.file = out
         except OSError:
             self.counters.send_errors += 1
             return False
@@ -182,6 +204,30 @@ class Link:
         if self.tlog is not None:
             self.tlog.write(msg.get_msgbuf())
         return True
+
+    def cork(self) -> None:
+        """From now on, sent frames wait for ``flush()`` and go out in one write (one datagram on
+        UDP: a lockstep tick's setpoints and its answer wake the vehicle once, not three times)."""
+        if self._raw and isinstance(self.conn, mavutil.mavudp):
+            self._batch = bytearray()
+
+    def write(self, buf: bytes) -> None:
+        """pymavlink's ``file.write`` while corked."""
+        self._batch += buf
+
+    def flush(self, uncork: bool = False) -> None:
+        """Write what the cork held (and with ``uncork`` stop holding)."""
+        batch = self._batch
+        if uncork:
+            self._batch = None
+        if batch:
+            data = bytes(batch)
+            if not uncork:
+                self._batch = bytearray()
+            try:
+                self.conn.write(data)
+            except OSError:
+                self.counters.send_errors += 1
 
     def signing(self) -> dict[str, int]:
         return signing_counts(self.conn)

@@ -117,6 +117,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
         self._answer_due = None  # lockstep: the tick handled, answered at the next spin (after our reaction)
         self._tick_request = None  # lockstep: the vehicle's TIMESYNC request not answered yet
         self._last_tick_ns: int | None = None  # ... and the last one answered
+        if self.opts.lockstep:
+            self.ap_link.cork()  # a tick's frames and its answer in one datagram (flushed by _send_answer)
         self.v = Vehicle()
         f = mission.failsafe
         self.ruavs = RuavTracker(mission.deployment.ruav_system_ids, mission.battery.capacity_wh,
@@ -452,18 +454,22 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
         self.tick(clock())
         if self._tick_request is not None:
             self._answer_due, self._tick_request = self._tick_request, None
+        else:
+            self.ap_link.flush()  # no tick (a vehicle not started yet): our HEARTBEAT goes out all the same
 
     def _send_answer(self) -> None:
         if self._answer_due is not None:
             self.ap_link.send(lockstep.reply(self._answer_due, lockstep.tick_ns(self.clock.now())))
             self._last_tick_ns = self._answer_due.ts1
             self._answer_due = None
+        self.ap_link.flush()
 
     def leave_lockstep(self) -> None:
         """Tell a lockstep vehicle not to wait for us any more (we are exiting)."""
         if self.opts.lockstep:
             self._send_answer()
             self.ap_link.send(lockstep.goodbye())
+            self.ap_link.flush(uncork=True)
 
     def tick(self, wall: float) -> None:
         mono = self.timer()

@@ -44,6 +44,12 @@ class FakeLink:
     def fileno(self):
         return None
 
+    def cork(self):
+        pass  # sends are recorded one by one either way
+
+    def flush(self, uncork=False):
+        pass
+
     def signing(self):
         return {"rejected": 0}
 

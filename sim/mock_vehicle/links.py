@@ -18,6 +18,7 @@ from companion.mavlink import mavlink, mavutil
 MAX_READS_PER_POLL = 256   # bounded work per poll, whatever arrives
 TCP_READ_BYTES = 65536
 TCP_TX_LIMIT_BYTES = 1 << 20  # a tcpin client that reads nothing for ~1 MB loses frames
+MAX_BATCH_BYTES = 8192  # a corked UDP link sends at least this often (well below a datagram's 64 KB)
 
 class Link:
     """One MAVLink port. ``parser`` is its own pymavlink parser (with its own signing state)."""
@@ -39,6 +40,7 @@ class Link:
         self.is_udp = isinstance(self.conn, mavutil.mavudp)
         self.write_errors = 0
         self._tx = bytearray()  # tcpin: bytes the socket has not taken yet
+        self._batch: bytearray | None = None  # UDP, corked: frames written, not yet sent
         self.tx_backlog_max = 0
         self.bytes_in = 0
         self.bytes_out = 0
@@ -92,10 +94,29 @@ class Link:
         c.port = None
         c.fd = c.listen.fileno()
 
+    def cork(self) -> None:
+        """UDP: from now on writes wait for ``flush()`` and go out as one datagram (a lockstep
+        tick's frames wake the peer once, not once per frame)."""
+        if self.is_udp:
+            self._batch = bytearray()
+
+    def flush(self) -> None:
+        if self._batch:
+            data, self._batch = bytes(self._batch), bytearray()
+            self._send(data)
+
     def write(self, buf: bytes) -> None:
         if self.is_tcpin:
             self._write_tcp(buf)
             return
+        if self._batch is not None:
+            self._batch += buf
+            if len(self._batch) >= MAX_BATCH_BYTES:
+                self.flush()
+            return
+        self._send(buf)
+
+    def _send(self, buf: bytes) -> None:
         try:
             self.conn.write(buf)
             self.bytes_out += len(buf)

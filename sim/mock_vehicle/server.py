@@ -121,6 +121,7 @@ class MockVehicleServer:
 
     def close(self) -> None:
         for link in self.links:
+            link.flush()
             link.close()
 
     def vehicle_time_s(self) -> float:
@@ -172,6 +173,9 @@ class MockVehicleServer:
         datagram); the barrier's own messages bypass the fault layer (a blackout must not stop
         vehicle time)."""
         order, step = list(self.cfg.lockstep), self.cfg.lockstep_step_s
+        if not self.cfg.faults.garbage:  # (garbage bytes in a datagram of many frames would eat the rest)
+            for link in self.links:
+                link.cork()  # each peer gets its tick in one datagram, with the request (_send_to)
         k, asking, want, started = 0, 0, lockstep.HELLO_NS, False
         next_ask_wall = 0.0
         asked_since = time.monotonic()
@@ -204,6 +208,9 @@ class MockVehicleServer:
                             break
                         self._advance(t)
                         self._release_held(t)
+                        for i, link in enumerate(self.links):
+                            if i not in order:
+                                link.flush()  # nobody is asked on it (or no more)
                     else:
                         started = True
                         self._emit_due(0.0)
@@ -224,6 +231,7 @@ class MockVehicleServer:
         keep_signing_clock(self.encoder)
         self.encoder.send(msg)
         self.links[link_index].write(self._capture.buf)
+        self.links[link_index].flush()
 
     # ------------------------------------------------------------------ time
     def _advance(self, now_v: float) -> None:
