@@ -310,16 +310,16 @@ def test_unused_telemetry_is_not_decoded_but_logged(tmp_path):
     try:
         att = _frame(mavlink.MAVLink_attitude_message(1000, 0.1, 0.2, 0.3, 0, 0, 0))
         hb = _frame(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
-        for f in (att, hb, att + hb):  # the last: two frames in one datagram, both decoded
+        for f in (att, hb, att + hb):  # the last: two frames in one datagram (a lockstep tick's)
             s.sendto(f, ("127.0.0.1", port))
         got, t_end = [], time.monotonic() + 2
-        while time.monotonic() < t_end and len(got) < 3:
+        while time.monotonic() < t_end and len(got) < 2:
             got += [m.get_type() for m in rx.poll()]
             time.sleep(0.01)
     finally:
         s.close()
         rx.close()
         tlog.close()
-    assert got == ["HEARTBEAT", "ATTITUDE", "HEARTBEAT"] and rx.counters.skipped == 1
+    assert got == ["HEARTBEAT", "HEARTBEAT"] and rx.counters.skipped == 2  # ATTITUDE never decoded
     logged = [m.get_type() for m in iter(mavutil.mavlink_connection(str(tmp_path / "t.tlog")).recv_match, None)]
     assert logged == ["ATTITUDE", "HEARTBEAT", "ATTITUDE", "HEARTBEAT"]
