@@ -138,12 +138,10 @@ def fly(args, mission, policy, opts, secret, ap_link, ruav_link, log, tlog):
     """Run the companion (SIGINT/SIGTERM stop it cleanly); write the summary and close everything,
     whatever happened. Returns (companion, summary, its path, exit code, a UserError met in flight or None)."""
     from companion.autopilot import FlightError
+    from companion.progress import printer
     from companion.runner import Companion, Interrupted
 
-    def say(text: str) -> None:
-        if not args.quiet:
-            print(f"tuav companion: {text}", file=sys.stderr, flush=True)
-
+    say = printer("tuav companion: ", quiet=args.quiet)
     comp = Companion(mission, policy, ap_link, ruav_link, log, opts, say)
     # (the links' URLs are in the summary: the log of a lockstep flight is the same from run to run)
     log.record("start", mission=mission.name, policy=policy.path, signing=secret is not None, sysid=opts.sysid,

@@ -12,7 +12,6 @@ functions; docs/companion.md has the table.
 from __future__ import annotations
 
 import math
-import select
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
@@ -32,6 +31,7 @@ from companion.link_failsafe import LinkFailsafeMixin
 from companion.mavlink import mavlink
 from companion.readiness import Readiness
 from companion.ruav_state import RuavTracker
+from companion.waiting import wait_readable
 
 POSITION_ONLY_MASK = (
     mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
@@ -391,17 +391,8 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
             return
         # Vehicle time moves only with the autopilot's timestamps, so nothing is due before the
         # next message: sleep until one comes (or max_wall_s, for our HEARTBEAT and the retries).
-        timeout = max_wall_s
-        fds = [x for x in (self.ap_link.fileno(), self.ruav_link.fileno() if self.ruav_link else None)
-               if x is not None]
-        if timeout > 0:
-            try:
-                if fds:
-                    select.select(fds, [], [], timeout)
-                else:
-                    self.wall.sleep(min(timeout, 0.002))
-            except (InterruptedError, ValueError, OSError):
-                pass
+        wait_readable((self.ap_link.fileno(), self.ruav_link.fileno() if self.ruav_link else None),
+                      max_wall_s, self.wall.sleep, idle_s=0.002)
         clock = self.wall.now
         # A due setpoint goes out before a backlog of input is worked through (after this process
         # was not scheduled for a while, the input waiting can take milliseconds to parse), and the
@@ -433,13 +424,7 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
             idle_s = LOCKSTEP_IDLE_WALL_S if handled == 0 else LOCKSTEP_TICK_WALL_S
             if clock() - start > idle_s:
                 break
-            try:
-                if fd is not None:
-                    select.select([fd], [], [], 0.01)
-                else:
-                    self.wall.sleep(0.002)
-            except (InterruptedError, ValueError, OSError):
-                pass
+            wait_readable((fd,), 0.01, self.wall.sleep, idle_s=0.002)
             for msg in self.ap_link.poll(POLL_READS):
                 handled += 1
                 self.on_autopilot_message(msg, clock())

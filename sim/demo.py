@@ -41,6 +41,7 @@ from companion import grid
 from companion.errors import UserError
 from companion.mavlink import mavlink
 from companion.mission import load_mission
+from companion.progress import printer
 from sim.netutil import free_udp_ports
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -288,7 +289,7 @@ class DemoPlan:
 
 def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     """Fly one mission end to end and simulate it offline from the same conditions; the --json object."""
-    say = say or (lambda text: print(f"[demo] {text}", file=sys.stderr, flush=True))
+    say = say or printer("[demo] ")
     wall0 = time.monotonic()
     plan = prepare(opt, say)
     children = Children(_progress_printer(opt.verbose))

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import select
 import sys
 import time
 from collections import deque
@@ -32,7 +31,9 @@ from companion import grid, lockstep
 from companion.framing import split_frames
 from companion.mavlink import mavlink, mavutil, text_field
 from companion.power import received_power_w
+from companion.progress import printer
 from companion.ruav_telemetry import battery_status_fields
+from companion.waiting import wait_readable
 
 GONE_REPORTS = 3  # EMERGENCY reports (1 Hz) an rUAV sends after leaving, then it falls silent
 HISTORY_S = 120.0  # vehicle seconds of charger samples kept, to start integrating at a past t0
@@ -289,6 +290,7 @@ class RuavEmulator:
         self.events: list[dict] = []
         self.track = {"max_outside_grid_m": 0.0, "min_altitude_m": math.inf, "max_altitude_m": -math.inf}
         self._log = cfg.log if cfg.log is not None else sys.stderr
+        self._print = printer(self._prefix, self._log)
 
         self.vehicle = mavutil.mavlink_connection(cfg.vehicle_url, source_system=EMULATOR_SYSID,
                                                   source_component=EMULATOR_COMPID)
@@ -309,8 +311,10 @@ class RuavEmulator:
     # -- logging
 
     def _say(self, text: str) -> None:
-        t = "-" if self.vehicle_s is None else f"{self.vehicle_s:8.2f}"
-        print(f"[ruavs t={t}] {text}", file=self._log, flush=True)
+        self._print(text)
+
+    def _prefix(self) -> str:
+        return f"[ruavs t={'-' if self.vehicle_s is None else f'{self.vehicle_s:8.2f}'}] "
 
     def _event(self, kind: str, **data) -> None:
         ev = {"t_vehicle_s": self.vehicle_s, "event": kind, **data}
@@ -464,11 +468,7 @@ class RuavEmulator:
             if not self.cfg.lockstep:  # (in lockstep: at each tick, timed by vehicle time)
                 self._own_heartbeat(now)
                 self._maybe_request_rate(now)
-            fds = [c.fd for c, _ in conns if getattr(c, "fd", None) is not None]
-            try:
-                select.select(fds, [], [], 0.05)
-            except (OSError, ValueError):
-                time.sleep(0.01)
+            wait_readable([getattr(c, "fd", None) for c, _ in conns], 0.05, idle_s=0.01)
             for conn, handler in conns:
                 if conn is self.link and self.cfg.lockstep and self._tick_request is None:
                     continue  # lockstep: the companion's messages are read at a tick, in one go

@@ -9,7 +9,6 @@ stamped with the vehicle time of the step it belongs to, whatever the wall-clock
 
 from __future__ import annotations
 
-import select
 import struct
 import threading
 import time
@@ -21,6 +20,7 @@ from companion import lockstep
 from companion.framing import reset_parser
 from companion.mavlink import command_name, mavlink
 from companion.signing import enable_signing, keep_signing_clock, sign_encoder, signing_counts
+from companion.waiting import wait_readable
 from sim.faults import FaultSpec
 from sim.mock_vehicle.events import EventLog
 from sim.mock_vehicle.link_faults import LinkFaults
@@ -219,12 +219,8 @@ class MockVehicleServer:
             if wall >= next_ask_wall:
                 self._send_to(order[asking], lockstep.request(want))
                 next_ask_wall = wall + ASK_AGAIN_WALL_S
-            fds = [fd for fd in (link.fileno() for link in self.links) if fd is not None]
-            timeout = max(0.0, min(next_ask_wall - wall, MAX_SLEEP_WALL_S))
-            try:
-                select.select(fds, [], [], timeout)
-            except (OSError, ValueError):
-                time.sleep(MIN_SLEEP_WALL_S)
+            wait_readable([link.fileno() for link in self.links], max(0.0, min(next_ask_wall - wall, MAX_SLEEP_WALL_S)),
+                          idle_s=MIN_SLEEP_WALL_S)
 
     def _send_to(self, link_index: int, msg) -> None:
         """One message to one link, past the fault layer (the lockstep barrier's own traffic)."""
@@ -280,14 +276,9 @@ class MockVehicleServer:
             candidates.append(self._overrides[0])
         next_v = min(candidates) if candidates else now_v + 1.0
         timeout = min(MAX_SLEEP_WALL_S, max(MIN_SLEEP_WALL_S, (next_v - now_v) / self.cfg.speedup))
-        fds = [fd for fd in (link.fileno() for link in self.links) if fd is not None]
-        if fds and len(fds) == len(self.links):
-            try:
-                select.select(fds, [], [], timeout)
-            except (OSError, ValueError):
-                time.sleep(timeout)  # a socket closed under us (tcpin peer left): poll next time
-        else:
-            time.sleep(timeout)
+        fds = [link.fileno() for link in self.links]
+        # (a link without a descriptor, e.g. a tcpin peer gone: sleep; a socket closed under us: poll next time)
+        wait_readable(fds if None not in fds else [], timeout)
 
     # ------------------------------------------------------------------ out
     def send(self, msg, t: float, link_index: int | None = None) -> None:
