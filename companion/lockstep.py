@@ -9,6 +9,12 @@ advance. ``ts1 = HELLO_NS`` is asked before the first tick, so nothing is sent b
 participant listens; a participant that is done answers ``ts1 = BYE_NS`` once and is no longer
 asked (one that falls silent for PEER_SILENT_WALL_S, a crash, is dropped too).
 
+An answer's ``tc1`` is the participant's time: the tick's own, or, for a participant that has
+nothing to say before a later tick (the rUAV emulator reports at whole vehicle seconds), that
+tick's time (``tc1 > ts1``). The vehicle then does not wait for it before that tick: it still gets
+every tick's telemetry (in order, in one datagram with the next request), but a tick costs one
+round trip fewer. A participant that reacts every tick (the companion) answers the tick's time.
+
 A participant follows one rule, which fixes the order in which it sees its links (and so makes a
 run deterministic, byte for byte, at any machine load): it handles the vehicle link's messages as
 they come, and reads its other links only when the vehicle's request arrives, then does its

@@ -487,7 +487,7 @@ class RuavEmulator:
             if self._tick_request is not None:
                 self._own_heartbeat(self.vehicle_s or 0.0)
                 self._maybe_request_rate(self.vehicle_s or 0.0)
-                self.vehicle.mav.send(lockstep.reply(self._tick_request, lockstep.tick_ns(self.vehicle_s or 0.0)))
+                self.vehicle.mav.send(lockstep.reply(self._tick_request, lockstep.tick_ns(self._next_due_s())))
                 self._last_tick_ns = self._tick_request.ts1
                 self._tick_request = None
         if self.finished:
@@ -495,6 +495,15 @@ class RuavEmulator:
         if self.cfg.lockstep:
             self.vehicle.mav.send(lockstep.goodbye())  # the vehicle goes on (landing) without us
         return self.summary()
+
+    def _next_due_s(self) -> float:
+        """Lockstep: the vehicle time before which we have nothing to send (companion.lockstep):
+        our next battery report's whole second, once the rate is set and the clock runs; until
+        then the tick's own time (ask again next tick)."""
+        now = self.vehicle_s or 0.0
+        if self._next_report_s is None or not self._rate_ok:
+            return now
+        return max(now, self._next_report_s)
 
     def _error(self, text: str) -> None:
         self.counters.errors += 1

@@ -96,6 +96,7 @@ class MockVehicleServer:
         self.peers: set[tuple[int, int]] = set()
         self.ready = threading.Event()  # set once every link is open
         self._tick_replies: set[tuple[int, int]] = set()  # lockstep: (link index, ts1) answered
+        self._peer_due_ns: dict[int, int] = {}  # lockstep: the tick (ns) from which a peer is waited for again
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -168,6 +169,8 @@ class MockVehicleServer:
     def _serve_lockstep(self, max_vehicle_s: float | None) -> None:
         """Each tick: ask the peers on the lockstep links, one after the other, to answer its
         TIMESYNC; once the last has, advance by one tick (physics, telemetry, faults) and ask again.
+        A peer whose last answer named a later tick (``tc1``, companion.lockstep) is not asked
+        before it; its telemetry waits in its link's cork meanwhile and goes with that request.
         Before the first tick a HELLO is asked, so nothing is sent before every peer listens. A
         request not answered is repeated every ASK_AGAIN_WALL_S (a peer still starting, a lost
         datagram); the barrier's own messages bypass the fault layer (a blackout must not stop
@@ -182,7 +185,8 @@ class MockVehicleServer:
         while not self._stop.is_set():
             self._receive(self.sim_t)
             for i in [i for i in order if (i, lockstep.BYE_NS) in self._tick_replies
-                      or (time.monotonic() - asked_since > PEER_SILENT_WALL_S and i == order[asking])]:
+                      or (time.monotonic() - asked_since > PEER_SILENT_WALL_S and asking < len(order)
+                          and i == order[asking])]:
                 why = "said goodbye" if (i, lockstep.BYE_NS) in self._tick_replies else "silent (crashed?)"
                 self.events("lockstep_peer_left", self.sim_t, link=self.links[i].url, reason=why)
                 pos = order.index(i)
@@ -215,6 +219,11 @@ class MockVehicleServer:
                         started = True
                         self._emit_due(0.0)
                     want = lockstep.tick_ns(self.sim_t)
+            # a peer with nothing to do before a later tick said so (its answer's tc1): not waited for
+            while asking < len(order) and want >= 0 and self._peer_due_ns.get(order[asking], 0) > want:
+                asking += 1
+            if asking >= len(order):
+                continue
             wall = time.monotonic()
             if wall >= next_ask_wall:
                 self._send_to(order[asking], lockstep.request(want))
@@ -320,6 +329,7 @@ class MockVehicleServer:
                 for msg in self._parse(link, chunk, now_v):
                     if self.cfg.lockstep is not None and lockstep.is_reply(msg):
                         self._tick_replies.add((i, msg.ts1))  # the barrier's, past the fault layer
+                        self._peer_due_ns[i] = msg.tc1
                     elif self.faults is None:
                         self._dispatch(msg, now_v, i)
                     else:
