@@ -28,6 +28,7 @@ $(UV): tools/uv-requirements.txt
 $(STAMP): $(UV) uv.lock pyproject.toml
 	$(UV) sync --quiet --frozen --python $(PYTHON) $(EXTRAS) --no-install-project
 	$(UV) sync --quiet --frozen --python $(PYTHON) $(EXTRAS)
+	$(VENV)/bin/python -m tools.compile_runtime_deps
 	touch $(STAMP)
 
 lock: $(UV)

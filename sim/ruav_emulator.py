@@ -468,7 +468,11 @@ class RuavEmulator:
             if not self.cfg.lockstep:  # (in lockstep: at each tick, timed by vehicle time)
                 self._own_heartbeat(now)
                 self._maybe_request_rate(now)
-            wait_readable([getattr(c, "fd", None) for c, _ in conns], 0.05, idle_s=0.01)
+            # lockstep: the rUAV link is read at a tick only, so its waiting input must not end the wait
+            # (it would spin until the next tick: measured, 44 wake-ups a tick)
+            wait_readable([getattr(c, "fd", None) for c, _ in conns
+                           if not (c is self.link and self.cfg.lockstep and self._tick_request is None)], 0.05,
+                          idle_s=0.01)
             for conn, handler in conns:
                 if conn is self.link and self.cfg.lockstep and self._tick_request is None:
                     continue  # lockstep: the companion's messages are read at a tick, in one go
