@@ -425,9 +425,12 @@ class Companion(CommandsMixin, LinkFailsafeMixin, FlightStagesMixin, FlightSumma
             if clock() - start > idle_s:
                 break
             wait_readable((fd,), 0.01, self.wall.sleep, idle_s=0.002)
-            for msg in self.ap_link.poll(POLL_READS):
-                handled += 1
-                self.on_autopilot_message(msg, clock())
+            # one read (one datagram: a tick's telemetry ends with its request) at a time, so that
+            # the next tick's, already waiting (the vehicle runs a tick ahead of us), stays unread
+            while self._tick_request is None and (msgs := self.ap_link.poll(1)):
+                for msg in msgs:
+                    handled += 1
+                    self.on_autopilot_message(msg, clock())
         if self._tick_request is not None and self.ruav_link is not None:
             for _ in range(1000):
                 msgs = self.ruav_link.poll(POLL_READS)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,6 +98,9 @@ class MockVehicleServer:
         self.ready = threading.Event()  # set once every link is open
         self._tick_replies: set[tuple[int, int]] = set()  # lockstep: (link index, ts1) answered
         self._peer_due_ns: dict[int, int] = {}  # lockstep: the tick (ns) from which a peer is waited for again
+        self._hold: int | None = None  # lockstep: the link of the peer one tick behind (the last asked)
+        self._held_chunks: deque[bytes] = deque()  # ... its datagrams, not handled yet
+        self._held_answered_ns = -1  # ... the latest tick it has answered, taken
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -171,22 +175,30 @@ class MockVehicleServer:
         TIMESYNC; once the last has, advance by one tick (physics, telemetry, faults) and ask again.
         A peer whose last answer named a later tick (``tc1``, companion.lockstep) is not asked
         before it; its telemetry waits in its link's cork meanwhile and goes with that request.
-        Before the first tick a HELLO is asked, so nothing is sent before every peer listens. A
-        request not answered is repeated every ASK_AGAIN_WALL_S (a peer still starting, a lost
-        datagram); the barrier's own messages bypass the fault layer (a blackout must not stop
-        vehicle time)."""
+
+        The last peer in the order (the companion) runs one tick behind: it is asked for tick k and
+        the vehicle goes on to tick k+1 once it has answered tick k-1, so the two processes work at
+        the same time instead of waiting for each other. Its messages are read as they come but
+        handled only when that answer is taken (``_take_held``), at a fixed point of vehicle time:
+        what it sent about tick k acts from tick k+2 (a control latency of one tick), whatever the
+        scheduling. Before the first tick a HELLO is asked, so nothing is sent before every peer
+        listens. A request not answered is repeated every ASK_AGAIN_WALL_S (a peer still starting,
+        a lost datagram); the barrier's own messages bypass the fault layer (a blackout must not
+        stop vehicle time)."""
         order, step = list(self.cfg.lockstep), self.cfg.lockstep_step_s
         if not self.cfg.faults.garbage:  # (garbage bytes in a datagram of many frames would eat the rest)
             for link in self.links:
                 link.cork()  # each peer gets its tick in one datagram, with the request (_send_to)
         k, asking, want, started = 0, 0, lockstep.HELLO_NS, False
-        next_ask_wall = 0.0
+        outstanding: list[int] = []  # ticks (ns) asked of the held peer, not taken yet
+        asking_held_up = False  # waiting for the held peer to catch up before asking another
+        next_ask_wall = next_ask_held_wall = 0.0  # when to repeat the request to the peer asked / the held one
         asked_since = time.monotonic()
         while not self._stop.is_set():
             self._receive(self.sim_t)
+            waiting_for = order[asking] if asking < len(order) else self._hold
             for i in [i for i in order if (i, lockstep.BYE_NS) in self._tick_replies
-                      or (time.monotonic() - asked_since > PEER_SILENT_WALL_S and asking < len(order)
-                          and i == order[asking])]:
+                      or (time.monotonic() - asked_since > PEER_SILENT_WALL_S and i == waiting_for)]:
                 why = "said goodbye" if (i, lockstep.BYE_NS) in self._tick_replies else "silent (crashed?)"
                 self.events("lockstep_peer_left", self.sim_t, link=self.links[i].url, reason=why)
                 pos = order.index(i)
@@ -194,42 +206,94 @@ class MockVehicleServer:
                 if pos < asking:
                     asking -= 1
                 self._tick_replies.discard((i, lockstep.BYE_NS))
+                if i == self._hold:
+                    self._drop_hold()
+                    outstanding = []
                 asked_since = time.monotonic()
             if not order:  # every peer left: free-run no further, stop
                 break
             asking = min(asking, len(order))
-            if asking == len(order) or (order[asking], want) in self._tick_replies:
-                self._tick_replies.clear()
-                asking += 1
-                next_ask_wall = 0.0
-                asked_since = time.monotonic()
-                if asking >= len(order):
-                    asking = 0
-                    if started:
-                        k += 1
-                        t = k * step
-                        if max_vehicle_s is not None and t > max_vehicle_s:
-                            break
-                        self._advance(t)
-                        self._release_held(t)
-                        for i, link in enumerate(self.links):
-                            if i not in order:
-                                link.flush()  # nobody is asked on it (or no more)
-                    else:
-                        started = True
-                        self._emit_due(0.0)
-                    want = lockstep.tick_ns(self.sim_t)
             # a peer with nothing to do before a later tick said so (its answer's tc1): not waited for
             while asking < len(order) and want >= 0 and self._peer_due_ns.get(order[asking], 0) > want:
                 asking += 1
-            if asking >= len(order):
+            if asking < len(order):
+                i = order[asking]
+                held = i == self._hold
+                # another peer (the emulator) is asked only once the held one has caught up: what it
+                # sends (rUAV reports) must not reach the held peer before the tick it is working on
+                asking_held_up = not held and bool(outstanding) and not self._take_held(outstanding[-1])
+                if not held and not asking_held_up:
+                    outstanding = []
+                if held and want not in outstanding:
+                    self._send_to(i, lockstep.request(want))  # answered later, taken before the tick after next
+                    outstanding.append(want)
+                    next_ask_held_wall = time.monotonic() + ASK_AGAIN_WALL_S
+                if not asking_held_up and (held or (i, want) in self._tick_replies):
+                    self._tick_replies.clear()
+                    asking += 1
+                    next_ask_wall = 0.0
+                    asked_since = time.monotonic()
+                    continue
+            elif self._hold is None or len(outstanding) < 2 or self._take_held(outstanding[-2]):
+                outstanding = outstanding[-1:]
+                asking, next_ask_wall, asked_since = 0, 0.0, time.monotonic()
+                if started:
+                    k += 1
+                    t = k * step
+                    if max_vehicle_s is not None and t > max_vehicle_s:
+                        break
+                    self._advance(t)
+                    self._release_held(t)
+                    for i, link in enumerate(self.links):
+                        if i not in order:
+                            link.flush()  # nobody is asked on it (or no more)
+                else:
+                    started = True
+                    self._hold = order[-1]
+                    self._emit_due(0.0)
+                want = lockstep.tick_ns(self.sim_t)
                 continue
+            # waiting: for the peer asked, or for the held peer's answer to the tick before
             wall = time.monotonic()
-            if wall >= next_ask_wall:
-                self._send_to(order[asking], lockstep.request(want))
-                next_ask_wall = wall + ASK_AGAIN_WALL_S
-            wait_readable([link.fileno() for link in self.links], max(0.0, min(next_ask_wall - wall, MAX_SLEEP_WALL_S)),
+            if asking < len(order) and not asking_held_up:
+                if wall >= next_ask_wall:
+                    self._send_to(order[asking], lockstep.request(want))
+                    next_ask_wall = wall + ASK_AGAIN_WALL_S
+                again = next_ask_wall
+            else:
+                if wall >= next_ask_held_wall:
+                    self._send_to(self._hold, lockstep.request(outstanding[-1]))
+                    next_ask_held_wall = wall + ASK_AGAIN_WALL_S
+                again = next_ask_held_wall
+            wait_readable([link.fileno() for link in self.links], max(0.0, min(again - wall, MAX_SLEEP_WALL_S)),
                           idle_s=MIN_SLEEP_WALL_S)
+
+    def _take_held(self, upto_ns: int) -> bool:
+        """Handle the held peer's messages, in the order sent, up to its answer to tick ``upto_ns``
+        (or a later one); whether that answer has come. Its datagrams end with its answers (its
+        link is corked), so they are taken whole."""
+        i = self._hold
+        while self._held_answered_ns < upto_ns and self._held_chunks and (i, lockstep.BYE_NS) not in self._tick_replies:
+            chunk = self._held_chunks.popleft()
+            for msg in self._parse(self.links[i], chunk, self.sim_t):
+                if lockstep.is_reply(msg):
+                    if msg.ts1 == lockstep.BYE_NS:
+                        self._tick_replies.add((i, msg.ts1))
+                    else:
+                        self._held_answered_ns = max(self._held_answered_ns, msg.ts1)
+                        self._peer_due_ns[i] = msg.tc1
+                else:
+                    self._dispatch_in(msg, i, self.sim_t)
+        return self._held_answered_ns >= upto_ns
+
+    def _drop_hold(self) -> None:
+        """The held peer left: what it sent meanwhile is handled now; no peer is held any more."""
+        i, self._hold = self._hold, None
+        for chunk in self._held_chunks:
+            for msg in self._parse(self.links[i], chunk, self.sim_t):
+                if not lockstep.is_reply(msg):
+                    self._dispatch_in(msg, i, self.sim_t)
+        self._held_chunks.clear()
 
     def _send_to(self, link_index: int, msg) -> None:
         """One message to one link, past the fault layer (the lockstep barrier's own traffic)."""
@@ -325,16 +389,24 @@ class MockVehicleServer:
     # ------------------------------------------------------------------ in
     def _receive(self, now_v: float) -> None:
         for i, link in enumerate(self.links):
+            if i == self._hold:  # lockstep: the peer one tick behind, handled at its answer (_take_held)
+                self._held_chunks.extend(link.read_chunks())
+                continue
             for chunk in link.read_chunks():
                 for msg in self._parse(link, chunk, now_v):
                     if self.cfg.lockstep is not None and lockstep.is_reply(msg):
                         self._tick_replies.add((i, msg.ts1))  # the barrier's, past the fault layer
                         self._peer_due_ns[i] = msg.tc1
-                    elif self.faults is None:
-                        self._dispatch(msg, now_v, i)
                     else:
-                        for m in self.faults.incoming(i, msg, now_v):
-                            self._dispatch(m, now_v, i)
+                        self._dispatch_in(msg, i, now_v)
+
+    def _dispatch_in(self, msg, link_index: int, now_v: float) -> None:
+        """An incoming message, through the fault layer."""
+        if self.faults is None:
+            self._dispatch(msg, now_v, link_index)
+        else:
+            for m in self.faults.incoming(link_index, msg, now_v):
+                self._dispatch(m, now_v, link_index)
 
     def _parse(self, link: Link, chunk: bytes, now_v: float) -> list:
         try:
