@@ -46,6 +46,9 @@ def _port() -> int:
 def run() -> dict:
     m = load_mission(MISSION)
     policy = load_policy(POLICY, m)
+    # vehicle time jumps one decision period (20 s) from step to step, with the rUAVs' reports only
+    # at the decisions: a telemetry timeout longer than that keeps them from going stale meanwhile
+    m = m.replace("failsafe", ruav_telemetry_timeout_s=3.0 * m.step_s)
     p_ap, p_ru = _port(), _port()
     ap_link = open_link(f"udpin:127.0.0.1:{p_ap}", "autopilot", 191, 191)
     ru_link = open_link(f"udpin:127.0.0.1:{p_ru}", "rUAV", 191, 191)
