@@ -1,5 +1,6 @@
-"""``make bench`` (e2e): one ``tuav demo`` per flavour at the demo's default (automatic) speed-up,
-and one more on the longest episode among the first 40 seeds (the demo's worst wall time).
+"""``make bench`` (e2e): one ``tuav demo --free-running`` per flavour at the demo's automatic
+speed-up, one more on the longest episode among the first 40 seeds, and one ``tuav demo`` in
+lockstep (the demo's default: its wall time).
 
 Figures: the companion's decision latency (latest battery report received -> setpoint sent, from
 the ``latency_us`` of every decision in its flight log; p50 / p99), the setpoint rate the mock
@@ -56,27 +57,31 @@ def _setpoint_rate_hz(out: dict) -> float | None:
     return stop["vehicle"]["setpoints"] / (t_end - t_in)
 
 
-def one(flavour: str, seed: int = SEED) -> dict:
+def one(flavour: str, seed: int = SEED, lockstep: bool = False) -> dict:
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="tuav-bench-e2e-") as tmp:
         # free-running at SPEEDUP: this measures latency and setpoint rate under a wall-clock deadline
-        # (a lockstep run has neither: its vehicle waits for the companion)
+        # (a lockstep run has neither: its vehicle waits for the companion); lockstep: the demo's
+        # default, for its wall time (its latencies, from the summary, are the code path's)
         opt = DemoOptions(mission_path=DEFAULT_MISSION, flavour=flavour, seed=seed, speedup=SPEEDUP,
-                          log_dir=Path(tmp) / "run", lockstep=False)
+                          log_dir=Path(tmp) / "run", lockstep=lockstep)
         out = run_demo(opt)
+        comp = json.loads((Path(opt.log_dir) / "companion" / "summary.json").read_text(encoding="utf-8"))
         lat = _decision_latencies_us(Path(opt.log_dir))
         rate = _setpoint_rate_hz(out)
-        comp = json.loads((Path(opt.log_dir) / "companion" / "summary.json").read_text(encoding="utf-8"))
     e2e, sim = out["e2e"], out["sim"]
     ft_diff = [None if a is None else round(a - b, 4) for a, b in zip(e2e["flying_time_min"], sim["flying_time_min"])]
     return {
         "completed": e2e["completed"],
         "seed": seed,
         "wall_s": out["run"]["wall_s"],
-        "speedup": out["run"]["speedup"],
-        "decision_latency_us_p50": round(float(np.percentile(lat, 50)), 1) if lat else None,
-        "decision_latency_us_p99": round(float(np.percentile(lat, 99)), 1) if lat else None,
-        "decisions": len(lat),
+        "lockstep": lockstep,
+        "speedup": None if lockstep else out["run"]["speedup"],
+        "decision_latency_us_p50": (round(float(np.percentile(lat, 50)), 1) if lat
+                                    else comp["decision_latency_us"]["p50"]),
+        "decision_latency_us_p99": (round(float(np.percentile(lat, 99)), 1) if lat
+                                    else comp["decision_latency_us"]["p99"]),
+        "decisions": len(lat) or comp["decision_latency_us"]["n"],
         "setpoint_rate_hz_vehicle": None if rate is None else round(rate, 2),
         "companion_setpoint_rate_hz_vehicle": comp.get("setpoint_rate_hz_vehicle"),
         "companion_max_setpoint_gap_vehicle_s": comp.get("max_setpoint_gap_vehicle_s"),
@@ -90,7 +95,7 @@ def one(flavour: str, seed: int = SEED) -> dict:
 
 def run() -> dict:
     return {"mission": DEFAULT_MISSION.stem, "seed": SEED, "px4": one("px4"), "ardupilot": one("ardupilot"),
-            "px4_longest_seed": one("px4", LONGEST_SEED)}
+            "px4_longest_seed": one("px4", LONGEST_SEED), "px4_lockstep": one("px4", lockstep=True)}
 
 
 ACCURACY_RUNS = ([("scenario-1", flavour, seed) for flavour in ("px4", "ardupilot") for seed in range(5)]

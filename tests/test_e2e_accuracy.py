@@ -1,4 +1,5 @@
-"""End to end over MAVLink vs the offline simulation, 5 seeds x both flavours (``tuav demo --json``).
+"""End to end over MAVLink vs the offline simulation, 5 seeds x both flavours (``tuav demo --json``,
+in lockstep: the same result at any machine load).
 
 Each run flies a mission's shipped policy through the mock vehicle, the rUAV emulator and the
 companion, and compares with ``simulate_episode`` from the same initial batteries and start cell:
@@ -8,7 +9,7 @@ The 5 seeds x 2 flavours of scenario-1, and 4 runs of scenarios 2 and 3, use a n
 battery range ([22, 28] Wh: episodes of 2-10 min instead of 50-100 min) to keep the suite's wall
 time modest. Everything the policy depends on (the fingerprint: grid, rUAV cells, levels,
 capacity, reserve, step) is unchanged, so the shipped policy flies it. One full-length scenario-1
-run per flavour (seed 0, ~50 s each) checks a whole mission. All run one after the other on one
+run per flavour (seed 0, ~100 s each on a busy machine) checks a whole mission. All run one after the other on one
 xdist worker. All 20 full-length runs over the three scenarios are in
 results/e2e_accuracy.md (``python -m benchmarks.bench_e2e --accuracy``).
 """
@@ -24,14 +25,13 @@ import pytest
 import yaml
 from demo_guard import one_demo_at_a_time, shared_lock_path
 
-# Every demo of this module on one xdist worker, one at a time (make test runs --dist loadgroup): two
-# demos at once, one of them at 100x, beside the rest of the suite on 2 cores stalled the other
-# worker's 20x flights long enough to trip their timing (measured in a CI run). Each demo holds the
-# session's demo lock (demo_guard.py), so a test fails if two of them ever overlap.
+# Every demo of this module on one xdist worker, one at a time (make test runs --dist loadgroup): a
+# lockstep demo is not thrown off by load, but two at once share the 2 cores with the rest of the
+# suite. Each demo holds the session's demo lock (demo_guard.py), so a test fails if two of them
+# ever overlap.
 pytestmark = pytest.mark.xdist_group("e2e-accuracy")
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEEDUP = 40.0
 SEEDS = range(5)
 
 
@@ -85,8 +85,7 @@ def assert_matches_the_simulation(out: dict) -> None:
 @pytest.mark.parametrize("seed", SEEDS)
 def test_end_to_end_matches_the_simulation(run_demo_json, tmp_path, flavour, seed):
     mission = short_mission(tmp_path)
-    out = run_demo_json("--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
-                        "--speedup", f"{SPEEDUP:g}")
+    out = run_demo_json("--mission", str(mission), "--flavour", flavour, "--seed", str(seed))
     assert_matches_the_simulation(out)
 
 
@@ -96,15 +95,14 @@ def test_end_to_end_matches_the_simulation(run_demo_json, tmp_path, flavour, see
                                                        ("scenario-3", "px4", 2), ("scenario-3", "ardupilot", 3)])
 def test_end_to_end_matches_the_simulation_where_the_policy_moves_most(run_demo_json, tmp_path, name, flavour, seed):
     mission = short_mission(tmp_path, name)
-    out = run_demo_json("--mission", str(mission), "--flavour", flavour, "--seed", str(seed),
-                        "--speedup", f"{SPEEDUP:g}")
+    out = run_demo_json("--mission", str(mission), "--flavour", flavour, "--seed", str(seed))
     assert out["run"]["mission"] == name
     assert_matches_the_simulation(out)
 
 
-# The shipped mission as it is (episodes of 50-100 min) at the demo's own automatic speed-up (100 x
-# and up): one seed per flavour, so that the suite also checks the match over a whole mission's
-# worth of transit and charging, not only over the short episodes above.
+# The shipped mission as it is (episodes of 50-100 min): one seed per flavour, so that the suite also
+# checks the match over a whole mission's worth of transit and charging, not only over the short
+# episodes above.
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_full_length_mission_matches_the_simulation(run_demo_json, flavour):
     mission = ROOT / "mission_configs" / "scenario-1.yaml"
