@@ -84,17 +84,28 @@ class CommandsMixin:
             if p.done or wall - p.sent_wall < f.command_timeout_s:
                 continue
             if not self.control.may_command:
-                p.done = p.timed_out = True
+                # no resend while we may not command (link lost, passive); a link back within the
+                # command's whole window (all its attempts) lets the resends go on: one lost HEARTBEAT
+                # during the takeoff must not fail the flight
+                if wall - p.first_wall > (f.command_retries + 1) * f.command_timeout_s:
+                    p.done = p.timed_out = True
             elif p.attempts <= f.command_retries:
                 self._send_command(p, wall)
             else:
                 p.done = p.timed_out = True
 
-    def command(self, cmd: int, *params: float, what: str = "") -> int:
-        """Send a COMMAND_LONG, wait for its ACK (bounded retries); raise on refusal or silence."""
+    def command(self, cmd: int, *params: float, what: str = "", done=None) -> int:
+        """Send a COMMAND_LONG, wait for its ACK (bounded retries); raise on refusal or silence.
+        ``done()``: the command's effect, seen in the telemetry (armed, the new mode): if every ACK
+        was lost but the vehicle shows it, the command was taken (event ``command_ack_lost``); on
+        a lossy link the ACKs and the resends can all be lost while the command itself got through."""
         p = self.start_command(cmd, *params)
         while not p.done:
             self.spin()
+        if p.timed_out and done is not None and done():
+            self.event("command_ack_lost", command=command_name(cmd), attempts=p.attempts,
+                       detail="no COMMAND_ACK, but the vehicle shows the command done")
+            return mavlink.MAV_RESULT_ACCEPTED
         return self.check_result(p, what)
 
     def check_result(self, p: Pending, what: str) -> int:
@@ -111,7 +122,8 @@ class CommandsMixin:
         """DO_SET_MODE, then wait until the HEARTBEAT shows it; a refusal is reported, not retried."""
         try:
             self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                         spec.param2, spec.param3, what=f"mode change to {spec.name}")
+                         spec.param2, spec.param3, what=f"mode change to {spec.name}",
+                         done=lambda: ap.in_mode(self.v.flavour, self.v.custom_mode, spec))
         except ap.CommandRefused as e:
             self.event("mode_change_refused", mode=spec.name, detail=str(e))
             raise

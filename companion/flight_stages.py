@@ -78,12 +78,14 @@ class FlightStagesMixin:
         if fl == ap.PX4 and not airborne:
             self._set_param("MIS_TAKEOFF_ALT", alt)
         if not self.v.armed:
-            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
+            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm", done=lambda: self.v.armed)
             self.wait_for(lambda: self.v.armed, "HEARTBEAT to show armed", vehicle_s=5.0)
             self.event("armed")
         if not airborne:
+            z0 = -self.v.pos[2]
             self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
-                         ap.takeoff_altitude_param(fl, alt), what="takeoff")
+                         ap.takeoff_altitude_param(fl, alt), what="takeoff",
+                         done=lambda: -self.v.pos[2] > z0 + 0.5)  # climbing: the takeoff was taken
             self.event("takeoff", altitude_m=alt)
             self._wait_takeoff(alt)
             self._check_not_taken_over()

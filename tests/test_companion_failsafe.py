@@ -490,6 +490,35 @@ def test_command_without_ack_is_retried_then_fails_clearly(tmp_path):
     assert [m.confirmation for m in cmds] == [0, 1, 2]
 
 
+def test_command_pending_through_a_short_link_loss_is_resent_once_the_link_is_back(tmp_path):
+    """No resend while the link is lost (LINK_LOST: no command), but a link back within the
+    command's window (attempts x timeout, 4 s here) lets the resends go on."""
+    r = Rig(tmp_path)
+    r.ap.clear()
+    p = r.c.start_command(mavlink.MAV_CMD_NAV_TAKEOFF, 0)
+    r.advance(2.5, hb=False, pos=False)  # lost after 1.5 s of silence; a resend was due at 2 s
+    assert r.state is State.LINK_LOST and not p.done
+    sent = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
+    r.feed(heartbeat(r.mode), position(r.t_ms))
+    r.advance(0.1)
+    assert r.state is State.MISSION and not p.done
+    assert len([m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]) == len(sent) + 1  # resent
+    r.advance(5.0)
+    assert p.done and p.timed_out  # never answered: it still times out, bounded
+
+
+def test_command_whose_acks_are_all_lost_but_whose_effect_shows_is_taken(tmp_path):
+    """A lossy link can lose every ACK and resend while the command got through: the telemetry
+    showing its effect (here: armed) makes it a success, reported, not a flight failure."""
+    r = Rig(tmp_path, command_timeout_s=0.02, command_retries=2)
+    assert r.c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm",
+                       done=lambda: r.c.v.armed) == mavlink.MAV_RESULT_ACCEPTED
+    ev = next(e for e in r.log.events if e["event"] == "command_ack_lost")
+    assert ev["attempts"] == 3 and ev["command"] == "MAV_CMD_COMPONENT_ARM_DISARM"
+    with pytest.raises(ap.CommandTimeout):  # no effect seen: the failure stands
+        r.c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm", done=lambda: False)
+
+
 def test_refused_mode_change_is_reported_not_looped(tmp_path):
     r = Rig(tmp_path)
     r.ap.clear()
