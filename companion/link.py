@@ -103,6 +103,7 @@ class Link:
         # read raw and parse ourselves when it is a real pymavlink connection
         self._raw = isinstance(conn, mavutil.mavfile) and hasattr(conn, "recv")
         self._batch: bytearray | None = None  # corked (cork()): frames sent, not yet written
+        self._udp = isinstance(conn, mavutil.mavudp)
 
     def fileno(self) -> int | None:
         for obj in (getattr(self.conn, "port", None), self.conn):
@@ -133,7 +134,14 @@ class Link:
             data = self._drop_skipped(data)
             if not data:
                 return []
-        return mav.parse_buffer(data) or []
+        msgs = mav.parse_buffer(data) or []
+        if self._udp and mav.buf_len():
+            # A datagram carries whole frames: what is left is a truncated frame (junk). Kept, it
+            # would swallow the next datagram, a lockstep vehicle's whole tick (as the mock does).
+            self.counters.bad_frames += 1
+            self.counters.bad_reasons["truncated datagram"] = self.counters.bad_reasons.get("truncated datagram", 0) + 1
+            reset_parser(mav)
+        return msgs
 
     def _drop_skipped(self, data: bytes) -> bytes:
         """The datagram without its whole frames of ids in ``skip_ids`` (logged raw, counted); junk

@@ -150,7 +150,7 @@ def _check_flight(f: Flight, flavour: str):
     # The companion streams 15 Hz of vehicle time; in lockstep no scheduling stall can drop one, so
     # the rate is the schedule's on the 0.1 s tick grid (at most two sends per tick).
     assert 14.0 <= s["setpoint_rate_hz_vehicle"] <= 16.0
-    assert s["max_setpoint_gap_vehicle_s"] <= 2 * LOCKSTEP_STEP_S
+    assert s["max_setpoint_gap_vehicle_s"] <= 2 * LOCKSTEP_STEP_S, s["links"]["autopilot"]
     assert {"armed", "takeoff", "in_control", "episode_start", "mission_over", "landing"} <= set(f.events())
     dec = f.decisions()
     assert len(dec) == s["decisions"] >= 3
