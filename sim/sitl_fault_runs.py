@@ -97,7 +97,7 @@ class SitlFlight:
         return self.children.start(name, self.sitl.nsenter_argv(_tuav(
             "companion", "--policy", str(self.policy), "--mission", str(self.mission_path),
             "--autopilot", self.sitl.companion_url, "--ruav-link", f"udpin:127.0.0.1:{RUAV_PORT}",
-            "--log", str(self.log_dir / name), "--speedup-hint", f"{self.speedup:g}")), self.log_dir)
+            "--log", str(self.log_dir / name))), self.log_dir)
 
     def flight_log(self, name: str) -> list[dict]:
         return _read_jsonl(self.log_dir / name / "flight_log.jsonl")
