@@ -111,11 +111,6 @@ def check_batteries(mission, battery_wh) -> np.ndarray:
     return b
 
 
-def max_steps(m: model.ModelArrays) -> int:
-    """An upper bound on an episode's length in steps (model.longest_episode_s)."""
-    return math.ceil(model.longest_episode_s(m) / m.step_s) + 2
-
-
 def simulate_episode(mission, policy, battery_wh, start_cell, seed: int = 0) -> dict[str, Any]:
     """Run one episode; the dict ``tuav simulate --json`` prints.
 
@@ -134,7 +129,7 @@ def simulate_episode(mission, policy, battery_wh, start_cell, seed: int = 0) -> 
     rng = np.random.default_rng(np.random.SeedSequence(int(seed)))
     s = model.initial_state(m, b0, cell0)
     steps: list[dict[str, Any]] = []
-    for _ in range(max_steps(m)):
+    for _ in range(m.max_steps()):
         if s.done:
             break
         t_s = s.t_s

@@ -17,7 +17,8 @@ from sim import engine, model
 from sim.train import STREAM_CONDITIONS, STREAM_RANDOM_POLICY, stream
 
 POLICY_NAMES = model.POLICY_NAMES
-_KINDS = {"random": engine.KIND_RANDOM, "static": engine.KIND_STATIC, "oracle": engine.KIND_ORACLE}
+# The oracle of docs/model.md is the fleet's most-battery-first for one charger (the same moves).
+_KINDS = {"random": engine.KIND_RANDOM, "static": engine.KIND_STATIC, "oracle": engine.KIND_MOST_FIRST}
 SIGNIFICANCE_SE = 3.0  # "better" only beyond 3 paired standard errors
 
 
@@ -72,17 +73,17 @@ def evaluate(mission, policy, conditions: Conditions, seed: int = 0) -> EvalResu
     if isinstance(policy, str) and policy == "no-charge":
         ft = (b0 - mission.battery.reserve_wh) / mission.battery.consumption_w * 60.0
         return EvalResult(flying_time_min=ft, harvested_wh=np.zeros(b0.shape[0]))
-    ea = engine.engine_arrays(mission)
+    m = model.model_arrays(mission)
     q = _q_of(policy)
     if q is not None:
         if q.shape != (mission.n_states, 9):
             raise UserError(f"Q-table shape {q.shape} does not fit mission {mission.name} ({mission.n_states}, 9)")
-        kind = engine.KIND_GREEDY
+        kind = engine.KIND_TABLE
     elif isinstance(policy, str) and policy in _KINDS:
         kind = _KINDS[policy]
     else:
         raise UserError(f"unknown policy {policy!r} (expected a Q-table or one of: {', '.join(POLICY_NAMES)})")
-    ft, hv = engine.run_evaluation(ea, kind, q, b0, conditions.start_cell, stream(seed, STREAM_RANDOM_POLICY))
+    ft, hv = engine.run_evaluation(m, kind, q, b0, conditions.start_cell, stream(seed, STREAM_RANDOM_POLICY))
     return EvalResult(flying_time_min=ft, harvested_wh=hv)
 
 

@@ -6,6 +6,7 @@ against it step by step. ``tuav simulate`` and the Gymnasium env step through it
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,15 +18,23 @@ from companion.power import harvest_power_table
 POLICY_NAMES = ("random", "static", "oracle", "no-charge")
 
 
+# rUAV mobility kinds, as the compiled engine takes them (docs/model.md, "Fleets").
+MOB_STATIC = 0
+MOB_PATH = 1
+MOB_WALK = 2
+NEVER = np.iinfo(np.int64).max  # the drop-out step of a charger that never drops out
+
+
 @dataclass(frozen=True)
 class ModelArrays:
-    """A mission reduced to the numbers the dynamics need (rUAV positions are constant)."""
+    """A mission reduced to the numbers the dynamics need: one type for every mission, taken by the
+    plain-Python twins (this module, ``sim.fleet.reference``) and the compiled engine (``sim.engine``)."""
 
     rows: int
     cols: int
     n_ruavs: int
     levels: int
-    harvest_w: np.ndarray  # float64 [cells, n_ruavs]: Pr for each charger cell and rUAV
+    harvest_w: np.ndarray  # float64 [cells, n_ruavs]: Pr for each charger cell and rUAV at its start cell
     next_cell: np.ndarray  # int64 [cells, 9]: -1 where an action is unavailable
     capacity_wh: float
     consumption_w: float
@@ -36,7 +45,27 @@ class ModelArrays:
     mu: float
     nu: float
     centre_cell: int
-    ruav_cells: np.ndarray  # int64 [n_ruavs] cell index of each rUAV
+    ruav_cells: np.ndarray  # int64 [n_ruavs] cell index of each rUAV (at the start, for moving ones)
+    # Fleets (several chargers, moving rUAVs, drop-outs); one static charger: 1, static, never.
+    n_chargers: int
+    pair_w: np.ndarray  # float64 [cells, cells]: Friis power from a charger cell to an rUAV cell
+    avail: np.ndarray  # int64 [cells, 9]: the available actions of each cell first, in index order
+    n_avail: np.ndarray  # int64 [cells]
+    mob_kind: np.ndarray  # int64 [n]: MOB_STATIC, MOB_PATH or MOB_WALK
+    path: np.ndarray  # int64 [n, Lmax]
+    path_len: np.ndarray  # int64 [n]
+    every: np.ndarray  # int64 [n]
+    walk_p: np.ndarray  # float64 [n]
+    dropout_step: np.ndarray  # int64 [K]: first step without power (NEVER: never)
+    static_cells: np.ndarray  # int64 [K]: the `static` baseline's cells (one charger: the centre cell)
+    best_static_cells: np.ndarray  # int64 [K]
+    tour: np.ndarray  # int64 [K, n]: rUAV indices in tour order, -1 padded
+    tour_len: np.ndarray  # int64 [K]
+    tour_dwell: int
+    level_pow: np.ndarray  # int64 [n]: levels^(n-1-i), the levels' weights in the state index
+    cell_pow: np.ndarray  # int64 [K]: cells^(K-1-k), the chargers' weights in the joint cell
+    action_pow: np.ndarray  # int64 [K]: 9^(K-1-k), the chargers' weights in the joint action
+    max_power_w: float  # the most power any rUAV can receive (companion.mission.max_summed_power_w)
 
     @property
     def n_cells(self) -> int:
@@ -44,27 +73,120 @@ class ModelArrays:
 
     @property
     def n_states(self) -> int:
-        return grid.n_states(self.n_cells, self.n_ruavs, self.levels)
+        """Joint charger cells x levels (ordered tuples, shared cells included: a simple index)."""
+        return grid.n_states(self.n_cells**self.n_chargers, self.n_ruavs, self.levels)
+
+    n_table_states = n_states  # the fleet learners' name for it
+
+    @property
+    def cell_stride(self) -> int:
+        return self.levels**self.n_ruavs
+
+    @property
+    def n_joint_actions(self) -> int:
+        return grid.N_ACTIONS**self.n_chargers
+
+    @property
+    def table_bytes(self) -> int:
+        return self.n_states * self.n_joint_actions * 8
+
+    @property
+    def mobile(self) -> bool:
+        return bool((self.mob_kind != MOB_STATIC).any())
+
+    @property
+    def paper_shaped(self) -> bool:
+        """One charger that never drops out, static rUAVs: today's model, computed with today's tables."""
+        return self.n_chargers == 1 and not self.mobile and int(self.dropout_step[0]) == NEVER
+
+    def max_steps(self) -> int:
+        """An upper bound on an episode's length in steps (``longest_episode_s``)."""
+        return math.ceil(longest_episode_s(self) / self.step_s) + 2
 
 
 def longest_episode_s(m: ModelArrays) -> float:
     """Vehicle seconds of the longest episode the model allows (the slowest drain): a full battery,
-    the charger over that rUAV all along."""
-    slowest_w = m.consumption_w - float(m.harvest_w.max())
+    the most power any rUAV can receive all along."""
+    slowest_w = m.consumption_w - m.max_power_w
     return (m.capacity_wh - m.reserve_wh) / slowest_w * 3600.0
 
 
+def pair_power_table(mission) -> np.ndarray:
+    """float64 [cells, cells]: power an rUAV at cell q receives from one charger over cell c.
+
+    The same expression as ``companion.power.harvest_power_table`` (column q is that table's column
+    for an rUAV at q, bit for bit), so a one-charger static mission sees today's powers.
+    """
+    from companion.power import received_power_w
+
+    g = mission.grid
+    rows = np.arange(g.rows * g.cols) // g.cols
+    cols = np.arange(g.rows * g.cols) % g.cols
+    table = np.empty((g.n_cells, g.n_cells))
+    for q in range(g.n_cells):
+        r, c = divmod(q, g.cols)
+        dn = (rows - r) * g.cell_size_m
+        de = (cols - c) * g.cell_size_m
+        d = np.sqrt(dn**2 + de**2 + mission.radio.separation_m**2)
+        table[:, q] = received_power_w(mission, d)
+    return table
+
+
 def model_arrays(mission) -> ModelArrays:
+    from companion.mission import max_summed_power_w
+    from sim.fleet import baselines
+
     g, b = mission.grid, mission.battery
+    cells, k, n = g.n_cells, mission.n_chargers, mission.n_ruavs
+    nxt = grid.transition_table(g.rows, g.cols)
+    avail = np.full((cells, grid.N_ACTIONS), -1, dtype=np.int64)
+    n_avail = np.zeros(cells, dtype=np.int64)
+    for c in range(cells):
+        acts = np.flatnonzero(nxt[c] >= 0)
+        avail[c, : acts.size] = acts
+        n_avail[c] = acts.size
+    kinds = {"static": MOB_STATIC, "path": MOB_PATH, "random_walk": MOB_WALK}
+    mobs = [mission.mobility(i) for i in range(n)]
+    ruav0 = np.array(mission.ruav_cell_indices, dtype=np.int64)
+    path = np.zeros((n, max(1, *(len(m.path) for m in mobs))), dtype=np.int64)
+    path_len = np.ones(n, dtype=np.int64)
+    for i, m in enumerate(mobs):
+        if m.kind == "path":
+            path[i, : len(m.path)] = [grid.cell_index(r, c, g.cols) for r, c in m.path]
+            path_len[i] = len(m.path)
+        else:
+            path[i, 0] = ruav0[i]
+    drop = mission.chargers.dropout_steps or (None,) * k
+    pw = np.ascontiguousarray(pair_power_table(mission))
+    best = baselines.best_static_cells(pw, ruav0, k)
+    listed = mission.chargers.static_cells
+    if listed is not None:
+        static = np.array([grid.cell_index(r, c, g.cols) for r, c in listed], dtype=np.int64)
+    elif k == 1:
+        static = np.array([grid.centre_cell(g.rows, g.cols)], dtype=np.int64)  # the paper's: centre cell
+    else:
+        static = best.copy()
+    tour, tour_len = baselines.tours(ruav0, g.cols, k)
     return ModelArrays(
-        rows=g.rows, cols=g.cols, n_ruavs=mission.n_ruavs, levels=b.levels,
+        rows=g.rows, cols=g.cols, n_ruavs=n, levels=b.levels,
         harvest_w=harvest_power_table(mission),
-        next_cell=grid.transition_table(g.rows, g.cols),
+        next_cell=nxt,
         capacity_wh=b.capacity_wh, consumption_w=b.consumption_w, reserve_wh=b.reserve_wh,
         init_lo_wh=b.init_range_wh[0], init_hi_wh=b.init_range_wh[1],
         step_s=mission.step_s, mu=mission.reward.mu, nu=mission.reward.nu,
         centre_cell=grid.centre_cell(g.rows, g.cols),
-        ruav_cells=np.array(mission.ruav_cell_indices, dtype=np.int64),
+        ruav_cells=ruav0,
+        n_chargers=k, pair_w=pw, avail=avail, n_avail=n_avail,
+        mob_kind=np.array([kinds[m.kind] for m in mobs], dtype=np.int64), path=path, path_len=path_len,
+        every=np.array([m.every for m in mobs], dtype=np.int64),
+        walk_p=np.array([m.p for m in mobs], dtype=np.float64),
+        dropout_step=np.array([NEVER if s is None else s for s in drop], dtype=np.int64),
+        static_cells=static, best_static_cells=best, tour=tour, tour_len=tour_len,
+        tour_dwell=mission.chargers.tour_dwell,
+        level_pow=np.array([b.levels ** (n - 1 - i) for i in range(n)], dtype=np.int64),
+        cell_pow=np.array([cells ** (k - 1 - j) for j in range(k)], dtype=np.int64),
+        action_pow=np.array([grid.N_ACTIONS ** (k - 1 - j) for j in range(k)], dtype=np.int64),
+        max_power_w=max_summed_power_w(mission),
     )
 
 

@@ -1,10 +1,11 @@
 """Tabular Q-learning of a mission (docs/model.md, "Q-learning"): protocols and the training driver.
 
-The hot loop is ``sim.engine.train_kernel``; this module turns a protocol into the kernel's
-schedules (eps per episode, learning rate per visit), trains in chunks so that a progress bar can
-show the running mean flying time, and packages the result for ``companion.policy_file``.
-Chunking changes nothing: the kernel carries Q, the visit counts and the Generator across chunks,
-so the same seed gives a bit-identical Q-table whatever the chunk size.
+The hot loop is the engine's one-charger fast path ``sim.engine.train_one_kernel``; this module
+turns a protocol into the kernel's schedules (eps per episode, learning rate per visit), trains
+in chunks so that a progress bar can show the running mean flying time, and packages the result
+for ``companion.policy_file``. Chunking changes nothing: the kernel carries Q, the visit counts
+and the Generator across chunks, so the same seed gives a bit-identical Q-table whatever the
+chunk size.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.errors import UserError
-from sim import engine
+from sim import engine, model
 
 # Independent streams from one user seed (SeedSequence spawn keys), so training, evaluation
 # conditions and the random baseline never share random numbers.
@@ -116,8 +117,8 @@ def train(mission, protocol: str | Protocol = "paper", seed: int = 0, episodes: 
         if episodes < 1:
             raise UserError(f"--episodes: expected a positive number of episodes, got {episodes}")
         proto = proto.with_episodes(episodes)
-    ea = engine.engine_arrays(mission)
-    q = engine.mask_q(ea, np.zeros((mission.n_states, 9)))
+    m = model.model_arrays(mission)
+    q = engine.mask_q(m, np.zeros((m.n_states, engine.N_ACTIONS)))
     visits = np.zeros(q.shape, dtype=np.int64)
     eps = proto.eps_schedule()
     alpha = proto.alpha_table()
@@ -132,14 +133,14 @@ def train(mission, protocol: str | Protocol = "paper", seed: int = 0, episodes: 
         bar = tqdm(total=proto.episodes, file=sys.stderr, unit="ep", desc=f"train {mission.name} ({proto.name})",
                    dynamic_ncols=True, mininterval=0.25)
     # Compile (or load from numba's on-disk cache) before the clock starts: zero episodes.
-    engine.run_training(ea, q, visits, eps[:0], alpha, proto.gamma, rng, flying[:0])
+    engine.run_training(m, q, visits, eps[:0], alpha, proto.gamma, rng, flying[:0])
     steps = 0
     seconds = 0.0
     try:
         for k0 in range(0, proto.episodes, chunk):
             k1 = min(proto.episodes, k0 + chunk)
             t0 = time.perf_counter()
-            steps += engine.run_training(ea, q, visits, eps[k0:k1], alpha, proto.gamma, rng, flying[k0:k1])
+            steps += engine.run_training(m, q, visits, eps[k0:k1], alpha, proto.gamma, rng, flying[k0:k1])
             seconds += time.perf_counter() - t0
             if bar is not None:
                 bar.update(k1 - k0)
@@ -148,7 +149,7 @@ def train(mission, protocol: str | Protocol = "paper", seed: int = 0, episodes: 
     finally:
         if bar is not None:
             bar.close()
-    return TrainResult(q=engine.unmask_q(ea, q), episode_flying_time_min=flying, epsilon=eps, protocol=proto,
+    return TrainResult(q=engine.unmask_q(q), episode_flying_time_min=flying, epsilon=eps, protocol=proto,
                        seed=int(seed), steps=steps, seconds=seconds)
 
 
@@ -162,5 +163,5 @@ def training_metadata(result: TrainResult) -> dict:
         "episodes": result.protocol.episodes,
         "steps": result.steps,
         "final_mean_flying_time_min": float(last.mean()),
-        "trainer": "sim.train (numba kernel sim.engine.train_kernel)",
+        "trainer": "sim.train (numba kernel sim.engine.train_one_kernel)",
     }

@@ -1,4 +1,5 @@
-"""The compiled engine against the plain-Python twin (sim/model.py), step by step and per policy."""
+"""The compiled engine against the plain-Python twin (sim/model.py) for one charger over static rUAVs:
+its general loop step by step (a replayed action sequence), its fast path per policy (sim.evaluate)."""
 
 from __future__ import annotations
 
@@ -7,20 +8,20 @@ import pytest
 from engine_missions import MISSIONS
 
 from companion import grid
-from sim import engine, model
+from sim import model
 from sim.evaluate import Conditions, evaluate
+from sim.fleet.episode import run_actions
 
 
 def twin_episode(m: model.ModelArrays, battery, start_cell, choose):
     """Run the twin with ``choose(state, episode_state) -> action``; per-step records."""
     s = model.initial_state(m, battery, start_cell)
-    rec = {"cell": [], "state": [], "battery": [], "harvested": [], "reward": [], "action": []}
+    rec = {"cell": [], "battery": [], "harvested": [], "reward": [], "action": []}
     while not s.done:
         a = choose(model.observe(m, s), s)
         r = model.step(m, s, a)
         rec["action"].append(a)
         rec["cell"].append(r.cell)
-        rec["state"].append(model.observe(m, s))
         rec["battery"].append(s.battery_wh.copy())
         rec["harvested"].append(r.harvested_wh.sum())
         rec["reward"].append(r.reward)
@@ -31,7 +32,6 @@ def twin_episode(m: model.ModelArrays, battery, start_cell, choose):
 def test_same_actions_same_batteries_rewards_flying_times(name):
     mission = MISSIONS[name]()
     m = model.model_arrays(mission)
-    ea = engine.engine_arrays(mission)
     rng = np.random.default_rng(7)
     for _ in range(20):
         st = model.random_initial_state(m, rng)
@@ -41,10 +41,10 @@ def test_same_actions_same_batteries_rewards_flying_times(name):
             return int(rng.choice(np.flatnonzero(model.available(m, s.cell))))
 
         rec, ft = twin_episode(m, b0, c0, pick)
-        out = engine.run_actions(ea, b0, c0, rec["action"])
-        assert len(out["cell"]) == len(rec["action"])  # ends on the same step
-        np.testing.assert_array_equal(out["cell"], rec["cell"])
-        np.testing.assert_array_equal(out["state"], rec["state"])
+        out = run_actions(m, b0, [c0], rec["action"])
+        assert out["steps"] == len(rec["action"])  # ends on the same step
+        np.testing.assert_array_equal(out["joint_action"], rec["action"])
+        np.testing.assert_array_equal(out["charger_cells"][:, 0], rec["cell"])
         np.testing.assert_array_equal(out["battery_wh"], np.array(rec["battery"]))
         np.testing.assert_array_equal(out["harvested_wh"], rec["harvested"])
         np.testing.assert_array_equal(out["reward"], rec["reward"])
@@ -53,9 +53,8 @@ def test_same_actions_same_batteries_rewards_flying_times(name):
 
 def test_unavailable_action_is_refused():
     mission = MISSIONS["scenario-1"]()
-    ea = engine.engine_arrays(mission)
     with pytest.raises(ValueError, match="unavailable"):
-        engine.run_actions(ea, [80.0, 80.0, 80.0], 0, [grid.HOVER, 0])  # SW from the corner cell 0
+        run_actions(model.model_arrays(mission), [80.0, 80.0, 80.0], [0], [grid.HOVER, 0])  # SW from corner 0
 
 
 def _conditions(mission, n, seed):

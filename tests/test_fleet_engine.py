@@ -1,5 +1,6 @@
-"""The fleet engine (sim/fleet): bit-identical to today's engine for one charger with static rUAVs,
-the same as its plain-Python twin for fleets and moving rUAVs, and MODEL.md's fleet rules."""
+"""The engine's general loop (``run_episode``): bit-identical to its one-charger fast path for one
+charger over static rUAVs (evaluation and training), the same as its plain-Python twin
+(``sim.fleet.reference``) for fleets and moving rUAVs, and the fleet rules of docs/model.md."""
 
 from __future__ import annotations
 
@@ -12,11 +13,12 @@ from engine_missions import MISSIONS
 
 from companion import grid
 from companion.mission import load_mission
-from sim import engine, evaluate, train
-from sim.fleet import engine as fe
+from sim import engine, evaluate, model, train
 from sim.fleet import reference as ref
+from sim.fleet import tabular
 from sim.fleet.episode import record_episode, run_actions
 from sim.fleet.evaluate import FleetResult, compare_fleet, evaluate_fleet, sample_fleet_conditions
+from sim.model import model_arrays
 
 # One worker runs every fleet test: the fleet kernels then compile once per test run, not once per
 # worker (numba's compile dominates these tests' time in a fresh clone).
@@ -31,7 +33,8 @@ def _mission(name):
 
 
 @pytest.mark.parametrize("name", list(MISSIONS))
-def test_one_charger_static_is_bit_identical_to_todays_engine(name):
+def test_one_charger_static_fast_path_is_bit_identical_to_the_general_loop(name):
+    """sim.evaluate runs the fast path, sim.fleet.evaluate run_episode: the same numbers, every policy."""
     mission = MISSIONS[name]()
     cond = evaluate.sample_conditions(mission, 300, 5)
     fc = sample_fleet_conditions(mission, 300, 5)
@@ -47,31 +50,25 @@ def test_one_charger_static_is_bit_identical_to_todays_engine(name):
 
 
 @pytest.mark.parametrize("name", list(MISSIONS))
-def test_one_charger_same_actions_same_trace(name):
+@pytest.mark.parametrize("protocol", ["paper", "decay"])
+def test_one_charger_fast_path_trains_the_general_kernels_table(name, protocol):
+    """sim.train runs the engine's one-charger fast path, the joint learner run_episode: the same Q-table."""
     mission = MISSIONS[name]()
-    ea = engine.engine_arrays(mission)
-    fa = fe.fleet_arrays(mission)
-    rng = np.random.default_rng(11)
-    for _ in range(5):
-        b0 = rng.uniform(60, 100, mission.n_ruavs)
-        c0 = int(rng.integers(mission.grid.n_cells))
-        rec = record_episode(fa, fe.KIND_RANDOM, np.zeros((1, 1)), b0, [c0], 0, np.random.default_rng(2))
-        today = engine.run_actions(ea, b0, c0, rec["joint_action"])
-        np.testing.assert_array_equal(today["cell"], rec["charger_cells"][:, 0])
-        np.testing.assert_array_equal(today["battery_wh"], rec["battery_wh"])
-        np.testing.assert_array_equal(today["harvested_wh"], rec["harvested_wh"])
-        np.testing.assert_array_equal(today["reward"], rec["reward"])
-        np.testing.assert_array_equal(today["flying_time_min"], rec["flying_time_min"])
+    fast = train.train(mission, protocol, seed=2, episodes=300)
+    general = tabular.train_table(mission, protocol, seed=2, episodes=300)
+    assert fast.steps == general.steps
+    np.testing.assert_array_equal(fast.q, general.q)
+    np.testing.assert_array_equal(fast.episode_flying_time_min, general.episode_flying_time_min)
 
 
 @pytest.mark.parametrize("name", FLEETS)
 def test_engine_matches_plain_python_twin(name):
     mission = _mission(name)
-    fa = fe.fleet_arrays(mission)
+    fa = model_arrays(mission)
     cond = sample_fleet_conditions(mission, 3 if name == "city-10x10" else 6, 1)
     for e in range(cond.n_episodes):
         b0, c0, key = cond.battery_wh[e], cond.start_cells[e], int(cond.keys[e])
-        rec = record_episode(fa, fe.KIND_RANDOM, np.zeros((1, 1)), b0, c0, key, np.random.default_rng(e))
+        rec = record_episode(fa, engine.KIND_RANDOM, np.zeros((1, 1)), b0, c0, key, np.random.default_rng(e))
         s = ref.initial_state(fa, b0, c0, key)
         for t, ja in enumerate(rec["joint_action"]):
             r = ref.step(fa, s, int(ja))
@@ -85,7 +82,7 @@ def test_engine_matches_plain_python_twin(name):
 
 
 def test_joint_move_rule_shared_cells_and_swaps_unavailable():
-    fa = fe.fleet_arrays(_mission("fleet-2x6"))
+    fa = model_arrays(_mission("fleet-2x6"))
     b0 = [80.0] * 6
     east, west = 5, 3
     with pytest.raises(ValueError, match="unavailable"):  # (0,0) -> (0,1) onto the other charger's new cell
@@ -97,7 +94,7 @@ def test_joint_move_rule_shared_cells_and_swaps_unavailable():
     ok = run_actions(fa, b0, [0, 1], [ref.joint_action([grid.HOVER, east])])  # following is fine
     assert ok["charger_cells"][0].tolist() == [0, 2]
     # The random policy only ever takes available joint moves: never a shared cell.
-    rec = record_episode(fa, fe.KIND_RANDOM, np.zeros((1, 1)), b0, [0, 1], 0, np.random.default_rng(0))
+    rec = record_episode(fa, engine.KIND_RANDOM, np.zeros((1, 1)), b0, [0, 1], 0, np.random.default_rng(0))
     assert (rec["charger_cells"][:, 0] != rec["charger_cells"][:, 1]).all()
     avail = ref.available_moves(fa, np.array([0, 1]), np.zeros(2, dtype=bool))
     assert not avail[ref.joint_action([east, west])] and avail[ref.joint_action([grid.HOVER, grid.HOVER])]
@@ -105,22 +102,22 @@ def test_joint_move_rule_shared_cells_and_swaps_unavailable():
 
 def test_summed_power_of_two_chargers():
     mission = _mission("pair-3x3-dropout")
-    fa = fe.fleet_arrays(dataclasses.replace(mission, chargers=dataclasses.replace(mission.chargers,
+    fa = model_arrays(dataclasses.replace(mission, chargers=dataclasses.replace(mission.chargers,
                                                                                   dropout_steps=None)))
     b0 = np.array([80.0, 80.0, 80.0])
     out = run_actions(fa, b0, [0, 1], [ref.joint_action([grid.HOVER, grid.HOVER])])
     pw = fa.pair_w
-    for i, q in enumerate(fa.ruav_cell0):
+    for i, q in enumerate(fa.ruav_cells):
         pr = 0.0 + pw[0, q] + pw[1, q]
         assert out["battery_wh"][0, i] == b0[i] + (pr - 50.0) * 20.0 / 3600.0
     assert pw[0, 0] == pytest.approx(3.187203, abs=1e-6)  # overhead, MODEL.md's paper figure
 
 
 def test_dropout_stops_power_and_blocks_cell():
-    fa = fe.fleet_arrays(_mission("pair-3x3-dropout"))
-    assert fa.dropout_step.tolist() == [fe.NEVER, 90]
+    fa = model_arrays(_mission("pair-3x3-dropout"))
+    assert fa.dropout_step.tolist() == [model.NEVER, 90]
     b0 = [95.0, 95.0, 95.0]
-    rec = record_episode(fa, fe.KIND_RANDOM, np.zeros((1, 1)), b0, [0, 8], 0, np.random.default_rng(4))
+    rec = record_episode(fa, engine.KIND_RANDOM, np.zeros((1, 1)), b0, [0, 8], 0, np.random.default_rng(4))
     c1 = rec["charger_cells"][:, 1]
     assert (c1[90:] == c1[89]).all()  # hovers from its drop-out on
     assert (rec["charger_cells"][90:, 0] != c1[89]).all()  # its cell stays blocked
@@ -140,10 +137,10 @@ def test_dropout_stops_power_and_blocks_cell():
 
 def test_paths_and_random_walks():
     mission = _mission("mobile-5x5")
-    fa = fe.fleet_arrays(mission)
+    fa = model_arrays(mission)
     b0 = [99.0, 99.0, 99.0, 99.0]
     recs = [record_episode(fa, kind, np.zeros((1, 1)), b0, [12], 77, np.random.default_rng(1))
-            for kind in (fe.KIND_RANDOM, fe.KIND_STATIC, fe.KIND_MOST_FIRST)]
+            for kind in (engine.KIND_RANDOM, engine.KIND_STATIC, engine.KIND_MOST_FIRST)]
     path0 = [r * 5 + c for r, c in mission.mobility(0).path]
     path1 = [r * 5 + c for r, c in mission.mobility(1).path]
     rec = recs[0]
@@ -160,16 +157,16 @@ def test_paths_and_random_walks():
     # the walk comes from the episode's stream: the same under every policy
     for other in recs[1:]:
         np.testing.assert_array_equal(other["ruav_cells"][:steps, 2], walk)
-    other_key = record_episode(fa, fe.KIND_STATIC, np.zeros((1, 1)), b0, [12], 78, np.random.default_rng(1))
+    other_key = record_episode(fa, engine.KIND_STATIC, np.zeros((1, 1)), b0, [12], 78, np.random.default_rng(1))
     assert not np.array_equal(other_key["ruav_cells"][:steps, 2], walk)
 
 
 def test_walk_never_enters_an_occupied_cell():
     mission = _mission("mobile-5x5")
-    fa = fe.fleet_arrays(mission)
+    fa = model_arrays(mission)
     fa = dataclasses.replace(fa, walk_p=np.array([0.0, 0.0, 1.0, 0.0]))  # walks every step
     for key in range(20):
-        rec = record_episode(fa, fe.KIND_STATIC, np.zeros((1, 1)), [99.0] * 4, [12], key, np.random.default_rng(0))
+        rec = record_episode(fa, engine.KIND_STATIC, np.zeros((1, 1)), [99.0] * 4, [12], key, np.random.default_rng(0))
         rc = rec["ruav_cells"]
         live = rec["battery_wh"] > 20.0  # at the step's end; a gone rUAV neither moves nor blocks
         moved = np.flatnonzero(np.diff(rc[:, 2]) != 0) + 1
@@ -181,23 +178,23 @@ def test_walk_never_enters_an_occupied_cell():
 
 def test_baselines_rules():
     s1 = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")
-    fa = fe.fleet_arrays(s1)
+    fa = model_arrays(s1)
     assert fa.static_cells.tolist() == [4] and fa.best_static_cells.tolist() == [0]  # over an rUAV (MODEL.md)
-    fleet = fe.fleet_arrays(_mission("fleet-2x6"))
+    fleet = model_arrays(_mission("fleet-2x6"))
     assert fleet.static_cells.tolist() == fleet.best_static_cells.tolist()  # no static_cells listed
-    summed = fleet.pair_w[:, fleet.ruav_cell0].sum(axis=1)
+    summed = fleet.pair_w[:, fleet.ruav_cells].sum(axis=1)
     assert set(fleet.best_static_cells.tolist()) == set(np.argsort(-summed, kind="stable")[:2].tolist())
     # tours: the groups cover every rUAV once
     members = sorted(x for row in fleet.tour.tolist() for x in row if x >= 0)
     assert members == list(range(6))
     # lowest-battery-first with K = 2: charger 0 heads for the emptiest rUAV, charger 1 the next
-    rec = record_episode(fleet, fe.KIND_LOWEST_FIRST, np.zeros((1, 1)), [90, 61, 95, 62, 97, 99], [5, 10], 0,
+    rec = record_episode(fleet, engine.KIND_LOWEST_FIRST, np.zeros((1, 1)), [90, 61, 95, 62, 97, 99], [5, 10], 0,
                          np.random.default_rng(0))
-    assert rec["charger_cells"][3, 0] == fleet.ruav_cell0[1] and rec["charger_cells"][3, 1] == fleet.ruav_cell0[3]
+    assert rec["charger_cells"][3, 0] == fleet.ruav_cells[1] and rec["charger_cells"][3, 1] == fleet.ruav_cells[3]
     # tour hovers `dwell` steps over each rUAV of its group
-    tour = record_episode(fleet, fe.KIND_TOUR, np.zeros((1, 1)), [99.0] * 6, [0, 13], 0, np.random.default_rng(0))
+    tour = record_episode(fleet, engine.KIND_TOUR, np.zeros((1, 1)), [99.0] * 6, [0, 13], 0, np.random.default_rng(0))
     c0 = tour["charger_cells"][:40, 0].tolist()
-    visited = [c for c in fleet.ruav_cell0[fleet.tour[0, : fleet.tour_len[0]]].tolist() if c in c0]
+    visited = [c for c in fleet.ruav_cells[fleet.tour[0, : fleet.tour_len[0]]].tolist() if c in c0]
     assert len(visited) == fleet.tour_len[0]
     assert c0[:5] == [0] * 5  # starts over rUAV 0 at (0,0): 5 steps there
     assert c0[5] != 0

@@ -13,9 +13,9 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 import sim.gym_env
 from companion import grid
-from sim.fleet import engine as fe
 from sim.fleet import reference as ref
 from sim.fleet.envs import FleetGymEnv, parallel_env
+from sim.model import model_arrays
 
 # One worker runs every fleet test: the fleet kernels then compile once per test run, not once per
 # worker (numba's compile dominates these tests' time in a fresh clone).
@@ -79,7 +79,7 @@ def test_gym_fleet_env_matches_model_and_refuses_unavailable():
     assert obs.shape == (3 * 2 + 4 * 3,)
     with pytest.raises(ValueError, match="unavailable"):
         env.step([8, 0])  # (0,0) NE -> (1,1) and (2,2) SW -> (1,1): shared cell
-    fa = fe.fleet_arrays(env.mission)
+    fa = model_arrays(env.mission)
     s = ref.initial_state(fa, [80.0, 70.0, 90.0], [0, 8], env._state.key)
     _, reward, *_ = env.step([grid.HOVER, grid.HOVER])
     r = ref.step(fa, s, ref.joint_action([grid.HOVER, grid.HOVER]))

@@ -57,9 +57,9 @@ def _save(args, save, *what):
 
 def _run_fleet(args: argparse.Namespace, mission) -> int:
     """Fleets and moving rUAVs: the joint table where it fits, or the network learner."""
-    from sim.fleet import engine as fe
+    from sim.model import model_arrays
 
-    fa = fe.fleet_arrays(mission)
+    fa = model_arrays(mission)
     if args.learner == "dqn":
         from companion.network_policy import save_network_policy
         from sim.fleet.dqn import train_dqn

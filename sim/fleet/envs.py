@@ -35,11 +35,11 @@ from gymnasium import spaces
 from companion import grid
 from companion.mission import Mission, load_mission
 from sim.episode import check_batteries
-from sim.fleet import engine as fe
 from sim.fleet import reference as ref
+from sim.model import ModelArrays, model_arrays
 
 
-def _draw_start(fa: fe.FleetArrays, mission: Mission, rng: np.random.Generator):
+def _draw_start(fa: ModelArrays, mission: Mission, rng: np.random.Generator):
     battery = rng.uniform(fa.init_lo_wh, fa.init_hi_wh, size=fa.n_ruavs)
     cells = rng.permutation(fa.n_cells)[: fa.n_chargers].astype(np.int64)
     listed = mission.chargers.start_cells
@@ -78,7 +78,7 @@ class FleetGymEnv(gym.Env):
 
     def __init__(self, mission: str | Mission, render_mode: str | None = None):
         self.mission = mission if isinstance(mission, Mission) else load_mission(mission)
-        self.fa = fe.fleet_arrays(self.mission)
+        self.fa = model_arrays(self.mission)
         k, n = self.fa.n_chargers, self.fa.n_ruavs
         self.observation_space = spaces.Box(0.0, 1.0, (3 * k + 4 * n,), dtype=np.float64)
         self.action_space = AllHoverMultiDiscrete([grid.N_ACTIONS] * k)
@@ -119,7 +119,7 @@ class FleetGymEnv(gym.Env):
         return render_ansi(self.fa, self._state)
 
 
-def render_ansi(fa: fe.FleetArrays, s: ref.FleetState) -> str:
+def render_ansi(fa: ModelArrays, s: ref.FleetState) -> str:
     rows = []
     for r in reversed(range(fa.rows)):
         row = ""
@@ -142,7 +142,7 @@ def parallel_env(mission: str | Mission, render_mode: str | None = None):
 
         def __init__(self, mission, render_mode=None):
             self.mission = mission if isinstance(mission, Mission) else load_mission(mission)
-            self.fa = fe.fleet_arrays(self.mission)
+            self.fa = model_arrays(self.mission)
             k, n = self.fa.n_chargers, self.fa.n_ruavs
             self.possible_agents = [f"charger_{j}" for j in range(k)]
             self.agents: list[str] = []

@@ -12,15 +12,16 @@ import numpy as np
 
 from companion import grid
 from companion.errors import UserError
+from sim import engine
 from sim.episode import check_batteries
-from sim.fleet import engine as fe
 from sim.fleet.baselines import FLEET_POLICY_NAMES
 from sim.fleet.evaluate import _KINDS, mask_table
+from sim.model import ModelArrays, model_arrays
 from sim.train import STREAM_RANDOM_POLICY, stream
 
 
-def record_episode(fa: fe.FleetArrays, kind: int, q: np.ndarray, battery_wh, charger_cells, key: int,
-                   rng: np.random.Generator, actions=None, net=fe.NO_NET) -> dict[str, np.ndarray]:
+def record_episode(fa: ModelArrays, kind: int, q: np.ndarray, battery_wh, charger_cells, key: int,
+                   rng: np.random.Generator, actions=None, net=engine.NO_NET) -> dict[str, np.ndarray]:
     """Run one episode with recording; per step: charger cells, rUAV cells, batteries, harvest, reward,
     joint action; ``flying_time_min`` [n] and ``steps``. KIND_ACTIONS replays ``actions`` (joint)."""
     t_max = fa.max_steps() if actions is None else len(actions)
@@ -32,10 +33,10 @@ def record_episode(fa: fe.FleetArrays, kind: int, q: np.ndarray, battery_wh, cha
     reward = np.empty(t_max)
     joint = np.empty(t_max, dtype=np.int64)
     ft = np.empty(fa.n_ruavs)
-    steps, total = fe.run_episode(kind, np.ascontiguousarray(q, dtype=np.float64),
+    steps, total = engine.run_episode(kind, np.ascontiguousarray(q, dtype=np.float64),
                                   np.ascontiguousarray(battery_wh, dtype=np.float64),
                                   np.ascontiguousarray(charger_cells, dtype=np.int64), np.uint64(key), rng, acts,
-                                  fe.kernel_args(fa), ft, True, ccell, rcell, battery, harvest, reward, joint,
+                                  engine.kernel_args(fa), ft, True, ccell, rcell, battery, harvest, reward, joint,
                                   False, 0.0, np.zeros(1), 0.0, np.zeros((1, 1), dtype=np.int64),
                                   *net, np.zeros((1, 1)))
     if steps < 0:
@@ -46,9 +47,9 @@ def record_episode(fa: fe.FleetArrays, kind: int, q: np.ndarray, battery_wh, cha
             "flying_time_min": ft / 60.0, "steps": steps, "harvested_wh_total": total}
 
 
-def run_actions(fa: fe.FleetArrays, battery_wh, charger_cells, joint_actions, key: int = 0) -> dict[str, np.ndarray]:
+def run_actions(fa: ModelArrays, battery_wh, charger_cells, joint_actions, key: int = 0) -> dict[str, np.ndarray]:
     """The engine's dynamics under a given joint-action sequence (for tests and step-by-step tools)."""
-    return record_episode(fa, fe.KIND_ACTIONS, np.zeros((1, 1)), battery_wh, charger_cells, key,
+    return record_episode(fa, engine.KIND_ACTIONS, np.zeros((1, 1)), battery_wh, charger_cells, key,
                           np.random.default_rng(0), actions=joint_actions)
 
 
@@ -68,18 +69,18 @@ def parse_start_cells(mission, cells) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
-def resolve_fleet_policy(mission, fa: fe.FleetArrays, policy):
+def resolve_fleet_policy(mission, fa: ModelArrays, policy):
     """(label, kind, masked table or network policy): a named baseline, a policy file for this mission, a
     joint Q-table array or a network policy object."""
     if isinstance(policy, np.ndarray):
-        return "q-table", fe.KIND_TABLE, mask_table(fa, policy)
+        return "q-table", engine.KIND_TABLE, mask_table(fa, policy)
     if hasattr(policy, "weights"):
         return "network", -1, policy
     name = str(policy)
     if name in _KINDS:
         return name, _KINDS[name], None
     if name == "no-charge":
-        return name, fe.KIND_STATIC, None
+        return name, engine.KIND_STATIC, None
     if not name.endswith(".npz"):
         raise UserError(f"--policy: {name!r} is neither a policy file nor one of {', '.join(FLEET_POLICY_NAMES)}")
     from sim.fleet.policies import load_fleet_policy
@@ -87,12 +88,12 @@ def resolve_fleet_policy(mission, fa: fe.FleetArrays, policy):
     pol = load_fleet_policy(name, mission)
     if hasattr(pol, "weights"):
         return name, -1, pol
-    return name, fe.KIND_TABLE, mask_table(fa, pol.q)
+    return name, engine.KIND_TABLE, mask_table(fa, pol.q)
 
 
 def simulate_fleet_episode(mission, policy, battery_wh, start_cells, seed: int = 0, key: int = 0) -> dict[str, Any]:
     """One fleet episode; the dict ``tuav simulate --json`` prints (every charger's path per step)."""
-    fa = fe.fleet_arrays(mission)
+    fa = model_arrays(mission)
     b0 = check_batteries(mission, battery_wh)
     asked = parse_start_cells(mission, start_cells)
     label, kind, extra = resolve_fleet_policy(mission, fa, policy)
@@ -102,11 +103,11 @@ def simulate_fleet_episode(mission, policy, battery_wh, start_cells, seed: int =
     if label == "no-charge":
         import dataclasses
 
-        fa = dataclasses.replace(fa, pair_w=np.zeros_like(fa.pair_w))
+        fa = dataclasses.replace(fa, pair_w=np.zeros_like(fa.pair_w), harvest_w=np.zeros_like(fa.harvest_w))
     rng = stream(seed, STREAM_RANDOM_POLICY)
     if kind == -1:
-        rec = record_episode(fa, fe.KIND_NETWORK, np.zeros((1, 1)), b0, cells0, key, rng,
-                             net=fe.net_flat(extra.weights))
+        rec = record_episode(fa, engine.KIND_NETWORK, np.zeros((1, 1)), b0, cells0, key, rng,
+                             net=engine.net_flat(extra.weights))
     else:
         q = extra if extra is not None else np.zeros((1, 1))
         rec = record_episode(fa, kind, q, b0, cells0, key, rng)

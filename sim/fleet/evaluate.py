@@ -16,14 +16,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.errors import UserError
+from sim import engine
 from sim.evaluate import SIGNIFICANCE_SE
-from sim.fleet import engine as fe
 from sim.fleet.baselines import FLEET_POLICY_NAMES
+from sim.model import ModelArrays, model_arrays
 from sim.train import STREAM_CONDITIONS, STREAM_RANDOM_POLICY, stream
 
-_KINDS = {"random": fe.KIND_RANDOM, "static": fe.KIND_STATIC, "best-static": fe.KIND_STATIC,
-          "lowest-battery-first": fe.KIND_LOWEST_FIRST, "most-battery-first": fe.KIND_MOST_FIRST,
-          "tour": fe.KIND_TOUR}
+_KINDS = {"random": engine.KIND_RANDOM, "static": engine.KIND_STATIC, "best-static": engine.KIND_STATIC,
+          "lowest-battery-first": engine.KIND_LOWEST_FIRST, "most-battery-first": engine.KIND_MOST_FIRST,
+          "tour": engine.KIND_TOUR}
 METRICS = ("mean_min", "min_min", "jain", "harvested_wh")
 
 
@@ -92,7 +93,7 @@ def table_of(policy):
     return q if isinstance(q, np.ndarray) else None
 
 
-def mask_table(fa: fe.FleetArrays, q: np.ndarray) -> np.ndarray:
+def mask_table(fa: ModelArrays, q: np.ndarray) -> np.ndarray:
     """-inf at the joint moves unavailable from each joint cell (shared cells, swaps, off-grid)."""
     k, cells = fa.n_chargers, fa.n_cells
     na = fa.n_joint_actions
@@ -105,16 +106,16 @@ def mask_table(fa: fe.FleetArrays, q: np.ndarray) -> np.ndarray:
         if len(set(cur.tolist())) < k:
             continue  # not a reachable joint cell: no move is taken from it
         for a in range(na):
-            ok[jc, a] = fe.joint_available(cur, dropped, fa.next_cell, a, acts, new)
+            ok[jc, a] = engine.joint_available(cur, dropped, fa.next_cell, a, acts, new)
     rows = np.arange(q.shape[0]) // fa.cell_stride
     return np.where(ok[rows], q, -np.inf)
 
 
-def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: fe.FleetArrays | None = None,
+def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: ModelArrays | None = None,
                    masked_table: np.ndarray | None = None) -> FleetResult:
     """``policy``: a name in FLEET_POLICY_NAMES, a joint Q-table (or object with ``.q``), or a network
     policy (``companion.network_policy.NetworkPolicy``). ``seed`` only matters for ``random``."""
-    fa = fa or fe.fleet_arrays(mission)
+    fa = fa or model_arrays(mission)
     b0 = np.ascontiguousarray(cond.battery_wh, dtype=np.float64)
     e = b0.shape[0]
     if b0.shape[1] != fa.n_ruavs or cond.start_cells.shape != (e, fa.n_chargers):
@@ -122,19 +123,19 @@ def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: fe
     if isinstance(policy, str) and policy == "no-charge":
         ft = (b0 - fa.reserve_wh) / fa.consumption_w * 60.0
         return FleetResult(ft, np.zeros(e), np.zeros(e, dtype=np.int64))
-    net = fe.NO_NET
+    net = engine.NO_NET
     q = table_of(policy)
     cells0 = np.ascontiguousarray(cond.start_cells, dtype=np.int64)
     if q is not None:
         want = (fa.n_table_states, fa.n_joint_actions)
         if q.shape != want:
             raise UserError(f"Q-table shape {q.shape} does not fit mission {mission.name} {want}")
-        kind = fe.KIND_TABLE
+        kind = engine.KIND_TABLE
         qm = masked_table if masked_table is not None else mask_table(fa, np.asarray(q, dtype=np.float64))
     elif hasattr(policy, "weights"):  # a companion.network_policy.NetworkPolicy
-        kind = fe.KIND_NETWORK
+        kind = engine.KIND_NETWORK
         qm = np.zeros((1, 1))
-        net = fe.net_flat(policy.weights)
+        net = engine.net_flat(policy.weights)
     elif isinstance(policy, str) and policy in _KINDS:
         kind = _KINDS[policy]
         qm = np.zeros((1, 1))
@@ -147,8 +148,8 @@ def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: fe
     ft = np.empty((e, fa.n_ruavs))
     hv = np.empty(e)
     steps = np.empty(e, dtype=np.int64)
-    fe.evaluate_kernel(kind, np.ascontiguousarray(qm), b0, cells0, np.ascontiguousarray(cond.keys, dtype=np.uint64),
-                       stream(seed, STREAM_RANDOM_POLICY), fe.kernel_args(fa), ft, hv, steps, *net)
+    engine.evaluate_kernel(kind, np.ascontiguousarray(qm), b0, cells0, np.ascontiguousarray(cond.keys, dtype=np.uint64),
+                       stream(seed, STREAM_RANDOM_POLICY), engine.kernel_args(fa), ft, hv, steps, *net)
     return FleetResult(ft, hv, steps)
 
 
@@ -164,7 +165,7 @@ def compare_fleet(mission, policies: dict[str, object], cond: FleetConditions, s
     A pair's ``verdict`` (on the mean flying time, the paper's figure) names the better policy only
     beyond 3 paired standard errors.
     """
-    fa = fe.fleet_arrays(mission)
+    fa = model_arrays(mission)
     results = dict(results or {})
     for name, pol in policies.items():
         if name not in results:

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion import grid, network_policy
-from sim.fleet import engine as fe
+from sim import engine, model
+from sim.model import ModelArrays
 
 
 @dataclass
@@ -39,18 +40,18 @@ class FleetStep:
     done: bool
 
 
-def initial_state(fa: fe.FleetArrays, battery_wh, charger_cells, key: int = 0) -> FleetState:
+def initial_state(fa: ModelArrays, battery_wh, charger_cells, key: int = 0) -> FleetState:
     b = np.asarray(battery_wh, dtype=np.float64).copy()
     cells = np.asarray(charger_cells, dtype=np.int64).reshape(-1).copy()
     if b.shape != (fa.n_ruavs,) or cells.shape != (fa.n_chargers,):
         raise ValueError(f"expected {fa.n_ruavs} batteries and {fa.n_chargers} charger cells")
     if len(set(cells.tolist())) != fa.n_chargers:
         raise ValueError(f"charger cells {cells.tolist()} must be distinct")
-    return FleetState(0, cells, fa.ruav_cell0.copy(), b, np.ones(fa.n_ruavs, dtype=bool),
+    return FleetState(0, cells, fa.ruav_cells.copy(), b, np.ones(fa.n_ruavs, dtype=bool),
                       np.full(fa.n_ruavs, np.nan), int(key))
 
 
-def dropped(fa: fe.FleetArrays, s: FleetState) -> np.ndarray:
+def dropped(fa: ModelArrays, s: FleetState) -> np.ndarray:
     """bool [K]: the chargers that have dropped out by this step."""
     return s.t >= fa.dropout_step
 
@@ -70,7 +71,7 @@ def split_action(ja: int, k: int) -> list[int]:
     return out[::-1]
 
 
-def available_moves(fa: fe.FleetArrays, cur, drop) -> np.ndarray:
+def available_moves(fa: ModelArrays, cur, drop) -> np.ndarray:
     """bool [9^K]: the available joint moves (MODEL.md: on the grid, no shared cell, no swap; a dropped
     charger only hovers)."""
     k = fa.n_chargers
@@ -88,7 +89,7 @@ def available_moves(fa: fe.FleetArrays, cur, drop) -> np.ndarray:
     return ok
 
 
-def charger_masks(fa: fe.FleetArrays, cur, drop) -> np.ndarray:
+def charger_masks(fa: ModelArrays, cur, drop) -> np.ndarray:
     """int8 [K, 9]: per charger, the moves that belong to at least one available joint move."""
     ok = available_moves(fa, cur, drop)
     masks = np.zeros((fa.n_chargers, grid.N_ACTIONS), dtype=np.int8)
@@ -98,15 +99,15 @@ def charger_masks(fa: fe.FleetArrays, cur, drop) -> np.ndarray:
     return masks
 
 
-def move_ruavs(fa: fe.FleetArrays, s: FleetState) -> None:
+def move_ruavs(fa: ModelArrays, s: FleetState) -> None:
     """Paths and random walks at the start of step ``s.t`` (index order; gone rUAVs neither move nor block)."""
     for i in range(fa.n_ruavs):
         if not s.live[i]:
             continue
-        if fa.mob_kind[i] == fe.MOB_PATH:
+        if fa.mob_kind[i] == model.MOB_PATH:
             s.ruav_cells[i] = fa.path[i, (s.t // fa.every[i]) % fa.path_len[i]]
-        elif fa.mob_kind[i] == fe.MOB_WALK and fe.episode_uniform(s.key, s.t, i, 0) < fa.walk_p[i]:
-            j = min(int(fe.episode_uniform(s.key, s.t, i, 1) * 8), 7)
+        elif fa.mob_kind[i] == model.MOB_WALK and engine.episode_uniform(s.key, s.t, i, 0) < fa.walk_p[i]:
+            j = min(int(engine.episode_uniform(s.key, s.t, i, 1) * 8), 7)
             a = j if j < grid.HOVER else j + 1
             nc = int(fa.next_cell[s.ruav_cells[i], a])
             occupied = any(o != i and s.live[o] and s.ruav_cells[o] == nc for o in range(fa.n_ruavs))
@@ -114,7 +115,7 @@ def move_ruavs(fa: fe.FleetArrays, s: FleetState) -> None:
                 s.ruav_cells[i] = nc
 
 
-def step(fa: fe.FleetArrays, s: FleetState, ja: int) -> FleetStep:
+def step(fa: ModelArrays, s: FleetState, ja: int) -> FleetStep:
     """Chargers move (joint action ``ja``), rUAVs move, then one step of energy; mutates ``s``."""
     drop = dropped(fa, s)
     if not 0 <= ja < fa.n_joint_actions or not available_moves(fa, s.charger_cells, drop)[ja]:
@@ -161,7 +162,7 @@ def step(fa: fe.FleetArrays, s: FleetState, ja: int) -> FleetStep:
     return FleetStep(int(ja), harvested, left, float(reward), s.done)
 
 
-def observation(fa: fe.FleetArrays, s: FleetState) -> np.ndarray:
+def observation(fa: ModelArrays, s: FleetState) -> np.ndarray:
     """MODEL.md's observation for function approximation (``companion.network_policy.observation``)."""
     return network_policy.observation(fa.rows, fa.cols, fa.capacity_wh, s.charger_cells, ~dropped(fa, s),
                                       s.ruav_cells, s.battery_wh, s.live)
