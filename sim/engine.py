@@ -198,6 +198,30 @@ def _energy_step(cur, rcell, dropped, paper, any_mobile, pair_w, static_w, delta
     return harvested, n_left, dsum
 
 
+@njit(cache=True)
+def _greedy_dropped(q, s, t, dropout_step, hover_ja):
+    """``_greedy`` (and the max) over the joint moves of a masked row in which every charger that has
+    dropped out by step ``t`` hovers; returns (best value, joint move). Called, not inlined (see below)."""
+    k = dropout_step.shape[0]
+    best = -np.inf
+    best_a = hover_ja
+    for a in range(q.shape[1]):
+        v = q[s, a]
+        if v > best:
+            x = a
+            ok = True
+            for j in range(k - 1, -1, -1):
+                if t >= dropout_step[j] and x % N_ACTIONS != HOVER:
+                    ok = False
+                x //= N_ACTIONS
+            if ok:
+                best = v
+                best_a = a
+    if q[s, hover_ja] == best:
+        best_a = hover_ja
+    return best, best_a
+
+
 def _q_update(q, visits, alpha_table, s, a, target):
     """The Q-learning update of ``q[s, a]`` towards ``target``. ``alpha_table[v]``: the learning rate of
     the (v+1)-th update of a (state, action) pair, the last entry holding beyond the end; a one-entry
@@ -473,22 +497,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
             if not any_dropped:  # the masked row holds the whole rule
                 best_a = _greedy(q, s, na, hover_ja)
             else:  # the masked row holds the rest of the rule; a dropped charger hovers
-                best = -np.inf
-                best_a = hover_ja
-                for a in range(na):
-                    v = q[s, a]
-                    if v > best:
-                        x = a
-                        okd = True
-                        for j in range(k - 1, -1, -1):
-                            if dropped[j] and x % N_ACTIONS != HOVER:
-                                okd = False
-                            x //= N_ACTIONS
-                        if okd:
-                            best = v
-                            best_a = a
-                if q[s, hover_ja] == best:
-                    best_a = hover_ja
+                best_a = _greedy_dropped(q, s, t, dropout_step, hover_ja)[1]
             x = best_a
             for j in range(k - 1, -1, -1):
                 acts[j] = x % N_ACTIONS
@@ -670,21 +679,8 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 next_dropped = False
                 for j in range(k):
                     next_dropped = next_dropped or t + 1 >= dropout_step[j]
-                if not next_dropped:
-                    best = _max_q(q, s2, na)
-                else:
-                    best = -np.inf
-                    for a in range(na):
-                        v = q[s2, a]
-                        if v > best:
-                            x = a
-                            okd = True
-                            for j in range(k - 1, -1, -1):
-                                if t + 1 >= dropout_step[j] and x % N_ACTIONS != HOVER:
-                                    okd = False
-                                x //= N_ACTIONS
-                            if okd:
-                                best = v
+                best = _max_q(q, s2, na) if not next_dropped else _greedy_dropped(q, s2, t + 1, dropout_step,
+                                                                                   hover_ja)[0]
                 target_q = reward + gamma * best
             else:
                 target_q = reward  # the step that ends the episode: no bootstrap
