@@ -237,8 +237,9 @@ def _q_update(q, visits, alpha_table, s, a, target):
 
 
 # Two compilations of each: inlined into the small fast-path kernels, called (not inlined) from
-# ``run_episode``, whose size defeats numba's reference-count pruning of inlined helpers that take
-# arrays (see the note above; ``_energy_step`` inlined there ran at a sixth of the speed).
+# ``run_episode``, into which helpers taking arrays were once measured ten times slower inlined (see
+# the note above). Called, they cost nothing measurable: run_episode runs at its speed before the
+# merge of the two engines (interleaved runs, fleet-2x6 and scenario-1).
 _energy_step_inlined = njit(cache=True, inline="always")(_energy_step)
 _energy_step_called = njit(cache=True)(_energy_step)
 _q_update_inlined = njit(cache=True, inline="always")(_q_update)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.mission import load_mission
@@ -39,3 +40,16 @@ def test_shipped_default_policy_beats_static_too(k):
     out = compare(mission, {"q": pol.q, "static": "static"}, cond)
     (pair,) = out["paired"]
     assert pair["mean_diff_min"] > 3 * pair["se_min"], pair
+
+
+@pytest.mark.parametrize(("path", "k"), SHIPPED)
+def test_retraining_gives_the_shipped_table_bit_for_bit(path, k):
+    """The engine (its one-charger fast path) still trains exactly the shipped policies."""
+    from sim.train import train
+
+    mission = load_mission(ROOT / "mission_configs" / f"scenario-{k}.yaml")
+    pol = load_policy(ROOT / path, mission)
+    meta = pol.meta["training"]
+    again = train(mission, meta["protocol"], seed=meta["seed"], episodes=meta["episodes"])
+    assert again.steps == meta["steps"]
+    np.testing.assert_array_equal(again.q, pol.q)
