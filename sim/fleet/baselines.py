@@ -1,6 +1,6 @@
 """The fleet baselines' precomputed parts (MODEL.md, "Fleets"): best-static cells and the tours.
 
-The per-step rules (random, lowest-/most-battery-first, tour) are in ``sim.fleet.engine``.
+The per-step rules (random, lowest-/most-battery-first, tour) are in ``sim.engine.run_episode``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The fleet model as plain Python, one step at a time: the twin of ``sim.fleet.engine``.
+"""The fleet model as plain Python, one step at a time: the twin of ``sim.engine.run_episode``.
 
 Readable top to bottom (MODEL.md, "Fleets"); the tests step it beside the compiled kernel with the
 same joint actions and compare everything. The Gymnasium and PettingZoo envs step through it.
