@@ -43,7 +43,7 @@ import numpy as np
 from numba import njit
 
 from companion import grid
-from sim.model import MOB_PATH, MOB_STATIC, MOB_WALK, NEVER, ModelArrays
+from sim.model import MOB_PATH, MOB_STATIC, MOB_WALK, ModelArrays
 
 # The grid's constants and its action rule, as numba sees them: module globals are folded into
 # the compiled code as constants, and grid.action_of is plain arithmetic, compiled as it is.
@@ -61,8 +61,6 @@ KIND_TOUR = 5
 KIND_ACTIONS = 6  # replay a given joint-action sequence
 KIND_NETWORK = 7  # a network policy (companion.network_policy's rule, compiled)
 FAST_KINDS = (KIND_TABLE, KIND_RANDOM, KIND_STATIC, KIND_MOST_FIRST)  # what the one-charger fast path runs
-
-__all__ = ["MOB_PATH", "MOB_STATIC", "MOB_WALK", "NEVER", "ModelArrays"]  # re-exported for the fleet code
 
 
 def kernel_args(m: ModelArrays) -> tuple:

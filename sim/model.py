@@ -1,7 +1,10 @@
 """The model of docs/model.md as plain Python: one episode step, readable top to bottom.
 
-This is the reference ("Python twin") of the compiled engine: the compiled kernels are tested
-against it step by step. ``tuav simulate`` and the Gymnasium env step through it too.
+This is the reference ("Python twin") of the compiled engine for one charger over static rUAVs:
+the compiled kernels are tested against it step by step (tests/test_engine_twin.py). ``tuav
+simulate`` and the Gymnasium env step through it too. ``ModelArrays`` here is the one arrays type
+of every mission (fleets too), taken by this twin, the fleet twin ``sim.fleet.reference`` and
+the engine ``sim.engine``.
 """
 
 from __future__ import annotations
