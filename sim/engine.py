@@ -848,6 +848,14 @@ def collect_kernel(net_params, net_sizes, eps, battery0, cells0, keys, rng, W, t
 
 
 @njit(cache=True)
+def _fast_path_arrays(n):
+    """The fast path's per-episode arrays for ``n`` rUAVs: battery, live, flying time, level, level
+    floor, and the charger's cell and its (never) dropped flag as ``_energy_step`` takes them."""
+    return (np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n), np.empty(n, dtype=np.int64), np.empty(n),
+            np.empty(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))
+
+
+@njit(cache=True)
 def train_one_kernel(q, visits, eps, alpha_table, gamma, rng, W, out_mean_flying_min):
     """Tabular Q-learning over ``len(eps)`` episodes; updates ``q`` and ``visits`` in place.
 
@@ -866,13 +874,7 @@ def train_one_kernel(q, visits, eps, alpha_table, gamma, rng, W, out_mean_flying
     n_cells = next_cell.shape[0]
     level_wh = capacity_wh / levels
     cell_stride = _cell_stride(levels, n)
-    battery = np.empty(n)
-    live = np.empty(n, dtype=np.bool_)
-    ft = np.empty(n)
-    lvl = np.empty(n, dtype=np.int64)
-    thr = np.empty(n)
-    cur = np.empty(1, dtype=np.int64)  # the charger's cell, as _energy_step takes it
-    no_drop = np.zeros(1, dtype=np.bool_)
+    battery, live, ft, lvl, thr, cur, no_drop = _fast_path_arrays(n)
     steps = 0
     for k in range(eps.shape[0]):
         e = eps[k]
@@ -922,13 +924,7 @@ def evaluate_one_kernel(kind, q, battery0, start_cell, rng, W, out_flying_min, o
     n = battery0.shape[1]
     level_wh = capacity_wh / levels
     cell_stride = _cell_stride(levels, n)
-    battery = np.empty(n)
-    live = np.empty(n, dtype=np.bool_)
-    ft = np.empty(n)
-    lvl = np.empty(n, dtype=np.int64)
-    thr = np.empty(n)
-    cur = np.empty(1, dtype=np.int64)  # the charger's cell, as _energy_step takes it
-    no_drop = np.zeros(1, dtype=np.bool_)
+    battery, live, ft, lvl, thr, cur, no_drop = _fast_path_arrays(n)
     for ep in range(battery0.shape[0]):
         for i in range(n):
             battery[i] = battery0[ep, i]
