@@ -16,7 +16,7 @@ One engine, one arrays type (``sim.model.ModelArrays``), two loops over the same
 
 Both loops take their rules from the helpers below: the battery -> level rule (``_level``, kept up to
 date incrementally), one rUAV's step with leaving (``_ruav_step``), the greedy choice (``_greedy``,
-``_max_q``), exploration and the uniform move (``_explores``, ``_uniform_move``), and the grid's
+``_max_q``), the uniform pick (``_pick``), and the grid's
 constants and ``action_of``. The state index ``cell * levels^n + sum(l_i * levels^(n-1-i))`` is kept up
 to date step by step (``companion.grid.state_index`` defines it; the twins use that).
 
@@ -62,7 +62,6 @@ KIND_ACTIONS = 6  # replay a given joint-action sequence
 KIND_NETWORK = 7  # a network policy (companion.network_policy's rule, compiled)
 FAST_KINDS = (KIND_TABLE, KIND_RANDOM, KIND_STATIC, KIND_MOST_FIRST)  # what the one-charger fast path runs
 
-
 def kernel_args(m: ModelArrays) -> tuple:
     """The mission's arrays and numbers in the order the kernels take them (``W``)."""
     return (m.pair_w, m.next_cell, m.avail, m.n_avail, m.ruav_cells, m.mob_kind, m.path, m.path_len,
@@ -85,8 +84,11 @@ def paper_tables(m: ModelArrays) -> tuple[np.ndarray, np.ndarray]:
 
 # ---------------------------------------------------------------- the rules, shared by both loops
 #
-# Few of them take arrays: numba increfs and decrefs every array handed to an inlined helper, and
-# with a dozen such helpers that cost ten times the step itself (measured: 3 M against 30 M steps/s).
+# Scalars in, scalars out (arrays only indexed): numba increfs and decrefs every array handed to
+# an inlined helper, and with a dozen such helpers that cost ten times the step itself (measured:
+# 3 M against 30 M steps/s). The Generator is never handed to a helper: the draws
+# (``rng.random()``) stay in the loops, since a helper taking it made training four times slower
+# (measured: 6.5 M against 31 M steps/s).
 
 
 @njit(cache=True, inline="always")
@@ -129,119 +131,22 @@ def _init_levels(battery, level_wh, levels, level_pow, lvl, thr):
 
 
 @njit(cache=True, inline="always")
-def _ruav_step(i, pr, delta_wh, step_harvest_wh, t_s, battery, live, ft, lvl, thr, level_pow, capacity_wh,
-               consumption_w, reserve_wh, level_wh, levels):
-    """Live rUAV ``i`` over one step at received power ``pr`` (``sim.model.step``): its battery changes by
-    ``delta_wh``, capped at capacity; below the reserve it leaves at the interpolated crossing time
-    (``ft[i]``, s), harvests only until then and counts as level 0. Mutates the arrays.
+def _ruav_step(battery_wh, lv, thr, pr, delta_wh, step_harvest_wh, t_s, capacity_wh, consumption_w, reserve_wh,
+               level_wh, levels):
+    """One live rUAV over one step at received power ``pr`` (``sim.model.step``): its battery changes by
+    ``delta_wh``, capped at capacity; below the reserve it leaves at the interpolated crossing time,
+    harvests only until then and counts as level 0.
 
-    Returns (harvested_wh, 1 if it left else 0, change of the levels' part of the state index).
+    Returns (battery, level, level floor, harvested_wh, leaving time in s or -1.0 if it stays).
     """
-    after = min(battery[i] + delta_wh, capacity_wh)
+    after = min(battery_wh + delta_wh, capacity_wh)
     if after < reserve_wh:
-        dt = (battery[i] - reserve_wh) / (consumption_w - pr) * 3600.0
-        ft[i] = t_s + dt
-        battery[i] = reserve_wh
-        live[i] = False
-        dsum = -lvl[i] * level_pow[i]
-        lvl[i] = 0
-        return pr * dt / 3600.0, 1, dsum
-    battery[i] = after
-    dsum = 0
-    if after < thr[i]:
+        dt = (battery_wh - reserve_wh) / (consumption_w - pr) * 3600.0
+        return reserve_wh, 0, thr, pr * dt / 3600.0, t_s + dt
+    if after < thr:
         lv = _level(after, level_wh, levels)
-        dsum = (lv - lvl[i]) * level_pow[i]
-        lvl[i] = lv
-        thr[i] = _level_floor(lv, level_wh)
-    return step_harvest_wh, 0, dsum
-
-
-def _energy_step(cur, rcell, dropped, paper, any_mobile, pair_w, static_w, delta_tab, harv_tab, t_s, battery, live,
-                 ft, lvl, thr, level_pow, fp, level_wh, levels):
-    """Every live rUAV over one step with the chargers at ``cur`` and the rUAVs at ``rcell``; returns
-    (harvested_wh, n_left, change of the levels' part of the state index). Mutates the rUAV arrays.
-
-    ``paper`` (one charger, static rUAVs): the per-cell tables of ``paper_tables``, so the numbers are the
-    twin's bit for bit. Otherwise the summed power of the live chargers (index order) times T / 3600
-    (D: one multiplication, not a division per rUAV; the two differ in the last bit only).
-    """
-    capacity_wh, consumption_w, reserve_wh, wh_per_w = fp[0], fp[1], fp[2], fp[8]
-    harvested = 0.0
-    n_left = 0
-    dsum = 0
-    for i in range(battery.shape[0]):
-        if not live[i]:
-            continue
-        if paper:
-            pr = static_w[cur[0], i]
-            delta = delta_tab[cur[0], i]
-            step_harvest = harv_tab[cur[0], i]
-        else:
-            pr = 0.0
-            if any_mobile:
-                for j in range(cur.shape[0]):
-                    if not dropped[j]:
-                        pr += pair_w[cur[j], rcell[i]]
-            else:  # static rUAVs: the same numbers from a [cells, n] table (one indirection less)
-                for j in range(cur.shape[0]):
-                    if not dropped[j]:
-                        pr += static_w[cur[j], i]
-            delta = (pr - consumption_w) * wh_per_w
-            step_harvest = pr * wh_per_w
-        h, left, d = _ruav_step(i, pr, delta, step_harvest, t_s, battery, live, ft, lvl, thr, level_pow, capacity_wh,
-                                consumption_w, reserve_wh, level_wh, levels)
-        harvested += h
-        n_left += left
-        dsum += d
-    return harvested, n_left, dsum
-
-
-@njit(cache=True)
-def _greedy_dropped(q, s, t, dropout_step, hover_ja):
-    """``_greedy`` (and the max) over the joint moves of a masked row in which every charger that has
-    dropped out by step ``t`` hovers; returns (best value, joint move). Called, not inlined (see below)."""
-    k = dropout_step.shape[0]
-    best = -np.inf
-    best_a = hover_ja
-    for a in range(q.shape[1]):
-        v = q[s, a]
-        if v > best:
-            x = a
-            ok = True
-            for j in range(k - 1, -1, -1):
-                if t >= dropout_step[j] and x % N_ACTIONS != HOVER:
-                    ok = False
-                x //= N_ACTIONS
-            if ok:
-                best = v
-                best_a = a
-    if q[s, hover_ja] == best:
-        best_a = hover_ja
-    return best, best_a
-
-
-def _q_update(q, visits, alpha_table, s, a, target):
-    """The Q-learning update of ``q[s, a]`` towards ``target``. ``alpha_table[v]``: the learning rate of
-    the (v+1)-th update of a (state, action) pair, the last entry holding beyond the end; a one-entry
-    table is a constant rate and then ``visits`` is left alone."""
-    n_alpha = alpha_table.shape[0]
-    if n_alpha == 1:
-        alpha = alpha_table[0]
-    else:
-        v = visits[s, a]
-        alpha = alpha_table[v] if v < n_alpha else alpha_table[n_alpha - 1]
-        visits[s, a] = v + 1
-    q[s, a] = (1.0 - alpha) * q[s, a] + alpha * target
-
-
-# Two compilations of each: inlined into the small fast-path kernels, called (not inlined) from
-# ``run_episode``, into which helpers taking arrays were once measured ten times slower inlined (see
-# the note above). Called, they cost nothing measurable: run_episode runs at its speed before the
-# merge of the two engines (interleaved runs, fleet-2x6 and scenario-1).
-_energy_step_inlined = njit(cache=True, inline="always")(_energy_step)
-_energy_step_called = njit(cache=True)(_energy_step)
-_q_update_inlined = njit(cache=True, inline="always")(_q_update)
-_q_update_called = njit(cache=True)(_q_update)
+        thr = _level_floor(lv, level_wh)
+    return after, lv, thr, step_harvest_wh, -1.0
 
 
 @njit(cache=True, inline="always")
@@ -272,18 +177,6 @@ def _greedy(q, s, n_actions, hover):
         if q[s, a] == best:
             return a
     return hover  # an all -inf row (a joint cell no episode reaches)
-
-
-@njit(cache=True, inline="always")
-def _explores(rng, eps):
-    """Epsilon-greedy's test: one uniform drawn only when 0 < eps < 1."""
-    return eps >= 1.0 or (eps > 0.0 and rng.random() < eps)
-
-
-@njit(cache=True, inline="always")
-def _uniform_move(rng, avail, n_avail, cell):
-    """A uniform move among the available moves from ``cell``: one uniform."""
-    return avail[cell, _pick(rng.random(), n_avail[cell])]
 
 
 # ---------------------------------------------------------------- the episode's own random stream
@@ -393,7 +286,8 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     """
     (pair_w, next_cell, avail, n_avail, ruav_cells, mob_kind, path, path_len, every, walk_p, dropout_step,
      tour, tour_len, level_pow, cell_pow, action_pow, fp, ip, delta_tab, harv_tab, static_w) = W
-    capacity_wh, step_s, mu, nu = fp[0], fp[3], fp[4], fp[5]
+    capacity_wh, consumption_w, reserve_wh, step_s, mu, nu = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5]
+    wh_per_w = fp[8]
     cols, levels, dwell, paper = ip[1], ip[2], ip[3], ip[4] != 0
     n = battery0.shape[0]
     k = cells0.shape[0]
@@ -401,6 +295,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     first_drop = dropout_step[0]
     for j in range(k):
         first_drop = min(first_drop, dropout_step[j])
+    n_alpha = alpha_table.shape[0]
     level_wh = capacity_wh / levels
     cell_stride = _cell_stride(levels, n)
     hover_ja = 0
@@ -458,7 +353,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 s += cur[j] * cell_pow[j]
             s = s * cell_stride + lsum
         if learn or kind == KIND_NETWORK:
-            explore = _explores(rng, eps)
+            explore = eps >= 1.0 or (eps > 0.0 and rng.random() < eps)
         if kind == KIND_NETWORK or record_obs:
             # the observation of docs/model.md "Fleets" (companion.network_policy.observation)
             for j in range(k):
@@ -478,7 +373,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
             # charger: exactly one draw, the fast path's.
             while True:
                 for j in range(k):
-                    acts[j] = HOVER if dropped[j] else _uniform_move(rng, avail, n_avail, cur[j])
+                    acts[j] = HOVER if dropped[j] else avail[cur[j], _pick(rng.random(), n_avail[cur[j]])]
                     new[j] = next_cell[cur[j], acts[j]]
                 ok = True
                 for i in range(k):
@@ -496,7 +391,22 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
             if not any_dropped:  # the masked row holds the whole rule
                 best_a = _greedy(q, s, na, hover_ja)
             else:  # the masked row holds the rest of the rule; a dropped charger hovers
-                best_a = _greedy_dropped(q, s, t, dropout_step, hover_ja)[1]
+                best = -np.inf
+                best_a = hover_ja
+                for a in range(na):
+                    v = q[s, a]
+                    if v > best:
+                        x = a
+                        okd = True
+                        for j in range(k - 1, -1, -1):
+                            if dropped[j] and x % N_ACTIONS != HOVER:
+                                okd = False
+                            x //= N_ACTIONS
+                        if okd:
+                            best = v
+                            best_a = a
+                if q[s, hover_ja] == best:
+                    best_a = hover_ja
             x = best_a
             for j in range(k - 1, -1, -1):
                 acts[j] = x % N_ACTIONS
@@ -660,11 +570,40 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                                 break
                     if nc >= 0:
                         rcell[i] = nc
-        # ---- energy at everyone's cells (``_energy_step``)
-        harvested, n_left, dsum = _energy_step_called(cur, rcell, dropped, paper, any_mobile, pair_w, static_w,
-                                                      delta_tab, harv_tab, t_s, battery, live, out_ft, lvl, thr,
-                                                      level_pow, fp, level_wh, levels)
-        lsum += dsum
+        # ---- energy at everyone's cells. `paper` (one charger, static rUAVs): the fast path's
+        # per-cell tables (paper_tables), so the numbers are the twin's bit for bit. Otherwise the summed
+        # power of the live chargers (index order) times T / 3600 (D: one multiplication, not a
+        # division per rUAV; the two differ in the last bit only). Leaving as in sim.model.step.
+        harvested = 0.0
+        n_left = 0
+        for i in range(n):
+            if not live[i]:
+                continue
+            if paper:
+                pr = static_w[cur[0], i]
+                delta = delta_tab[cur[0], i]
+                step_harvest = harv_tab[cur[0], i]
+            else:
+                pr = 0.0
+                if any_mobile:
+                    for j in range(k):
+                        if not dropped[j]:
+                            pr += pair_w[cur[j], rcell[i]]
+                else:  # static rUAVs: the same numbers from a [cells, n] table (one indirection less)
+                    for j in range(k):
+                        if not dropped[j]:
+                            pr += static_w[cur[j], i]
+                delta = (pr - consumption_w) * wh_per_w
+                step_harvest = pr * wh_per_w
+            b, lv, th, h, gone = _ruav_step(battery[i], lvl[i], thr[i], pr, delta, step_harvest, t_s, capacity_wh,
+                                            consumption_w, reserve_wh, level_wh, levels)
+            harvested += h
+            lsum += (lv - lvl[i]) * level_pow[i]
+            battery[i], lvl[i], thr[i] = b, lv, th
+            if gone >= 0.0:
+                out_ft[i] = gone
+                live[i] = False
+                n_left += 1
         t_s += step_s
         n_live -= n_left
         total += harvested
@@ -678,12 +617,31 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 next_dropped = False
                 for j in range(k):
                     next_dropped = next_dropped or t + 1 >= dropout_step[j]
-                best = _max_q(q, s2, na) if not next_dropped else _greedy_dropped(q, s2, t + 1, dropout_step,
-                                                                                   hover_ja)[0]
+                if not next_dropped:
+                    best = _max_q(q, s2, na)
+                else:
+                    best = -np.inf
+                    for a in range(na):
+                        v = q[s2, a]
+                        if v > best:
+                            x = a
+                            okd = True
+                            for j in range(k - 1, -1, -1):
+                                if t + 1 >= dropout_step[j] and x % N_ACTIONS != HOVER:
+                                    okd = False
+                                x //= N_ACTIONS
+                            if okd:
+                                best = v
                 target_q = reward + gamma * best
             else:
                 target_q = reward  # the step that ends the episode: no bootstrap
-            _q_update_called(q, visits, alpha_table, s, ja, target_q)
+            if n_alpha == 1:
+                alpha = alpha_table[0]
+            else:
+                vv = visits[s, ja]
+                alpha = alpha_table[vv] if vv < n_alpha else alpha_table[n_alpha - 1]
+                visits[s, ja] = vv + 1
+            q[s, ja] = (1.0 - alpha) * q[s, ja] + alpha * target_q
         if rec:
             rec_ccell[t, :] = cur
             rec_rcell[t, :] = rcell
@@ -847,12 +805,27 @@ def collect_kernel(net_params, net_sizes, eps, battery0, cells0, keys, rng, W, t
 # same numbers (tests/test_fleet_engine.py); three times ``run_episode``'s training speed.
 
 
-@njit(cache=True)
-def _fast_path_arrays(n):
-    """The fast path's per-episode arrays for ``n`` rUAVs: battery, live, flying time, level, level
-    floor, and the charger's cell and its (never) dropped flag as ``_energy_step`` takes them."""
-    return (np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n), np.empty(n, dtype=np.int64), np.empty(n),
-            np.empty(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))
+@njit(cache=True, inline="always")
+def _one_step(cell, battery, live, ft, lvl, thr, t_s, harvest_w, delta_tab, harv_tab, level_pow, capacity_wh,
+              consumption_w, reserve_wh, level_wh, levels):
+    """Every live rUAV over one step with the charger at ``cell``; returns (harvested_wh, n_left, change of
+    the levels' part of the state index)."""
+    harvested = 0.0
+    n_left = 0
+    dsum = 0
+    for i in range(battery.shape[0]):
+        if live[i]:
+            b, lv, th, h, gone = _ruav_step(battery[i], lvl[i], thr[i], harvest_w[cell, i], delta_tab[cell, i],
+                                            harv_tab[cell, i], t_s, capacity_wh, consumption_w, reserve_wh,
+                                            level_wh, levels)
+            harvested += h
+            dsum += (lv - lvl[i]) * level_pow[i]
+            battery[i], lvl[i], thr[i] = b, lv, th
+            if gone >= 0.0:
+                ft[i] = gone
+                live[i] = False
+                n_left += 1
+    return harvested, n_left, dsum
 
 
 @njit(cache=True)
@@ -866,15 +839,21 @@ def train_one_kernel(q, visits, eps, alpha_table, gamma, rng, W, out_mean_flying
     uniform; per step one uniform for the eps test when 0 < eps < 1, and one more for an
     exploratory action (``train_kernel``'s draws for one charger). Returns the number of steps.
     """
-    pair_w, next_cell, avail, n_avail, ruav_cells, level_pow = W[0], W[1], W[2], W[3], W[4], W[13]
-    fp, ip, delta_tab, harv_tab, harvest_w = W[16], W[17], W[18], W[19], W[20]
-    capacity_wh, step_s, mu, nu, lo, hi = fp[0], fp[3], fp[4], fp[5], fp[6], fp[7]
+    next_cell, avail, n_avail, level_pow, fp, ip = W[1], W[2], W[3], W[13], W[16], W[17]
+    delta_tab, harv_tab, harvest_w = W[18], W[19], W[20]
+    capacity_wh, consumption_w, reserve_wh, step_s = fp[0], fp[1], fp[2], fp[3]
+    mu, nu, lo, hi = fp[4], fp[5], fp[6], fp[7]
     levels = ip[2]
     n = level_pow.shape[0]
     n_cells = next_cell.shape[0]
     level_wh = capacity_wh / levels
     cell_stride = _cell_stride(levels, n)
-    battery, live, ft, lvl, thr, cur, no_drop = _fast_path_arrays(n)
+    n_alpha = alpha_table.shape[0]
+    battery = np.empty(n)
+    live = np.empty(n, dtype=np.bool_)
+    ft = np.empty(n)
+    lvl = np.empty(n, dtype=np.int64)
+    thr = np.empty(n)
     steps = 0
     for k in range(eps.shape[0]):
         e = eps[k]
@@ -887,12 +866,13 @@ def train_one_kernel(q, visits, eps, alpha_table, gamma, rng, W, out_mean_flying
         lsum = _init_levels(battery, level_wh, levels, level_pow, lvl, thr)
         s = cell * cell_stride + lsum
         while n_live > 0:
-            a = _uniform_move(rng, avail, n_avail, cell) if _explores(rng, e) else _greedy(q, s, N_ACTIONS, HOVER)
+            if e >= 1.0 or (e > 0.0 and rng.random() < e):
+                a = avail[cell, _pick(rng.random(), n_avail[cell])]
+            else:
+                a = _greedy(q, s, N_ACTIONS, HOVER)
             cell = next_cell[cell, a]
-            cur[0] = cell
-            harvested, n_left, dsum = _energy_step_inlined(cur, ruav_cells, no_drop, True, False, pair_w, harvest_w,
-                                                           delta_tab, harv_tab, t_s, battery, live, ft, lvl, thr,
-                                                           level_pow, fp, level_wh, levels)
+            harvested, n_left, dsum = _one_step(cell, battery, live, ft, lvl, thr, t_s, harvest_w, delta_tab, harv_tab,
+                                                 level_pow, capacity_wh, consumption_w, reserve_wh, level_wh, levels)
             t_s += step_s
             n_live -= n_left
             lsum += dsum
@@ -900,7 +880,13 @@ def train_one_kernel(q, visits, eps, alpha_table, gamma, rng, W, out_mean_flying
             s2 = cell * cell_stride + lsum
             # The step that ends the episode does not bootstrap.
             target = reward + gamma * _max_q(q, s2, N_ACTIONS) if n_live > 0 else reward
-            _q_update_inlined(q, visits, alpha_table, s, a, target)
+            if n_alpha == 1:
+                alpha = alpha_table[0]
+            else:
+                v = visits[s, a]
+                alpha = alpha_table[v] if v < n_alpha else alpha_table[n_alpha - 1]
+                visits[s, a] = v + 1
+            q[s, a] = (1.0 - alpha) * q[s, a] + alpha * target
             s = s2
             steps += 1
         total = 0.0
@@ -917,14 +903,18 @@ def evaluate_one_kernel(kind, q, battery0, start_cell, rng, W, out_flying_min, o
     KIND_MOST_FIRST (the oracle: one step towards the live rUAV with the most battery, lowest index on
     ties, ``grid.action_of`` of the signs; for one charger, with nothing in the way, that is the move
     ``run_episode``'s rule picks, the closest to the target)."""
-    pair_w, next_cell, avail, n_avail, ruav_cells, level_pow = W[0], W[1], W[2], W[3], W[4], W[13]
-    fp, ip, delta_tab, harv_tab, harvest_w = W[16], W[17], W[18], W[19], W[20]
-    capacity_wh, step_s = fp[0], fp[3]
+    next_cell, avail, n_avail, ruav_cells, level_pow, fp, ip = W[1], W[2], W[3], W[4], W[13], W[16], W[17]
+    delta_tab, harv_tab, harvest_w = W[18], W[19], W[20]
+    capacity_wh, consumption_w, reserve_wh, step_s = fp[0], fp[1], fp[2], fp[3]
     cols, levels = ip[1], ip[2]
     n = battery0.shape[1]
     level_wh = capacity_wh / levels
     cell_stride = _cell_stride(levels, n)
-    battery, live, ft, lvl, thr, cur, no_drop = _fast_path_arrays(n)
+    battery = np.empty(n)
+    live = np.empty(n, dtype=np.bool_)
+    ft = np.empty(n)
+    lvl = np.empty(n, dtype=np.int64)
+    thr = np.empty(n)
     for ep in range(battery0.shape[0]):
         for i in range(n):
             battery[i] = battery0[ep, i]
@@ -939,7 +929,7 @@ def evaluate_one_kernel(kind, q, battery0, start_cell, rng, W, out_flying_min, o
             if kind == KIND_TABLE:
                 a = _greedy(q, cell * cell_stride + lsum, N_ACTIONS, HOVER)
             elif kind == KIND_RANDOM:
-                a = _uniform_move(rng, avail, n_avail, cell)
+                a = avail[cell, _pick(rng.random(), n_avail[cell])]
             elif kind == KIND_STATIC:
                 a = HOVER
             else:
@@ -952,10 +942,8 @@ def evaluate_one_kernel(kind, q, battery0, start_cell, rng, W, out_flying_min, o
                 tc = ruav_cells[target]
                 a = _action_of(np.sign(tc // cols - cell // cols), np.sign(tc % cols - cell % cols))
             cell = next_cell[cell, a]
-            cur[0] = cell
-            harvested, n_left, dsum = _energy_step_inlined(cur, ruav_cells, no_drop, True, False, pair_w, harvest_w,
-                                                           delta_tab, harv_tab, t_s, battery, live, ft, lvl, thr,
-                                                           level_pow, fp, level_wh, levels)
+            harvested, n_left, dsum = _one_step(cell, battery, live, ft, lvl, thr, t_s, harvest_w, delta_tab, harv_tab,
+                                                 level_pow, capacity_wh, consumption_w, reserve_wh, level_wh, levels)
             lsum += dsum
             total_harvest += harvested
             t_s += step_s
