@@ -87,7 +87,7 @@ def paper_tables(m: ModelArrays) -> tuple[np.ndarray, np.ndarray]:
 # Scalars in, scalars out (arrays only indexed): numba increfs and decrefs every array handed to
 # an inlined helper, and with a dozen such helpers that cost ten times the step itself (measured:
 # 3 M against 30 M steps/s). The Generator is never handed to a helper: the draws
-# (``rng.random()``) stay in the loops, since a helper taking it made training four times slower
+# (``rng.random()``) stay in the loops, since a helper taking it made training five times slower
 # (measured: 6.5 M against 31 M steps/s).
 
 
