@@ -24,7 +24,7 @@ from companion.mavlink import mavlink
 from companion.mission import HoverError, Transit, load_mission, mission_from_dict
 from companion.power import harvest_power_table, received_power_w
 from sim import model
-from sim.engine import engine_arrays
+from sim.engine import kernel_args
 from sim.episode import simulate_episode
 from sim.hover_error_log import format_block, hover_error_figures, measure, measure_hops, transit_figures
 from sim.hover_power import expected_harvest_power_table
@@ -130,8 +130,9 @@ def test_transit_lowers_the_harvest_of_a_policy_that_moves_and_the_engine_refuse
     assert moves >= len(a["steps"]) // 2  # scenario-2's policy hops almost every step
     assert e["harvested_wh_total"] < 0.95 * a["harvested_wh_total"]
     with pytest.raises(UserError, match="transit"):
-        engine_arrays(moved)
-    engine_arrays(load_mission(PX4_VARIANT).replace(transit=None))  # a hover error alone: the engine takes it
+        kernel_args(model.model_arrays(moved))
+    # a hover error alone: the engine takes it
+    kernel_args(model.model_arrays(load_mission(PX4_VARIANT).replace(transit=None)))
 
 
 BAD = [
