@@ -129,7 +129,7 @@ MOBILITY_KINDS = ("static", "path", "random_walk")
 
 @dataclass(frozen=True)
 class Mobility:
-    """How an rUAV moves (MODEL.md, "Fleets"); ``static`` is the paper's."""
+    """How an rUAV moves (docs/model.md, "Fleets"); ``static`` is the paper's."""
 
     kind: str = "static"  # static | path | random_walk
     path: tuple[tuple[int, int], ...] = ()  # path: cyclic cells, the first is the rUAV's start cell

@@ -1,6 +1,6 @@
 """Network policies for fleets: the pickle-free ``.npz`` file, the observation and a numpy forward pass.
 
-A network policy is a multilayer perceptron (ReLU hidden layers) from MODEL.md's fleet observation to
+A network policy is a multilayer perceptron (ReLU hidden layers) from docs/model.md's fleet observation to
 one head of 9 move values per charger. The joint move is chosen charger by charger in index order:
 each takes its head's best move among those the joint-move rule leaves it (on the grid, not an
 earlier charger's new cell, not a later charger's current cell, no swap with an earlier charger;
@@ -30,7 +30,7 @@ from companion.policy_file import check_fingerprint, write_npz_atomically
 
 FORMAT_NAME = "tuav-network-policy"
 FORMAT_VERSION = 1
-OBSERVATION = "fleet-v1"  # MODEL.md, "Fleets": per charger (row, col, live), per rUAV (battery, live, row, col)
+OBSERVATION = "fleet-v1"  # docs/model.md, "Fleets": per charger (row, col, live), per rUAV (battery, live, row, col)
 ACTIVATION = "relu"
 
 

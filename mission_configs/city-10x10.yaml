@@ -1,4 +1,4 @@
-# Beyond the paper (MODEL.md, "Fleets"): 3 chargers, 20 static rUAVs on a 10 x 10 grid
+# Beyond the paper (docs/model.md, "Fleets"): 3 chargers, 20 static rUAVs on a 10 x 10 grid
 # (cells 4, 6, 7, 8, 9, 11, 12, 19, 27, 30, 41, 46, 50, 53, 55, 64, 68, 70, 74, 83; index = row x 10 + col).
 # The paper's Table I physics; decisions (D) as in scenario-1.
 name: city-10x10

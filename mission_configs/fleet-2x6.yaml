@@ -1,4 +1,4 @@
-# Beyond the paper (MODEL.md, "Fleets"): 2 chargers, 6 static rUAVs on a 4 x 4 grid.
+# Beyond the paper (docs/model.md, "Fleets"): 2 chargers, 6 static rUAVs on a 4 x 4 grid.
 # The paper's Table I physics, as scenario-1..3; decisions (D) as there.
 name: fleet-2x6
 grid:

@@ -1,4 +1,4 @@
-# Beyond the paper (MODEL.md, "Fleets"): 1 charger, moving rUAVs on a 5 x 5 grid.
+# Beyond the paper (docs/model.md, "Fleets"): 1 charger, moving rUAVs on a 5 x 5 grid.
 # (D) on a path the cell during step t is path[(t // every) % len(path)]; a random walk moves with
 # probability p each step to a uniform neighbouring cell (skipped off the grid or onto an occupied cell).
 name: mobile-5x5

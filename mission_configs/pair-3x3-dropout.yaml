@@ -1,4 +1,4 @@
-# Beyond the paper (MODEL.md, "Fleets"): scenario-1's grid and rUAVs with 2 chargers, one of
+# Beyond the paper (docs/model.md, "Fleets"): scenario-1's grid and rUAVs with 2 chargers, one of
 # which drops out (its autopilot's failsafe) 30 minutes in: it stops powering and keeps its cell
 # blocked while airborne (D); the other goes on. Small enough for a joint Q-table
 # (9 x 9 charger cells x 5^3 levels = 10,125 states x 81 joint moves).

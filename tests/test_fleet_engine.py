@@ -110,7 +110,7 @@ def test_summed_power_of_two_chargers():
     for i, q in enumerate(fa.ruav_cells):
         pr = 0.0 + pw[0, q] + pw[1, q]
         assert out["battery_wh"][0, i] == b0[i] + (pr - 50.0) * 20.0 / 3600.0
-    assert pw[0, 0] == pytest.approx(3.187203, abs=1e-6)  # overhead, MODEL.md's paper figure
+    assert pw[0, 0] == pytest.approx(3.187203, abs=1e-6)  # overhead, docs/model.md's paper figure
 
 
 def test_dropout_stops_power_and_blocks_cell():
@@ -179,7 +179,7 @@ def test_walk_never_enters_an_occupied_cell():
 def test_baselines_rules():
     s1 = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")
     fa = model_arrays(s1)
-    assert fa.static_cells.tolist() == [4] and fa.best_static_cells.tolist() == [0]  # over an rUAV (MODEL.md)
+    assert fa.static_cells.tolist() == [4] and fa.best_static_cells.tolist() == [0]  # over an rUAV (docs/model.md)
     fleet = model_arrays(_mission("fleet-2x6"))
     assert fleet.static_cells.tolist() == fleet.best_static_cells.tolist()  # no static_cells listed
     summed = fleet.pair_w[:, fleet.ruav_cells].sum(axis=1)

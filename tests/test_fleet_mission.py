@@ -1,4 +1,4 @@
-"""Fleet keys of the mission schema (MODEL.md, "Fleets"): the shipped fleet missions load, every bad
+"""Fleet keys of the mission schema (docs/model.md, "Fleets"): the shipped fleet missions load, every bad
 value is one UserError naming the file and the dotted key, and a one-charger static mission keeps
 today's fingerprint and config."""
 

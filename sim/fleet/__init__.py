@@ -1,1 +1,1 @@
-"""Fleets of chargers and moving rUAVs (MODEL.md, "Fleets"): engine, baselines, evaluator, learners."""
+"""Fleets of chargers and moving rUAVs (docs/model.md, "Fleets"): engine, baselines, evaluator, learners."""

@@ -1,4 +1,4 @@
-"""The fleet baselines' precomputed parts (MODEL.md, "Fleets"): best-static cells and the tours.
+"""The fleet baselines' precomputed parts (docs/model.md, "Fleets"): best-static cells and the tours.
 
 The per-step rules (random, lowest-/most-battery-first, tour) are in ``sim.engine.run_episode``.
 """

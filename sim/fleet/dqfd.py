@@ -2,7 +2,7 @@
 
 Why: the plain DQN (``sim.fleet.dqn``) learns to find and hover over rUAVs but not whom to charge, and
 stays below most-battery-first on every fleet mission (docs/fleets.md). Here (D, every choice is the
-project's) the same network (an MLP from MODEL.md's fleet observation to 9 values per charger, the
+project's) the same network (an MLP from docs/model.md's fleet observation to 9 values per charger, the
 same policy file and forward pass) is trained with DQfD's two losses (Hester et al., 2018):
 - a large-margin loss ``max_a [Q_k(o, a) + margin * (a != a_D)] - Q_k(o, a_D)`` per charger's head,
   towards the demonstrator's move ``a_D`` (most-battery-first). Its rule is a function of the
@@ -216,7 +216,7 @@ def labels_and_masks(fa: fe.FleetArrays, obs: np.ndarray) -> tuple[np.ndarray, n
 
 def learning_reward(next_obs: np.ndarray, k: int, n_ruavs: int) -> np.ndarray:
     """(D) The share of rUAVs still flying after the step: summed over an episode it is the mean flying
-    time in steps, the figure the learner is judged by (MODEL.md's reward counts harvested energy)."""
+    time in steps, the figure the learner is judged by (docs/model.md's reward counts harvested energy)."""
     return next_obs[:, 3 * k + 1:3 * k + 4 * n_ruavs:4].sum(axis=1) / n_ruavs
 
 

@@ -8,7 +8,7 @@ the compiled fleet engine with the network's forward pass compiled into it (``co
 batch of episodes per call, so data collection never leaves numba.
 
 The learner (D, every choice here is the project's):
-- Q(o, a) = sum_k Q_k(o, a_k): one MLP (ReLU, hidden ``HIDDEN``) from MODEL.md's fleet observation
+- Q(o, a) = sum_k Q_k(o, a_k): one MLP (ReLU, hidden ``HIDDEN``) from docs/model.md's fleet observation
   to 9 values per charger (a value-decomposition, VDN-style, of the joint move); the joint move is
   chosen charger by charger under the joint-move rule (``companion.network_policy.choose_joint``);
 - double-DQN targets ``r * REWARD_SCALE + gamma * sum_k Q_target_k(o', argmax_a Q_k(o', a))``, the

@@ -2,7 +2,7 @@
 env with a ``MultiDiscrete`` joint action. Both step the plain-Python fleet model (sim/fleet/reference.py,
 the compiled engine's tested twin).
 
-Observation (both): MODEL.md's fleet observation, ``Box(0, 1, (3K + 4n,), float64)``, the same
+Observation (both): docs/model.md's fleet observation, ``Box(0, 1, (3K + 4n,), float64)``, the same
 for every charger (the chargers share what they see).
 
 Action masks:
@@ -14,11 +14,11 @@ Action masks:
 - PettingZoo: ``infos[agent]["action_mask"]`` (int8 [9]) marks the moves onto the grid that enter no
   other charger's current cell (a dropped charger: hover only). Agents choose independently, so two may
   pick the same free cell: **(D)** the later charger (index order) then hovers. With these masks and
-  that rule every joint move the env applies is available by MODEL.md's joint-move rule (hover is
+  that rule every joint move the env applies is available by docs/model.md's joint-move rule (hover is
   always in the mask: no one can enter a charger's current cell). A masked-out move is not taken
   either: that charger hovers **(D)** (PettingZoo's seed test steps with unmasked samples);
   ``infos[agent]["applied_action"]`` says what was applied.
-Rewards: MODEL.md's step reward, shared by every charger (a cooperative game). An agent is terminated
+Rewards: docs/model.md's step reward, shared by every charger (a cooperative game). An agent is terminated
 when every rUAV has left; never truncated (every validated mission's episode ends).
 Randomness: ``reset(seed=...)`` draws the batteries, then distinct start cells, then the episode key
 (the rUAVs' random walks) from the env's own generator.

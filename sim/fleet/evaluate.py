@@ -1,4 +1,4 @@
-"""Fleet evaluation on common random numbers, with every metric of MODEL.md.
+"""Fleet evaluation on common random numbers, with every metric of docs/model.md.
 
 Every policy runs from the same initial batteries, charger start cells and episode keys (the rUAVs'
 random walks), so differences are paired. Metrics per episode: mean flying time over the rUAVs

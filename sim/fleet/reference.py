@@ -1,6 +1,6 @@
 """The fleet model as plain Python, one step at a time: the twin of ``sim.engine.run_episode``.
 
-Readable top to bottom (MODEL.md, "Fleets"); the tests step it beside the compiled kernel with the
+Readable top to bottom (docs/model.md, "Fleets"); the tests step it beside the compiled kernel with the
 same joint actions and compare everything. The Gymnasium and PettingZoo envs step through it.
 """
 
@@ -72,7 +72,7 @@ def split_action(ja: int, k: int) -> list[int]:
 
 
 def available_moves(fa: ModelArrays, cur, drop) -> np.ndarray:
-    """bool [9^K]: the available joint moves (MODEL.md: on the grid, no shared cell, no swap; a dropped
+    """bool [9^K]: the available joint moves (docs/model.md, "Fleets": on the grid, no shared cell, no swap; a dropped
     charger only hovers)."""
     k = fa.n_chargers
     ok = np.zeros(fa.n_joint_actions, dtype=bool)
@@ -163,6 +163,6 @@ def step(fa: ModelArrays, s: FleetState, ja: int) -> FleetStep:
 
 
 def observation(fa: ModelArrays, s: FleetState) -> np.ndarray:
-    """MODEL.md's observation for function approximation (``companion.network_policy.observation``)."""
+    """docs/model.md's fleet observation for function approximation (``companion.network_policy.observation``)."""
     return network_policy.observation(fa.rows, fa.cols, fa.capacity_wh, s.charger_cells, ~dropped(fa, s),
                                       s.ruav_cells, s.battery_wh, s.live)

@@ -1,8 +1,8 @@
-"""Joint tabular Q-learning for fleets (MODEL.md, "Fleets"): one table over the joint state and the
+"""Joint tabular Q-learning for fleets (docs/model.md, "Fleets"): one table over the joint state and the
 joint move of every charger, where it fits in memory.
 
 State: the chargers' joint cell (ordered, ``sum_k c_k * cells^(K-1-k)``) x the rUAVs' battery levels;
-action: the joint move (``9^K``). Moving rUAVs are not in the state (MODEL.md keeps the tabular
+action: the joint move (``9^K``). Moving rUAVs are not in the state (docs/model.md keeps the tabular
 state as joint cells x levels): a table learns the average over where they are. For one charger and
 static rUAVs this is ``sim.train`` exactly, the same Q-table bit for bit.
 
