@@ -177,7 +177,7 @@ def test_cli_refuses_bad_network_policy_exit_2(tmp_path):
 # ---------------------------------------------------------------- the DQN learner
 
 
-def test_dqn_is_seeded_and_reproducible():
+def test_dqn_is_seeded_and_reproducible(tmp_path):
     a = dqn.train_dqn(PAIR, seed=3, episodes=24, hidden=(16, 16))
     b = dqn.train_dqn(PAIR, seed=3, episodes=24, hidden=(16, 16))
     c = dqn.train_dqn(PAIR, seed=4, episodes=24, hidden=(16, 16))
@@ -186,6 +186,9 @@ def test_dqn_is_seeded_and_reproducible():
         np.testing.assert_array_equal(x, y)
     assert not all(np.array_equal(x, y) for x, y in zip(a.network.weights, c.network.weights, strict=True))
     np.testing.assert_array_equal(a.curve_greedy_min, b.curve_greedy_min)
+    # the same seed writes the same policy file, byte for byte (no wall time, no zip time stamps)
+    fa, fb = (save_network_policy(tmp_path / f"{n}.npz", r.network, PAIR, r.metadata) for n, r in (("a", a), ("b", b)))
+    assert Path(fa).read_bytes() == Path(fb).read_bytes()
 
 
 def test_dqn_gradient_matches_finite_differences():

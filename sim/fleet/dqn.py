@@ -321,7 +321,7 @@ def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: boo
     seconds = time.perf_counter() - t0
     net = NetworkPolicy(tuple(best_weights), k, {})
     meta = {"learner": "dqn", "seed": int(seed), "episodes": int(episodes), "env_steps": int(env_steps),
-            "updates": int(updates), "seconds": round(seconds, 2),
+            "updates": int(updates),  # no wall time: the same seed writes the same file
             "architecture": architecture_of(best_weights, k),
             "parameters": {"hidden": list(hidden), "reward_scale": REWARD_SCALE, "learning_rate": LEARNING_RATE,
                            "batch": BATCH, "grad_clip": GRAD_CLIP, "buffer": BUFFER, "target_every": TARGET_EVERY,
