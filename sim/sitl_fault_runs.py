@@ -5,11 +5,12 @@ Short scenario-1 episodes (initial batteries just above the reserve), each at SP
 - ``loss=0.1,latency_ms=50`` through the fault proxy (sim/standins/fault_proxy.py): completes, every
   rUAV's flying time within 0.25 min of ``tuav simulate``, the proxy dropped ~10 % of the frames each
   way;
-- ``blackout=T:3`` through the proxy, T inside the episode: the companion's heartbeat failsafe within
-  1.5 s, then what the autopilot's parameters dictate: ArduCopter (FS_GCS_ENABLE 0) stays in GUIDED
-  holding the last target and the companion takes up the stream again ("still in control"); PX4
-  (COM_OF_LOSS_T 1 s < 3 s, COM_OBL_RC_ACT 5 set as the pre-flight check asks) falls back to Hold and
-  the companion re-enters OFFBOARD once the link has been stable; completes, flying times as above;
+- a 3 s blackout through the proxy, T inside the episode: the companion's heartbeat failsafe
+  within 1.5 s (both of wall time, see BLACKOUT_S), then what the autopilot's parameters dictate:
+  ArduCopter (FS_GCS_ENABLE 0) stays in GUIDED holding the last target and the companion takes up
+  the stream again ("still in control"); PX4 (COM_OF_LOSS_T 1 s < the blackout, COM_OBL_RC_ACT 5 set
+  as the pre-flight check asks) falls back to Hold and the companion re-enters OFFBOARD once the link
+  has been stable; completes, flying times as above;
 - the companion killed (SIGKILL) after its 2nd decision and restarted: the second one resumes the
   episode (same t0), finds the vehicle as the parameters dictate (ArduCopter: GUIDED; PX4: Hold,
   then re-enters OFFBOARD), completes, its totals within 1 % of the emulator's, flying times as above.
@@ -43,7 +44,7 @@ from sim.demo import (
     default_policy_path,
     run_demo,
 )
-from sim.fault_runs import check_blackout
+from sim.fault_runs import FAILSAFE_WITHIN_S as FAILSAFE_WITHIN_WALL_S
 from sim.standins.sitl import READY_VEHICLE_S, Sitl
 
 SPEEDUP = 4.0
@@ -55,7 +56,13 @@ LOSS_BAND = (0.07, 0.13)  # the proxy's measured drop fraction, each way, for 10
 # Vehicle seconds after the autopilot's readiness at which the blackout starts: inside the episode
 # on both (it starts ~35-45 s after readiness: the companion's start-up, takeoff, transit). Checked.
 BLACKOUT_AFTER_READY_S = 80.0
+# A blackout of 3 s and a failsafe within 1.5 s, as the companion lives them: in wall time. On a SITL the
+# companion flies free-running, and with no message at all vehicle time cannot advance, so it counts a
+# silent link as lost after 1.5 s of wall time (docs/companion.md, "Wall time"); a SITL at speed-up S
+# lives S vehicle s per wall s. The harness, which chose S, scales the fault and the limit, so that the
+# companion sees what it would see at 1x (the companion itself knows no speed-up).
 BLACKOUT_S = 3.0
+FAILSAFE_SLACK_WALL_S = 0.25  # the companion's loop checks the link a few times a second
 KILL_AFTER_DECISION = 2
 # PX4: Hold on offboard loss (what the companion's pre-flight check asks for), after PX4's stock
 # COM_OF_LOSS_T of 1 s: the SITL's rcS sets it to 1 s x PX4_SIM_SPEED_FACTOR (the same wall time at any
@@ -183,12 +190,25 @@ def failsafe_setting(events: list[dict], name: str) -> float | None:
     return None
 
 
-def check_blackout_sitl(out: dict, autopilot: str, start_s: float) -> tuple[bool, str]:
-    ok, detail = check_blackout(out, start_s)
+def check_blackout_sitl(out: dict, autopilot: str, start_s: float, speedup: float) -> tuple[bool, str]:
+    blackout_s = BLACKOUT_S * speedup  # vehicle seconds
+    # The companion's vehicle clock stands still while the link is silent, so its failsafe carries the
+    # vehicle time of the last message before the blackout and the wall time of the silence: it must
+    # fire inside the blackout, after at most FAILSAFE_WITHIN_WALL_S (+ one loop's slack) of wall time.
+    fs = _ev(out, "failsafe_heartbeat_lost", after=start_s - 1.0)
+    silent = None if fs is None else fs.get("silent_wall_s")
+    cleared_any = _ev(out, "failsafe_cleared", after=start_s)
+    ok = (fs is not None and fs["t_vehicle_s"] <= start_s + blackout_s and silent is not None
+          and silent <= FAILSAFE_WITHIN_WALL_S + FAILSAFE_SLACK_WALL_S and cleared_any is not None
+          and out["e2e"]["completed"])
+    detail = (f"failsafe at {'-' if fs is None else fs['t_vehicle_s']} s after {silent} s of wall silence "
+              f"(limit {FAILSAFE_WITHIN_WALL_S:g} + {FAILSAFE_SLACK_WALL_S:g} s), resumed at "
+              f"{'-' if cleared_any is None else cleared_any['t_vehicle_s']} s "
+              f"({'' if cleared_any is None else cleared_any.get('detail', '')}), completed={out['e2e']['completed']}")
     started = _ev(out, "episode_start")
     over = _ev(out, "mission_over")
     inside = (started is not None and over is not None
-              and started["t_vehicle_s"] < start_s and start_s + BLACKOUT_S < over["t_vehicle_s"])
+              and started["t_vehicle_s"] < start_s and start_s + blackout_s < over["t_vehicle_s"])
     cleared = _ev(out, "failsafe_cleared", after=start_s)
     how = "" if cleared is None else str(cleared.get("detail", ""))
     # What the autopilot's parameters (as the companion read them) dictate. PX4: no setpoint for longer
@@ -197,9 +217,9 @@ def check_blackout_sitl(out: dict, autopilot: str, start_s: float) -> tuple[bool
     events = out["e2e"]["events"]
     if autopilot == "px4":
         of_loss_t, obl = failsafe_setting(events, "COM_OF_LOSS_T"), failsafe_setting(events, "COM_OBL_RC_ACT")
-        fallback = of_loss_t is not None and of_loss_t < BLACKOUT_S
+        fallback = of_loss_t is not None and of_loss_t < blackout_s
         want = "re-entered" if fallback else "still in control"
-        why = (f"COM_OF_LOSS_T {of_loss_t} s {'<' if fallback else '>='} {BLACKOUT_S:g} s, COM_OBL_RC_ACT {obl}: "
+        why = (f"COM_OF_LOSS_T {of_loss_t} s {'<' if fallback else '>='} {blackout_s:g} s, COM_OBL_RC_ACT {obl}: "
                + ("Hold, then OFFBOARD again" if fallback else "stays in OFFBOARD"))
         ok = ok and (not fallback or obl == 5)
     else:
@@ -232,9 +252,9 @@ def loss_run(autopilot: str, log_dir: Path, speedup: float = SPEEDUP, batteries_
 def blackout_run(autopilot: str, log_dir: Path, speedup: float = SPEEDUP, batteries_wh=BATTERIES_WH,
                  after_ready_s: float = BLACKOUT_AFTER_READY_S) -> dict[str, Any]:
     start_s = READY_VEHICLE_S[autopilot] + after_ready_s
-    spec = f"blackout={start_s:g}:{BLACKOUT_S:g}"
+    spec = f"blackout={start_s:g}:{BLACKOUT_S * speedup:g}"  # vehicle seconds: 3 s of wall time
     out = _demo(autopilot, spec, log_dir, speedup, batteries_wh)
-    ok, detail = check_blackout_sitl(out, autopilot, start_s)
+    ok, detail = check_blackout_sitl(out, autopilot, start_s, speedup)
     return {"name": "3 s blackout", "spec": spec, "ok": ok, "detail": detail, "out": out}
 
 

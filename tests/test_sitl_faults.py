@@ -3,8 +3,9 @@ runs all three runs on both, with longer episodes):
 
 * ArduCopter SITL, 10 % loss + 50 ms both ways: completes, flying times within 0.25 min of
   ``tuav simulate``, the proxy dropped 7-13 % of the frames each way;
-* PX4 SIH at 8x, a 3 s blackout mid-episode (COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 5): the companion's
-  heartbeat failsafe within 1.5 s, PX4 falls back to Hold, the companion re-enters OFFBOARD and
+* PX4 SIH at 4x, a blackout of 3 s of wall time mid-episode (12 vehicle s; COM_OF_LOSS_T 1 s,
+  COM_OBL_RC_ACT 5): the companion's heartbeat failsafe within 1.5 s of wall time (it counts a silent
+  link in wall time, as at 1x: sim/sitl_fault_runs.py), PX4 falls back to Hold, the companion re-enters OFFBOARD and
   the mission completes, flying times as above.
 """
 
@@ -17,8 +18,8 @@ from tests.sitl_support import require_sitl
 
 # flying times ~1.0, 0.6, 1.2 min: short, so that both runs together stay well under two minutes
 BATTERIES_WH = (20.8, 20.5, 21.0)
-# PX4's blackout run has no loss, hence no lost command to retry (see sim/sitl_fault_runs.py): 8x
-PX4_SPEEDUP = 8.0
+# 4x: the blackout (3 s of wall time: 12 vehicle s) ends well inside these short episodes
+PX4_SPEEDUP = 4.0
 
 
 @pytest.mark.sitl
