@@ -9,6 +9,7 @@ import pytest
 
 from sim.commands.demo import format_summary
 from sim.demo import DemoOptions, run_demo
+from tests.sitl_support import SINGLE_FLIGHT_HARVEST_TOL as HARVEST_TOL
 from tests.sitl_support import require_sitl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -19,7 +20,6 @@ BATTERIES = [22.5, 21.5, 23.5]
 # hovers within ~0.02 m and scenario-1's policy seldom hops: the plain model.
 MISSION = {"ardupilot": ROOT / "mission_configs" / "scenario-1.yaml",
            "px4": ROOT / "mission_configs" / "scenario-1-px4-sih.yaml"}
-HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.05}
 
 
 @pytest.mark.sitl
