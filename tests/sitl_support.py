@@ -15,7 +15,7 @@ def require_sitl(autopilot: str) -> None:
 
 
 # One flight, not the table: PX4 SIH's hover bias differs from boot to boot (-0.04 to +0.06 m vertical
-# over 20 flights), so single PX4 flights scatter around its model: -3.8 to +5.1 % over 30 flights of
-# `make sitl-accuracy` (results/sitl_accuracy.md, where the 5 % target is judged), -8.4 % once in a CI
-# run beside a second PX4. 10 % keeps the check meaningful (the plain model is 14-28 % off on PX4).
+# over 20 flights), so single PX4 flights scatter around its model: -6.0 to +5.4 % over the 15 PX4
+# flights of `make sitl-accuracy` (results/sitl_accuracy.md, where the 5 % target is judged), -8.4 %
+# once in a CI run beside a second PX4. 10 % keeps the check meaningful (the plain model is 14-28 % off on PX4).
 SINGLE_FLIGHT_HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.10}
