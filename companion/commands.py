@@ -15,6 +15,7 @@ from companion import autopilot as ap
 from companion.mavlink import command_name, mavlink, result_name
 
 MAX_IN_PROGRESS_S = 30.0  # wall: a command answered IN_PROGRESS for longer counts as unanswered
+RESEND_EFFECT_S = 3.0  # vehicle: how long a refused resend's effect may take to show (a takeoff: 0.5 m up)
 
 
 @dataclass
@@ -106,7 +107,23 @@ class CommandsMixin:
             self.event("command_ack_lost", command=command_name(cmd), attempts=p.attempts,
                        detail="no COMMAND_ACK, but the vehicle shows the command done")
             return mavlink.MAV_RESULT_ACCEPTED
+        if (not p.timed_out and p.result != mavlink.MAV_RESULT_ACCEPTED and p.attempts > 1 and done is not None
+                and self._effect_shows(done)):
+            # A resend can be refused because an earlier attempt, whose ACK was lost, was taken:
+            # ArduCopter answers a second NAV_TAKEOFF with FAILED once the first has lifted it off.
+            self.event("command_resend_refused", command=command_name(cmd), attempts=p.attempts,
+                       result=result_name(p.result), detail="an earlier attempt was taken: the vehicle shows it")
+            return mavlink.MAV_RESULT_ACCEPTED
         return self.check_result(p, what)
+
+    def _effect_shows(self, done) -> bool:
+        """Does the telemetry show ``done()`` within RESEND_EFFECT_S of vehicle time (an effect can
+        trail the refusal of a resend: a takeoff shows as climbing a moment later)?"""
+        try:
+            self.wait_for(done, "the effect of a refused resend", vehicle_s=RESEND_EFFECT_S)
+        except ap.FlightError:
+            return False
+        return True
 
     def check_result(self, p: Pending, what: str) -> int:
         name = what or command_name(p.cmd)

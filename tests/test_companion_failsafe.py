@@ -519,6 +519,58 @@ def test_command_whose_acks_are_all_lost_but_whose_effect_shows_is_taken(tmp_pat
         r.c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm", done=lambda: False)
 
 
+class TakeoffOnALossyLink(FakeLink):
+    """ArduCopter behind a lossy link: the first NAV_TAKEOFF is taken but its ACK is lost; every
+    resend is answered FAILED (ArduCopter refuses a takeoff once it is off the ground). The vehicle
+    sends a position every 10 ms of wall time (1x) and climbs 1 m/s from 0.3 s after the first one
+    (``climbs=False``: never: the refusal was real)."""
+
+    def __init__(self, t_ms, climbs=True):
+        super().__init__()
+        self.t_ms, self.climbs, self.climb_from_ms = t_ms, climbs, None
+
+    def send(self, msg):
+        super().send(msg)
+        if msg.get_type() == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            if msg.confirmation == 0:
+                self.climb_from_ms = self.t_ms + 300
+            else:
+                self.inbox.append(wire(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_NAV_TAKEOFF,
+                                                                           mavlink.MAV_RESULT_FAILED)))
+        return True
+
+    def poll(self, max_messages=200):
+        self.t_ms += 10
+        up = 0.0
+        if self.climbs and self.climb_from_ms is not None and self.t_ms > self.climb_from_ms:
+            up = (self.t_ms - self.climb_from_ms) / 1000.0
+        self.inbox.append(position(self.t_ms, z=-11.0 - up))
+        return super().poll(max_messages)
+
+
+@pytest.mark.parametrize("climbs", [True, False])
+def test_refused_resend_of_a_command_that_was_taken_is_a_success(tmp_path, climbs):
+    """A resend refused because the first attempt (ACK lost) was taken: the takeoff shows as a climb
+    within a few seconds, so the command succeeded (event ``command_resend_refused``). Without the
+    climb the refusal stands."""
+    r = Rig(tmp_path, command_timeout_s=0.2, command_retries=3)
+    r.c.ap_link = vehicle = TakeoffOnALossyLink(r.t_ms, climbs=climbs)
+    z0 = -r.c.v.pos[2]
+
+    def fly():
+        return r.c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"), 12.0,
+                           what="takeoff", done=lambda: -r.c.v.pos[2] > z0 + 0.5)
+    if climbs:
+        assert fly() == mavlink.MAV_RESULT_ACCEPTED
+        ev = next(e for e in r.log.events if e["event"] == "command_resend_refused")
+        assert ev["attempts"] == 2 and ev["result"] == "MAV_RESULT_FAILED"
+    else:
+        with pytest.raises(ap.CommandRefused, match="takeoff: refused by the autopilot"):
+            fly()
+        assert "command_resend_refused" not in r.events()
+    assert [m.confirmation for m in vehicle.sent if m.get_type() == "COMMAND_LONG"] == [0, 1]
+
+
 def test_refused_mode_change_is_reported_not_looped(tmp_path):
     r = Rig(tmp_path)
     r.ap.clear()
