@@ -27,7 +27,6 @@ from sim.fault_runs import SEED, fault_runs, write_markdown
 ROOT = Path(__file__).resolve().parents[1]
 OUT_MD = ROOT / "results" / "faults.md"
 
-BLACKOUT = {"speedup": 20.0, "wall_floor_s": 0.05}  # used only free-running; lockstep has no floors
 BLACKOUT_AT_S, OVERRIDE_AT_S, ATTACK_FROM_S = 600.0, 1200.0, 300.0  # vehicle seconds into the mission
 TARGETS = ("mock", "ardupilot", "px4")
 SITL_TITLES = {"ardupilot": "ArduCopter SITL", "px4": "PX4 SIH"}
@@ -35,7 +34,7 @@ SITL_TITLES = {"ardupilot": "ArduCopter SITL", "px4": "PX4 SIH"}
 
 def _mock_section() -> tuple[str, str, list[dict]]:
     rows = fault_runs(DEFAULT_MISSION, seed=SEED, speedup=None, blackout_at_s=BLACKOUT_AT_S,
-                      override_at_s=OVERRIDE_AT_S, attack_from_s=ATTACK_FROM_S, per_run={"blackout": BLACKOUT})
+                      override_at_s=OVERRIDE_AT_S, attack_from_s=ATTACK_FROM_S)
     intro = (f"`tuav demo --flavour px4 --seed {SEED} [--faults SPEC]` (lockstep), mission "
              f"`{DEFAULT_MISSION.stem}` (shipped, full-length episode); the mock injects the faults itself. "
              "Times are the mock's vehicle seconds.")

@@ -29,11 +29,6 @@ SEED = 0
 FAILSAFE_WITHIN_S = 1.5
 HEARTBEAT_PERIOD_S = 1.0
 LOSS_TOLERANCE_MIN = 0.5
-# The companion's heartbeat failsafe also waits a wall-clock floor (0.1 s, against false triggers
-# at high speed-ups), and the mock's offboard-loss rule one of 0.2 s: the 1.5 s detection and the
-# PX4 fallback after COM_OF_LOSS_T can only be shown where the floors are <= ~1 s of vehicle time,
-# so the blackout run goes at 10x unless the caller lowers the floors (make faults: 20x, 0.05 s).
-RUN_SETTINGS: dict[str, dict[str, float]] = {"blackout": {"speedup": 10.0}}
 
 
 def _event(out: dict, name: str, source: str | None = None, after: float = -1e18) -> dict | None:
@@ -107,12 +102,9 @@ def check_intruder(out: dict, mission) -> tuple[bool, str]:
 def fault_runs(mission_path: Path = DEFAULT_MISSION, seed: int = SEED, speedup: float = SPEEDUP,
                flavour: str = "px4", blackout_at_s: float = 600.0, override_at_s: float = 1200.0,
                attack_from_s: float = 300.0, key_file: Path | None = None,
-               only: tuple[str, ...] | None = None,
-               per_run: dict[str, dict[str, float]] | None = None) -> list[dict[str, Any]]:
-    """Run the clean run and the fault runs; one row per run (name, spec, ok, detail, the demo's JSON).
-
-    per_run: by run name ("clean", "loss", "blackout", "override", "intruder"), a "speedup" and/or a
-    "wall_floor_s" (the companion's and the mock's wall-clock floors) replacing RUN_SETTINGS."""
+               only: tuple[str, ...] | None = None) -> list[dict[str, Any]]:
+    """Run the clean run and the fault runs, in lockstep (the demo's default: a run's outcome does not
+    depend on the machine's load); one row per run (name, spec, ok, detail, the demo's JSON)."""
     from companion.mission import load_mission
 
     mission = load_mission(mission_path)
@@ -123,13 +115,10 @@ def fault_runs(mission_path: Path = DEFAULT_MISSION, seed: int = SEED, speedup: 
             key_file = tmp_p / "signing.key"
             key_file.write_text("tuav fault-run key\n")
 
-        settings = {**RUN_SETTINGS, **(per_run or {})}
-
         def demo(name: str, **kw) -> tuple[dict, Path]:
             log_dir = tmp_p / name
-            run = {"speedup": speedup, "wall_floor_s": None, **settings.get(name, {})}
-            opt = DemoOptions(mission_path=Path(mission_path), flavour=flavour, seed=seed,
-                              speedup=run["speedup"], wall_floor_s=run["wall_floor_s"], log_dir=log_dir, **kw)
+            opt = DemoOptions(mission_path=Path(mission_path), flavour=flavour, seed=seed, speedup=speedup,
+                              log_dir=log_dir, **kw)
             t0 = time.monotonic()
             out = run_demo(opt)
             out["run"]["bench_wall_s"] = round(time.monotonic() - t0, 1)
