@@ -54,23 +54,23 @@ failsafe:
   altitude_max_m: 50.0
   command_retries: 3              # COMMAND_LONG resends without an ACK, then fail
   command_timeout_s: 1.0
-# (D) Measured with `tuav hover-error --mission mission_configs/scenario-1.yaml` on five calibration
-# flights of PX4 SIH (v1.16.0-alpha0, ../shared/sitl) at 5x, none of them in results/sitl_accuracy.md:
-# scenario-1 (batteries 22.5/21.5/23.5 and 22/22.5/23 Wh), scenario-2 (23.2/22.8/23.6 and 23.5/21/22.5)
-# and scenario-3 (23.2/22.8/23.6). (A first calibration on the first three alone had a vertical mean
-# of +0.037 m, most of its hover samples from one flight at +0.057 m; each flight's own mean ranged
-# from -0.017 to +0.057 m: PX4 SIH's hover differs from boot to boot, docs/end-to-end.md.)
-# Hover: 14600 samples, 728 s of 1300 s of episode (15 s after each setpoint change left out);
-# horizontal offset median 0.305 m, p95 0.745 m; vertical |offset| median 0.091 m, p95 0.284 m.
+# (D) Measured with `tuav hover-error --mission mission_configs/scenario-1.yaml` on 15 calibration
+# flights of PX4 SIH (v1.16.0-alpha0, ../shared/sitl) at 5x: a whole `make sitl-accuracy` run on PX4
+# (scenario-1, -2 and -3, five battery sets each, 2026-12-19 18:42 UTC), none of them in
+# results/sitl_accuracy.md. (The first calibration, on five flights with 33 hops, had hops 0.4-0.7 s
+# shorter: single hops scatter, sd 1.7 s for a diagonal one; each flight's own vertical mean ranged
+# from -0.015 to +0.065 m: PX4 SIH's hover differs from flight to flight, docs/end-to-end.md.)
+# Hover: 42963 samples, 2143 s of 3663 s of episode (15 s after each setpoint change left out);
+# horizontal offset median 0.280 m, p95 0.705 m; vertical |offset| median 0.091 m, p95 0.265 m.
 hover_error:
-  horizontal_rms_m: 0.391         # sqrt(E[dn^2 + de^2]), isotropic normal
-  vertical_mean_m: 0.018          # up: the charger hovers this much above its setpoint on average
-  vertical_sd_m: 0.140
-  measured_on: "PX4 SIH 5x, tuav hover-error, 5 calibration flights (2026-12-15)"
-# Hops: 3 orthogonal, 30 diagonal, at the mission's 12 m/s and 8 m/s2 (set on the autopilot).
+  horizontal_rms_m: 0.376         # sqrt(E[dn^2 + de^2]), isotropic normal
+  vertical_mean_m: 0.027          # up: the charger hovers this much above its setpoint on average
+  vertical_sd_m: 0.131
+  measured_on: "PX4 SIH 5x, tuav hover-error, 15 calibration flights (2026-12-19)"
+# Hops: 18 orthogonal, 67 diagonal, at the mission's 12 m/s and 8 m/s2 (set on the autopilot).
 transit:
-  orthogonal_lost_s: 2.26         # seconds of the new cell's power a one-cell hop costs
-  orthogonal_kept_s: 0.87         # seconds of the old cell's power still received on the way
-  diagonal_lost_s: 3.17
-  diagonal_kept_s: 0.75
-  measured_on: "PX4 SIH 5x, tuav hover-error, 5 calibration flights (2026-12-15)"
+  orthogonal_lost_s: 2.97         # seconds of the new cell's power a one-cell hop costs
+  orthogonal_kept_s: 0.86         # seconds of the old cell's power still received on the way
+  diagonal_lost_s: 3.59
+  diagonal_kept_s: 0.76
+  measured_on: "PX4 SIH 5x, tuav hover-error, 15 calibration flights (2026-12-19)"

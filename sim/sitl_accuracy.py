@@ -5,8 +5,11 @@ Short scenario-1, -2 and -3 missions (5 battery sets each, episodes of 1-4 min) 
 from the same batteries and start cell, twice: the plain model, and the autopilot's model (the
 scenario plus the autopilot's measured ``hover_error`` and ``transit`` blocks, from
 ``mission_configs/scenario-1-px4-sih.yaml`` and ``scenario-1-arducopter-sitl.yaml``; docs/model.md,
-"Hover error" and "Transit"). A flight passes with every rUAV's flying time within 0.25 min and the
-total harvest within 10 % (ArduCopter) or 5 % (PX4) of the autopilot's model. The table goes to
+"Hover error" and "Transit"). A flight passes with every rUAV's flying time within 0.25 min and its
+harvest within 10 % of the autopilot's model; a scenario passes on an autopilot when its five flights
+pass and their total harvest is within 10 % (ArduCopter) or 5 % (PX4) of the model's total. (Single
+PX4 SIH flights scatter: one diagonal hop between cells costs 3.6 s of harvest on average with an sd
+of 1.7 s, from hop to hop; so a single flight is judged at 10 %, and the model by the five.) The table goes to
 results/sitl_accuracy.md; each flight's ``tuav demo --json`` object is kept beside its logs, and
 ``--recompare DIR`` rebuilds the table from them against the current models (no flying).
 
@@ -48,7 +51,8 @@ BATTERY_SETS = (
     (23.5, 21.0, 22.5),
 )
 FLYING_TOL_MIN = 0.25
-HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.05}
+HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.05}  # a scenario's five flights together against the model's total
+FLIGHT_HARVEST_TOL = 0.10  # one flight against the model (PX4 SIH's hops scatter: see the docstring)
 NAME = {"ardupilot": "ArduCopter SITL", "px4": "PX4 SIH"}
 
 
@@ -110,7 +114,7 @@ def compare(f: Flight, out: dict, log_dir: Path) -> dict:
     gap = None if harvest is None else harvest / model["harvested_wh_total"] - 1.0
     gap_plain = None if harvest is None else harvest / plain["harvested_wh_total"] - 1.0
     ok = (bool(e2e["completed"]) and all(d is not None and abs(d) <= FLYING_TOL_MIN for d in ft_diff)
-          and gap is not None and abs(gap) <= HARVEST_TOL[f.autopilot])
+          and gap is not None and abs(gap) <= FLIGHT_HARVEST_TOL)
     return {
         "scenario": f"scenario-{f.scenario}", "autopilot": f.autopilot, "batteries": list(f.batteries),
         "completed": bool(e2e["completed"]), "passed": ok,
@@ -122,6 +126,31 @@ def compare(f: Flight, out: dict, log_dir: Path) -> dict:
         "steps": len(model["steps"]),
         "speedup": run["speedup"], "wall_s": run["wall_s"], "log_dir": str(log_dir),
     }
+
+
+def scenario_totals(rows: list[dict]) -> list[dict]:
+    """Per autopilot and scenario: its flights' total harvest against the model's, and whether the
+    scenario passes (every flight flown and passed, the total within HARVEST_TOL)."""
+    out = []
+    for a in AUTOPILOTS:
+        for s in SCENARIOS:
+            mine = [r for r in rows if r["autopilot"] == a and r["scenario"] == f"scenario-{s}"]
+            if not mine:
+                continue
+            flown = [r for r in mine if "not_flown" not in r and r["harvest_e2e_wh"] is not None]
+            e2e = sum(r["harvest_e2e_wh"] for r in flown)
+            model = sum(r["harvest_model_wh"] for r in flown)
+            gap = e2e / model - 1.0 if flown else None
+            ok = (len(flown) == len(mine) and all(r["passed"] for r in mine) and gap is not None
+                  and abs(gap) <= HARVEST_TOL[a])
+            out.append({"autopilot": a, "scenario": f"scenario-{s}", "flights": len(mine),
+                        "flights_passed": sum(bool(r["passed"]) for r in mine), "harvest_e2e_wh": e2e,
+                        "harvest_model_wh": model, "harvest_gap": gap, "passed": ok})
+    return out
+
+
+def all_passed(rows: list[dict]) -> bool:
+    return all(r["passed"] for r in rows) and all(t["passed"] for t in scenario_totals(rows))
 
 
 def not_flown(f: Flight, log_dir: Path, why: str) -> dict:
@@ -172,8 +201,10 @@ def format_table(rows: list[dict], when: str, total_wall_s: float | None, note: 
         "cell: the plain model, and the autopilot's model (the scenario plus the autopilot's measured blocks, "
         "docs/model.md \"Hover error\" and \"Transit\", measured on calibration flights that are not in this "
         f"table). A flight passes when it completes, every rUAV is within {FLYING_TOL_MIN} min of the autopilot's "
-        f"model and the harvest within {HARVEST_TOL['ardupilot']:.0%} (ArduCopter) or {HARVEST_TOL['px4']:.0%} "
-        "(PX4) of it.",
+        f"model and its harvest within {FLIGHT_HARVEST_TOL:.0%} of it; a scenario passes on an autopilot when its "
+        f"flights pass and their total harvest is within {HARVEST_TOL['ardupilot']:.0%} (ArduCopter) or "
+        f"{HARVEST_TOL['px4']:.0%} (PX4) of the model's total. Single PX4 SIH flights scatter more than its model: "
+        "a diagonal hop between cells costs 3.6 s of harvest on average, with an sd of 1.7 s from hop to hop.",
         "",
     ]
     if note:
@@ -185,10 +216,14 @@ def format_table(rows: list[dict], when: str, total_wall_s: float | None, note: 
             continue
         tol = HARVEST_TOL[a]
         n_model = sum(r["passed"] for r in mine)
+        n_tol = sum(r["completed"] and r["harvest_gap"] is not None and abs(r["harvest_gap"]) <= tol for r in mine)
         n_plain = sum(r["completed"] and r["harvest_gap_plain"] is not None and abs(r["harvest_gap_plain"]) <= tol
                       for r in mine)
+        gaps = [r["harvest_gap"] for r in mine if r["harvest_gap"] is not None]
+        spread = f"{_signed(min(gaps), pct=True)} to {_signed(max(gaps), pct=True)}" if gaps else "-"
         lines.append(f"- {NAME[a]} ({mine[0]['speedup']:g}x; its model: {_blocks_text(a)}): {n_model} of {len(mine)} "
-                     f"pass; harvest within {tol:.0%} of the plain model: {n_plain} of {len(mine)}.")
+                     f"flights pass; single flights against the model {spread}, {n_tol} of {len(mine)} within "
+                     f"{tol:.0%}; within {tol:.0%} of the plain model: {n_plain} of {len(mine)}.")
     for a in AUTOPILOTS:
         walls = [r["wall_s"] for r in flown if r["autopilot"] == a]
         if walls:
@@ -200,7 +235,19 @@ def format_table(rows: list[dict], when: str, total_wall_s: float | None, note: 
         if "not_flown" in r:
             lines.append(f"- Not flown: {r['scenario']} on {r['autopilot']}, batteries {r['batteries']}: "
                          f"{r['not_flown']}")
+    totals = scenario_totals(flown)
+    lines += ["", "Per scenario (its flights together):", "",
+              "| mission | autopilot | flights passed | harvest e2e Wh | model Wh | e2e / model - 1 | tolerance "
+              "| outcome |",
+              "|---|---|---|---|---|---|---|---|"]
+    for t in totals:
+        lines.append(f"| {t['scenario']} | {t['autopilot']} | {t['flights_passed']} of {t['flights']} "
+                     f"| {t['harvest_e2e_wh']:.4f} | {t['harvest_model_wh']:.4f} "
+                     f"| {_signed(t['harvest_gap'], pct=True)} "
+                     f"| {HARVEST_TOL[t['autopilot']]:.0%} | {'PASS' if t['passed'] else 'FAIL'} |")
     lines += [
+        "",
+        "Every flight:",
         "",
         "| mission | autopilot | batteries Wh | moves / steps | outcome | flying time e2e - model (min) "
         "| harvest e2e Wh | model Wh | e2e / model - 1 | plain Wh | e2e / plain - 1 | wall s |",
@@ -247,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
                                                    args.note), encoding="utf-8")
             for k, row in enumerate(rows):
                 print(_line(k + 1, len(rows), row), file=sys.stderr)
-            return 0 if all(r["passed"] for r in rows) else 1
+            return 0 if all_passed(rows) else 1
         return _fly_all(args, when)
     except UserError as e:
         print(f"sitl-accuracy: error: {e}", file=sys.stderr)
@@ -278,7 +325,7 @@ def _fly_all(args, when: str) -> int:
         if rows:
             Path(args.out).write_text(format_table(rows, when, time.monotonic() - wall0), encoding="utf-8")
             print(f"sitl-accuracy: table in {args.out}, logs in {base}", file=sys.stderr)
-    return 0 if all(r["passed"] for r in rows) else 1
+    return 0 if all_passed(rows) else 1
 
 
 if __name__ == "__main__":

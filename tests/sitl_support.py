@@ -14,8 +14,11 @@ def require_sitl(autopilot: str) -> None:
         pytest.skip(f"SITL suite did not run: {why}")
 
 
-# One flight, not the table: PX4 SIH's hover bias differs from boot to boot (-0.04 to +0.06 m vertical
-# over 20 flights), so single PX4 flights scatter around its model: -6.0 to +5.4 % over the 15 PX4
-# flights of `make sitl-accuracy` (results/sitl_accuracy.md, where the 5 % target is judged), -8.4 %
-# once in a CI run beside a second PX4. 10 % keeps the check meaningful (the plain model is 14-28 % off on PX4).
-SINGLE_FLIGHT_HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.10}
+# One flight, not the table, and in a test run that flies two SITLs at once on two cores. PX4 SIH's
+# hops between cells scatter (a diagonal hop costs 3.6 s of harvest on average, sd 1.7 s from hop to
+# hop), so single PX4 flights scatter around its model: -6.1 to +4.9 % over the 15 calibration
+# flights of 2026-12-19, and once -11.4 % (scenario-3, against the earlier five-flight calibration)
+# in a CI run beside a second PX4. `make sitl-accuracy` judges the model's 5 % on each scenario's five
+# flights together (results/sitl_accuracy.md). 15 % keeps the single-flight check meaningful: the
+# plain model is 18-33 % off on PX4; ArduCopter hovers within 0.02 m and its hops do not scatter.
+SINGLE_FLIGHT_HARVEST_TOL = {"ardupilot": 0.10, "px4": 0.15}

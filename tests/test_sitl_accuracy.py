@@ -3,9 +3,10 @@ ArduCopter SITL and scenario-3 on PX4 SIH, one short battery set each (~1.7 min 
 
 Both policies hop between cells almost every step, so the plain model (the charger jumps, hovers
 exactly) is 20-30 % above the real harvest; each autopilot's model (its measured ``transit`` and,
-on PX4, ``hover_error`` blocks, docs/model.md) must be within 10 % on both for one flight (the table's
-target on PX4 is 5 %; a single PX4 flight scatters more: tests/sitl_support.py), closer than the
-plain model, and every rUAV's flying time within 0.25 min.
+on PX4, ``hover_error`` blocks, docs/model.md) must be within 10 % (ArduCopter) or 15 % (PX4) for one
+flight (the table's target on PX4 is 5 % for a scenario's five flights together; a single PX4 flight
+scatters more: tests/sitl_support.py), closer than the plain model, and every rUAV's flying time
+within 0.25 min.
 """
 
 from __future__ import annotations
