@@ -211,7 +211,10 @@ def _local_csv(tmp_path: Path, spec: Path) -> bytes:
 
 
 def test_interrupted_sweep_resumed_finishes_exactly_the_missing_points(tmp_path):
-    spec = _spec(tmp_path, "int", 12_000, 4)
+    # 96 points of ~0.1 s on 2 workers: once the first is stored, ~5 s of work remain for the Ctrl-C
+    # to land in. (With 32 points a CI run once saw the whole sweep finish before this loop noticed
+    # its first point, on a machine busy with a second test and the sweep's own 3 processes.)
+    spec = _spec(tmp_path, "int", 12_000, 12)
     points = expand(load_spec(spec))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "sim.cli", "sweep", str(spec), "--out", str(out), "--workers", "2",
@@ -220,6 +223,7 @@ def test_interrupted_sweep_resumed_finishes_exactly_the_missing_points(tmp_path)
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None and not list((out / "points").glob("*.npz")):
             time.sleep(0.01)
+        assert proc.poll() is None, "the sweep ended before a point was stored and it could be interrupted"
         proc.send_signal(signal.SIGINT)  # Ctrl-C (to the driver alone; its workers finish their task)
         _, err = proc.communicate(timeout=60)
     finally:
