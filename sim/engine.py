@@ -15,10 +15,11 @@ One engine, one arrays type (``sim.model.ModelArrays``), two loops over the same
   the same evaluations: tests/test_fleet_engine.py).
 
 Both loops take their rules from the helpers below: the battery -> level rule (``_level``, kept up to
-date incrementally), one rUAV's step with leaving (``_ruav_step``), the greedy choice (``_greedy``,
-``_max_q``), the uniform pick (``_pick``), and the grid's
-constants and ``action_of``. The state index ``cell * levels^n + sum(l_i * levels^(n-1-i))`` is kept up
-to date step by step (``companion.grid.state_index`` defines it; the twins use that).
+date incrementally), one rUAV's step (``_ruav_step``) and its leaving (``_ruav_leave``), the greedy
+choice (``_greedy``, ``_max_q``), the uniform pick (``_pick``), and the grid's constants and
+``action_of``. Static rUAVs read their step's battery change and harvest from per-(joint-)cell tables
+(``paper_tables``) where those are small. The state index ``cell * levels^n + sum(l_i * levels^(n-1-i))``
+is kept up to date step by step (``companion.grid.state_index`` defines it; the twins use that).
 
 Randomness:
 - the policy's own draws (``random``, exploration) come from a ``numpy.random.Generator`` passed in
@@ -72,18 +73,49 @@ def kernel_args(m: ModelArrays) -> tuple:
             m.every, m.walk_p, m.dropout_step, m.tour, m.tour_len, m.level_pow, m.cell_pow, m.action_pow,
             np.array([m.capacity_wh, m.consumption_w, m.reserve_wh, m.step_s, m.mu, m.nu,
                       m.init_lo_wh, m.init_hi_wh, m.step_s / 3600.0]),
-            np.array([m.rows, m.cols, m.levels, m.tour_dwell, int(m.paper_shaped)], dtype=np.int64),
+            np.array([m.rows, m.cols, m.levels, m.tour_dwell, tables_kind(m)], dtype=np.int64),
             *paper_tables(m), np.ascontiguousarray(m.harvest_w, dtype=np.float64))
 
 
+# Static rUAVs: per (joint) charger cell tables of the step's battery change and harvest, so the hot
+# loop reads two numbers per rUAV instead of summing the chargers' powers (fleet-2x6 random: measured
+# in the commit message). Several chargers: only while none has dropped out, and only up to this many
+# entries (cells^K x n; fleet-2x6 has 1 536, city-10x10 would have 20 M and sums instead).
+TABLES_NONE, TABLES_PAPER, TABLES_JOINT = 0, 1, 2
+JOINT_TABLE_MAX = 1 << 16
+
+
+def tables_kind(m: ModelArrays) -> int:
+    """Which tables ``paper_tables`` gives: TABLES_PAPER (one charger, static rUAVs, never dropping out),
+    TABLES_JOINT (static rUAVs, several chargers, a small joint grid) or TABLES_NONE."""
+    if m.paper_shaped:
+        return TABLES_PAPER
+    if not m.mobile and m.n_cells**m.n_chargers * m.n_ruavs <= JOINT_TABLE_MAX:
+        return TABLES_JOINT
+    return TABLES_NONE
+
+
 def paper_tables(m: ModelArrays) -> tuple[np.ndarray, np.ndarray]:
-    """One charger, static rUAVs: what a live rUAV's battery changes by in one step over each cell
-    (before the cap) and what it harvests, [cells, n], as numpy computes them ((Pr - Pc) * T / 3600 and
-    Pr * T / 3600, the twin's expressions, so the floats agree bit for bit). Else unused."""
-    if not m.paper_shaped:
+    """What a live rUAV's battery changes by in one step (before the cap) and what it harvests, per
+    (joint) charger cell, [cells^K, n], as numpy computes them (``tables_kind``; else unused).
+
+    One charger (TABLES_PAPER): (Pr - Pc) * T / 3600 and Pr * T / 3600, the twin's expressions, so the
+    floats agree with ``sim.model`` bit for bit. Several (TABLES_JOINT): ``run_episode``'s own
+    expressions on the summed power (the chargers' powers added in index order, from 0.0), so the
+    numbers are those it computes without the tables, bit for bit."""
+    kind = tables_kind(m)
+    if kind == TABLES_NONE:
         return np.zeros((1, 1)), np.zeros((1, 1))
     hw = np.ascontiguousarray(m.harvest_w, dtype=np.float64)
-    return (hw - m.consumption_w) * m.step_s / 3600.0, hw * m.step_s / 3600.0
+    if kind == TABLES_PAPER:
+        return (hw - m.consumption_w) * m.step_s / 3600.0, hw * m.step_s / 3600.0
+    # joint cell jc = sum_k c_k * cells^(K-1-k): C order of the K-dimensional index
+    cell_of = np.indices((m.n_cells,) * m.n_chargers).reshape(m.n_chargers, -1)
+    pr = np.zeros((cell_of.shape[1], m.n_ruavs))
+    for j in range(m.n_chargers):
+        pr = pr + hw[cell_of[j]]
+    wh_per_w = m.step_s / 3600.0  # the kernel's fp[8]
+    return np.ascontiguousarray((pr - m.consumption_w) * wh_per_w), np.ascontiguousarray(pr * wh_per_w)
 
 
 # ---------------------------------------------------------------- the rules, shared by both loops
@@ -135,22 +167,34 @@ def _init_levels(battery, level_wh, levels, level_pow, lvl, thr):
 
 
 @njit(cache=True, inline="always")
-def _ruav_step(battery_wh, lv, thr, pr, delta_wh, step_harvest_wh, t_s, capacity_wh, consumption_w, reserve_wh,
-               level_wh, levels):
-    """One live rUAV over one step at received power ``pr`` (``sim.model.step``): its battery changes by
-    ``delta_wh``, capped at capacity; below the reserve it leaves at the interpolated crossing time,
-    harvests only until then and counts as level 0.
+def _ruav_step(battery_wh, lv, thr, delta_wh, capacity_wh, reserve_wh, level_wh, levels):
+    """One live rUAV over one step (``sim.model.step``): its battery changes by ``delta_wh``, capped at
+    capacity; below the reserve it leaves (``_ruav_leave`` says when and what it harvested) and counts
+    as level 0.
 
-    Returns (battery, level, level floor, harvested_wh, leaving time in s or -1.0 if it stays).
+    Returns (battery, level, level floor, leaves). The floor is a function of the level
+    (``_level_floor``), so a caller stores level and floor only when the level changed: most steps
+    change neither. The received power is not an argument: only a leaving rUAV needs it, and loading
+    it every step (from the fast path's per-cell table) cost greedy evaluation 15 % (measured).
     """
     after = min(battery_wh + delta_wh, capacity_wh)
     if after < reserve_wh:
-        dt = (battery_wh - reserve_wh) / (consumption_w - pr) * 3600.0
-        return reserve_wh, 0, thr, pr * dt / 3600.0, t_s + dt
+        return reserve_wh, 0, thr, True
     if after < thr:
         lv = _level(after, level_wh, levels)
         thr = _level_floor(lv, level_wh)
-    return after, lv, thr, step_harvest_wh, -1.0
+    return after, lv, thr, False
+
+
+@njit(cache=True, inline="always")
+def _ruav_leave(battery_wh, pr, t_s, consumption_w, reserve_wh):
+    """An rUAV leaving in the step that starts at ``t_s`` with ``battery_wh``, at received power ``pr``: it
+    crosses the reserve at the interpolated time and harvests only until then (``sim.model.step``).
+
+    Returns (harvested_wh, leaving time in s).
+    """
+    dt = (battery_wh - reserve_wh) / (consumption_w - pr) * 3600.0
+    return pr * dt / 3600.0, t_s + dt
 
 
 @njit(cache=True, inline="always")
@@ -292,7 +336,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
      tour, tour_len, level_pow, cell_pow, action_pow, fp, ip, delta_tab, harv_tab, static_w) = W
     capacity_wh, consumption_w, reserve_wh, step_s, mu, nu = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5]
     wh_per_w = fp[8]
-    cols, levels, dwell, paper = ip[1], ip[2], ip[3], ip[4] != 0
+    cols, levels, dwell, tables = ip[1], ip[2], ip[3], ip[4] != TABLES_NONE
     n = battery0.shape[0]
     k = cells0.shape[0]
     na = action_pow[0] * N_ACTIONS
@@ -321,6 +365,8 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     acts = np.empty(k, dtype=np.int64)
     target = np.empty(k, dtype=np.int64)
     dropped = np.zeros(k, dtype=np.bool_)
+    pcell = np.empty(k, dtype=np.int64)
+    prs = np.empty(n)
     claimed = np.zeros(n, dtype=np.bool_)
     tour_pos = np.zeros(k, dtype=np.int64)
     dwell_count = np.zeros(k, dtype=np.int64)
@@ -377,7 +423,11 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
             # charger: exactly one draw, the fast path's.
             while True:
                 for j in range(k):
-                    acts[j] = HOVER if dropped[j] else avail[cur[j], _pick(rng.random(), n_avail[cur[j]])]
+                    if dropped[j]:
+                        acts[j] = HOVER
+                    else:
+                        c = cur[j]
+                        acts[j] = avail[c, _pick(rng.random(), n_avail[c])]
                     new[j] = next_cell[cur[j], acts[j]]
                 ok = True
                 for i in range(k):
@@ -574,40 +624,66 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                                 break
                     if nc >= 0:
                         rcell[i] = nc
-        # ---- energy at everyone's cells. `paper` (one charger, static rUAVs): the fast path's
-        # per-cell tables (paper_tables), so the numbers are the twin's bit for bit. Otherwise the summed
-        # power of the live chargers (index order) times T / 3600 (D: one multiplication, not a
-        # division per rUAV; the two differ in the last bit only). Leaving as in sim.model.step.
+        # ---- energy at everyone's cells: the summed power of the live chargers (index order) times
+        # T / 3600 (D: one multiplication, not a division per rUAV; the two differ in the last bit only).
+        # With `tables` (static rUAVs, nobody dropped out) the per-(joint-)cell tables of paper_tables hold
+        # those numbers (one charger: the twin's, bit for bit). Leaving as in sim.model.step.
         harvested = 0.0
         n_left = 0
+        n_pc = 0  # the live chargers' cells, in index order: once per step, not a test per rUAV and charger
+        for j in range(k):
+            if not dropped[j]:
+                pcell[n_pc] = cur[j]
+                n_pc += 1
+        use_tables = tables and not any_dropped
+        jc = 0
+        if use_tables:
+            for j in range(k):
+                jc += cur[j] * cell_pow[j]
+        elif not any_mobile:
+            # static rUAVs: every rUAV's summed power at once, charger by charger along the table's
+            # contiguous rows (the same sums in the same order), not a gather per rUAV (city-10x10: 3
+            # chargers, 20 rUAVs; measured in the commit message)
+            for i in range(n):
+                prs[i] = 0.0
+            for j in range(n_pc):
+                c = pcell[j]
+                for i in range(n):
+                    prs[i] += static_w[c, i]
         for i in range(n):
             if not live[i]:
                 continue
-            if paper:
-                pr = static_w[cur[0], i]
-                delta = delta_tab[cur[0], i]
-                step_harvest = harv_tab[cur[0], i]
+            if use_tables:
+                pr = -1.0  # loaded only if it leaves (see _ruav_step)
+                delta = delta_tab[jc, i]
+                step_harvest = harv_tab[jc, i]
             else:
                 pr = 0.0
                 if any_mobile:
-                    for j in range(k):
-                        if not dropped[j]:
-                            pr += pair_w[cur[j], rcell[i]]
-                else:  # static rUAVs: the same numbers from a [cells, n] table (one indirection less)
-                    for j in range(k):
-                        if not dropped[j]:
-                            pr += static_w[cur[j], i]
+                    for j in range(n_pc):
+                        pr += pair_w[pcell[j], rcell[i]]
+                else:  # static rUAVs: summed above
+                    pr = prs[i]
                 delta = (pr - consumption_w) * wh_per_w
                 step_harvest = pr * wh_per_w
-            b, lv, th, h, gone = _ruav_step(battery[i], lvl[i], thr[i], pr, delta, step_harvest, t_s, capacity_wh,
-                                            consumption_w, reserve_wh, level_wh, levels)
-            harvested += h
-            lsum += (lv - lvl[i]) * level_pow[i]
-            battery[i], lvl[i], thr[i] = b, lv, th
-            if gone >= 0.0:
-                out_ft[i] = gone
+            lv0 = lvl[i]  # a local: the compiler then knows an unchanged level is unchanged
+            b, lv, th, leaves = _ruav_step(battery[i], lv0, thr[i], delta, capacity_wh, reserve_wh, level_wh,
+                                           levels)
+            if leaves:
+                if use_tables:  # static rUAVs: the power the tables were made of
+                    pr = 0.0
+                    for j in range(n_pc):
+                        pr += static_w[pcell[j], i]
+                h, out_ft[i] = _ruav_leave(battery[i], pr, t_s, consumption_w, reserve_wh)
+                harvested += h
                 live[i] = False
                 n_left += 1
+            else:
+                harvested += step_harvest
+            battery[i] = b
+            if lv != lv0:  # rare (a level dropped, or it left): see _ruav_step
+                lsum += (lv - lv0) * level_pow[i]
+                lvl[i], thr[i] = lv, th
         t_s += step_s
         n_live -= n_left
         total += harvested
@@ -819,16 +895,20 @@ def _one_step(cell, battery, live, ft, lvl, thr, t_s, harvest_w, delta_tab, harv
     dsum = 0
     for i in range(battery.shape[0]):
         if live[i]:
-            b, lv, th, h, gone = _ruav_step(battery[i], lvl[i], thr[i], harvest_w[cell, i], delta_tab[cell, i],
-                                            harv_tab[cell, i], t_s, capacity_wh, consumption_w, reserve_wh,
-                                            level_wh, levels)
-            harvested += h
-            dsum += (lv - lvl[i]) * level_pow[i]
-            battery[i], lvl[i], thr[i] = b, lv, th
-            if gone >= 0.0:
-                ft[i] = gone
+            lv0 = lvl[i]  # a local: the compiler then knows an unchanged level is unchanged
+            b, lv, th, leaves = _ruav_step(battery[i], lv0, thr[i], delta_tab[cell, i], capacity_wh, reserve_wh,
+                                           level_wh, levels)
+            if leaves:
+                h, ft[i] = _ruav_leave(battery[i], harvest_w[cell, i], t_s, consumption_w, reserve_wh)
+                harvested += h
                 live[i] = False
                 n_left += 1
+            else:
+                harvested += harv_tab[cell, i]
+            battery[i] = b
+            if lv != lv0:  # rare (a level dropped, or it left): see _ruav_step
+                dsum += (lv - lv0) * level_pow[i]
+                lvl[i], thr[i] = lv, th
     return harvested, n_left, dsum
 
 
