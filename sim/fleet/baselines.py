@@ -5,6 +5,7 @@ The per-step rules (random, lowest-/most-battery-first, tour) are in ``sim.engin
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
@@ -98,6 +99,15 @@ def shortest_tour(members: list[int], ruav_cells: np.ndarray, cols: int) -> list
 
 def tours(ruav_cells: np.ndarray, cols: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     """int64 [K, n] rUAV indices of each charger's tour (-1 padded) and int64 [K] tour lengths."""
+    tour, length = _tours(tuple(int(c) for c in ruav_cells), int(cols), int(k))
+    return tour.copy(), length.copy()  # copies: the cached arrays stay as computed
+
+
+@functools.lru_cache(maxsize=64)
+def _tours(ruav_cells: tuple[int, ...], cols: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``tours``, once per rUAV layout: every evaluation builds the mission's arrays (model_arrays), and the
+    exact tours of city-10x10's groups took 8 ms of its ~250 ms random-policy evaluation (measured)."""
+    ruav_cells = np.array(ruav_cells, dtype=np.int64)
     n = len(ruav_cells)
     group = kmeans_groups(ruav_cells, cols, k)
     tour = np.full((k, n), -1, dtype=np.int64)
