@@ -938,6 +938,7 @@ def train_one_kernel(q, visits, eps, alpha_table, gamma, rng, W, out_mean_flying
     ft = np.empty(n)
     lvl = np.empty(n, dtype=np.int64)
     thr = np.empty(n)
+    alpha0 = alpha_table[0]  # held in a register: the stores into q could alias the table
     steps = 0
     for k in range(eps.shape[0]):
         e = eps[k]
@@ -965,7 +966,7 @@ def train_one_kernel(q, visits, eps, alpha_table, gamma, rng, W, out_mean_flying
             # The step that ends the episode does not bootstrap.
             target = reward + gamma * _max_q(q, s2, N_ACTIONS) if n_live > 0 else reward
             if n_alpha == 1:
-                alpha = alpha_table[0]
+                alpha = alpha0
             else:
                 v = visits[s, a]
                 alpha = alpha_table[v] if v < n_alpha else alpha_table[n_alpha - 1]
@@ -999,6 +1000,9 @@ def evaluate_one_kernel(kind, q, battery0, start_cell, rng, W, out_flying_min, o
     ft = np.empty(n)
     lvl = np.empty(n, dtype=np.int64)
     thr = np.empty(n)
+    # The table is fixed here, so a state's greedy action is worked out once, at its first visit (-1:
+    # not yet): one load a step instead of scanning the row (measured in the commit message).
+    greedy_of = np.full(q.shape[0] if kind == KIND_TABLE else 1, -1, dtype=np.int8)
     for ep in range(battery0.shape[0]):
         for i in range(n):
             battery[i] = battery0[ep, i]
@@ -1011,7 +1015,11 @@ def evaluate_one_kernel(kind, q, battery0, start_cell, rng, W, out_flying_min, o
         lsum = _init_levels(battery, level_wh, levels, level_pow, lvl, thr)
         while n_live > 0:
             if kind == KIND_TABLE:
-                a = _greedy(q, cell * cell_stride + lsum, N_ACTIONS, HOVER)
+                s = cell * cell_stride + lsum
+                a = greedy_of[s]
+                if a < 0:
+                    a = _greedy(q, s, N_ACTIONS, HOVER)
+                    greedy_of[s] = a
             elif kind == KIND_RANDOM:
                 a = avail[cell, _pick(rng.random(), n_avail[cell])]
             elif kind == KIND_STATIC:
