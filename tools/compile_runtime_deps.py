@@ -1,12 +1,13 @@
-"""Write the .pyc files of the companion's runtime dependencies (pymavlink, numpy, pyyaml) once, at
-install (``make .venv/.installed``).
+"""Write the .pyc files of the runtime dependencies every process imports (the companion's pymavlink,
+numpy, pyyaml; the offline half's numba and llvmlite) once, at install (``make .venv/.installed``).
 
 With PYTHONDONTWRITEBYTECODE set (as on the shared development machine) Python never caches them,
 so every process (the companion, the mock vehicle, the rUAV emulator, each test's) compiled
 pymavlink's 1 MB dialect module and numpy again at start-up: ~1 s of CPU and, on a loaded 2-core
 machine, ~5 s of wall time per process (measured: 5.2 s -> 0.6 s for ``from companion.mavlink
-import mavlink``). uv would compile every installed package (Ray and all: minutes); these three
-are the ones every process imports.
+import mavlink``); numba's import took 1.0 s of CPU in every `tuav train`, sweep and reproduce
+worker (0.4 s with its .pyc: `tuav train` 1.5 -> 0.6 s, measured). uv would compile every installed
+package (Ray and all: minutes); these five are the ones the processes import (~5 s at install).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import importlib
 import sys
 from pathlib import Path
 
-PACKAGES = ("pymavlink", "numpy", "yaml")
+PACKAGES = ("pymavlink", "numpy", "yaml", "numba", "llvmlite")
 
 
 def main() -> int:
