@@ -235,7 +235,7 @@ def format_table(rows: list[dict], when: str, total_wall_s: float | None, note: 
         if "not_flown" in r:
             lines.append(f"- Not flown: {r['scenario']} on {r['autopilot']}, batteries {r['batteries']}: "
                          f"{r['not_flown']}")
-    totals = scenario_totals(flown)
+    totals = scenario_totals(rows)  # a scenario with an unflown flight shows as failed
     lines += ["", "Per scenario (its flights together):", "",
               "| mission | autopilot | flights passed | harvest e2e Wh | model Wh | e2e / model - 1 | tolerance "
               "| outcome |",
