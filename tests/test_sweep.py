@@ -210,15 +210,20 @@ def _local_csv(tmp_path: Path, spec: Path) -> bytes:
     return (out / "results.csv").read_bytes()
 
 
+def _sigint_as_in_a_terminal() -> None:
+    """The sweep's SIGINT at its default, as a user's Ctrl-C finds it: a test run started in the
+    background (bash `cmd &`, as a CI script may be) ignores SIGINT, the children inherit the
+    SIG_IGN, and the sweep would rightly go on (two CI runs failed so: exit 0, not 130)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_interrupted_sweep_resumed_finishes_exactly_the_missing_points(tmp_path):
-    # 96 points of ~0.1 s on 2 workers: once the first is stored, ~5 s of work remain for the Ctrl-C
-    # to land in. (With 32 points a CI run once saw the whole sweep finish before this loop noticed
-    # its first point, on a machine busy with a second test and the sweep's own 3 processes.)
-    spec = _spec(tmp_path, "int", 12_000, 12)
+    spec = _spec(tmp_path, "int", 12_000, 4)
     points = expand(load_spec(spec))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "sim.cli", "sweep", str(spec), "--out", str(out), "--workers", "2",
-                             "--batch-size", "1", "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             "--batch-size", "1", "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=_sigint_as_in_a_terminal)
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None and not list((out / "points").glob("*.npz")):
