@@ -20,6 +20,11 @@ from tests.sitl_support import require_sitl
 BATTERIES_WH = (20.8, 20.5, 21.0)
 # 4x: the blackout (3 s of wall time: 12 vehicle s) ends well inside these short episodes
 PX4_SPEEDUP = 4.0
+# The blackout 50 vehicle s after PX4 is ready (~28 s into the episode, which ends after ~72 s): its
+# 12 s, the 2 s of stable link and the re-entry end ~30 s before the last rUAV leaves. (make faults'
+# 80 s lies in its longer episodes; here it put the re-entry at the episode's very end, and a CI run
+# ended the episode 1 s before it: "resumed at -".)
+PX4_BLACKOUT_AFTER_READY_S = 50.0
 
 
 @pytest.mark.sitl
@@ -34,7 +39,8 @@ def test_loss_and_latency_through_the_proxy_on_arducopter(tmp_path):
 @pytest.mark.sitl
 def test_blackout_through_the_proxy_on_px4_falls_back_to_hold_and_resumes(tmp_path):
     require_sitl("px4")
-    row = runs.blackout_run("px4", tmp_path, speedup=PX4_SPEEDUP, batteries_wh=BATTERIES_WH)
+    row = runs.blackout_run("px4", tmp_path, speedup=PX4_SPEEDUP, batteries_wh=BATTERIES_WH,
+                            after_ready_s=PX4_BLACKOUT_AFTER_READY_S)
     assert row["ok"], row["detail"]
     kinds = [(e.get("source"), e.get("event")) for e in row["out"]["e2e"]["events"]]
     assert ("proxy", "fault_blackout_start") in kinds and ("proxy", "fault_blackout_end") in kinds
