@@ -157,9 +157,6 @@ class DemoOptions:
     flavour: str = "px4"
     seed: int = 0
     speedup: float | None = None  # None: auto_speedup() for this seed's episode
-    # Free-running only: the mock's offboard-loss wall-clock floor (None: its default, 0.2 s); a fault
-    # run at a high speed-up lowers it to time the mock's fallback in vehicle time.
-    wall_floor_s: float | None = None
     faults: str | None = None
     signing_key_file: str | None = None
     policy_path: Path | None = None
@@ -474,8 +471,6 @@ def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, 
         mock_args += ["--faults", opt.faults]
     if opt.lockstep:  # ask the emulator (link 1) first, then the companion (link 0), which reads the emulator
         mock_args += ["--lockstep", "1,0", "--lockstep-step-s", f"{opt.lockstep_step_s:g}"]
-    if opt.wall_floor_s is not None:
-        mock_args += ["--loss-wall-floor-s", f"{opt.wall_floor_s:g}"]
     mock = children.start("mock", _tuav(*mock_args), plan.log_dir)
     return companion, emulator, mock
 
@@ -531,7 +526,7 @@ def collect(plan: DemoPlan, children: Children, status: dict, wall_s: float) -> 
             "mission": mission.name, "flavour": opt.flavour, "autopilot_sitl": opt.autopilot_sitl,
             "seed": opt.seed, "speedup": plan.speedup,
             "faults": opt.faults, "signing": bool(opt.signing_key_file), "policy": str(plan.policy),
-            "wall_floor_s": opt.wall_floor_s, "lockstep": opt.lockstep,
+            "lockstep": opt.lockstep,
             "battery_wh": [float(b) for b in plan.batteries],
             "start_cell": list(grid.cell_rowcol(plan.start_cell, mission.grid.cols)),
             "wall_s": round(wall_s, 2), "log_dir": str(plan.log_dir),
