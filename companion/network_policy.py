@@ -1,7 +1,9 @@
 """Network policies for fleets: the pickle-free ``.npz`` file, the observation and a numpy forward pass.
 
 A network policy is a multilayer perceptron (ReLU hidden layers) from docs/model.md's fleet observation to
-one head of 9 move values per charger. The joint move is chosen charger by charger in index order:
+one head of 9 move values per charger, optionally on top of a prior: most-battery-first's move of each
+charger gets ``bonus`` added to its value (a residual policy: with a zero network it is
+most-battery-first exactly). The joint move is chosen charger by charger in index order:
 each takes its head's best move among those the joint-move rule leaves it (on the grid, not an
 earlier charger's new cell, not a later charger's current cell, no swap with an earlier charger;
 a charger that dropped out hovers); ties go to hover, then to the lowest action index. This module
@@ -30,20 +32,31 @@ from companion.policy_file import check_fingerprint, write_npz_atomically
 
 FORMAT_NAME = "tuav-network-policy"
 FORMAT_VERSION = 1
-OBSERVATION = "fleet-v1"  # docs/model.md, "Fleets": per charger (row, col, live), per rUAV (battery, live, row, col)
+# The observations a network may take; each is a prefix of the next, so one array serves them all.
+# fleet-v1: docs/model.md, "Fleets": per charger (row, col, live), per rUAV (battery, live, row, col).
+# fleet-v2 (D): fleet-v1, then per rUAV the (row, col) it will be on during the coming step: a path
+# rUAV's next path cell (the mission and the step count give it), every other rUAV's current cell.
+# MODEL.md's observation shows where moving rUAVs are, not where they will be; issue 12 asks for a
+# learner that sees it.
+OBSERVATIONS = ("fleet-v1", "fleet-v2")
+OBSERVATION = "fleet-v2"  # what the learners write
 ACTIVATION = "relu"
+PRIORS = ("most-battery-first",)
 
 
-def observation_size(n_chargers: int, n_ruavs: int) -> int:
-    return 3 * n_chargers + 4 * n_ruavs
+def observation_size(n_chargers: int, n_ruavs: int, version: str = OBSERVATION) -> int:
+    return 3 * n_chargers + (4 if version == "fleet-v1" else 6) * n_ruavs
 
 
 def observation(rows: int, cols: int, capacity_wh: float, charger_cells, charger_live, ruav_cells, battery_wh,
-                ruav_live) -> np.ndarray:
-    """float64 [3K + 4n]: per charger its (row, col) scaled to [0, 1] and a live flag; per rUAV its battery
-    fraction B / capacity (0 once gone), a live flag and its (row, col) scaled to [0, 1]."""
+                ruav_live, ruav_next_cells=None) -> np.ndarray:
+    """float64 [3K + 6n] (fleet-v2; its first 3K + 4n entries are fleet-v1): per charger its (row, col)
+    scaled to [0, 1] and a live flag; per rUAV its battery fraction B / capacity (0 once gone), a live
+    flag and its (row, col) scaled to [0, 1]; then per rUAV the scaled (row, col) of
+    ``ruav_next_cells`` (default: the current cells)."""
     rs, cs = max(1, rows - 1), max(1, cols - 1)
     k, n = len(charger_cells), len(ruav_cells)
+    nxt = ruav_cells if ruav_next_cells is None else ruav_next_cells
     out = np.empty(observation_size(k, n))
     for j in range(k):
         out[3 * j] = (charger_cells[j] // cols) / rs
@@ -55,7 +68,66 @@ def observation(rows: int, cols: int, capacity_wh: float, charger_cells, charger
         out[o + 4 * i + 1] = 1.0 if ruav_live[i] else 0.0
         out[o + 4 * i + 2] = (ruav_cells[i] // cols) / rs
         out[o + 4 * i + 3] = (ruav_cells[i] % cols) / cs
+    o += 4 * n
+    for i in range(n):
+        out[o + 2 * i] = (nxt[i] // cols) / rs
+        out[o + 2 * i + 1] = (nxt[i] % cols) / cs
     return out
+
+
+def _obs_cells(rows: int, cols: int, obs: np.ndarray, first: int, count: int, stride: int) -> np.ndarray:
+    """Cells read back from the scaled (row, col) pairs at ``first + stride * i`` of observations [m, ...]."""
+    r = np.rint(obs[:, first:first + stride * count:stride] * max(1, rows - 1)).astype(np.int64)
+    c = np.rint(obs[:, first + 1:first + 1 + stride * count:stride] * max(1, cols - 1)).astype(np.int64)
+    return r * cols + c
+
+
+def most_battery_first_moves(rows: int, cols: int, next_cell: np.ndarray, n_chargers: int, n_ruavs: int,
+                             obs: np.ndarray) -> np.ndarray:
+    """int [m, K]: the move most-battery-first takes from each observation [m, >= 3K + 4n] (the engine's
+    rule, on a batch: each live charger in index order claims the live unclaimed rUAV of most battery
+    and takes the move closest to its cell, Chebyshev then Euclidean, ties the lower action, among the
+    moves the joint-move rule leaves it; hover when nothing is better). A network's prior, and the
+    DQfD learner's labels (tests check it against the engine's own moves)."""
+    m = obs.shape[0]
+    k, n = n_chargers, n_ruavs
+    cur = _obs_cells(rows, cols, obs, 0, k, 3)
+    dropped = obs[:, 2:3 * k:3] < 0.5
+    rcell = _obs_cells(rows, cols, obs, 3 * k + 2, n, 4)
+    battery = obs[:, 3 * k:3 * k + 4 * n:4]
+    live = obs[:, 3 * k + 1:3 * k + 4 * n:4] > 0.5
+    free = live.copy()
+    rows_idx = np.arange(m)
+    new = cur.copy()
+    acts = np.full((m, k), grid.HOVER, dtype=np.int64)
+
+    def dist_key(cell, tgt):
+        dr = np.abs(cell // cols - tgt // cols)
+        dc = np.abs(cell % cols - tgt % cols)
+        return np.maximum(dr, dc) * 1_000_000 + dr * dr + dc * dc
+
+    for j in range(k):
+        active = ~dropped[:, j] & free.any(axis=1)
+        ti = np.where(free, battery, -np.inf).argmax(axis=1)  # the first of the largest
+        free[rows_idx[active], ti[active]] = False
+        tgt = rcell[rows_idx, ti]
+        best_d = dist_key(cur[:, j], tgt)
+        best_a = np.full(m, grid.HOVER, dtype=np.int64)
+        for a in range(grid.N_ACTIONS):
+            nc = next_cell[cur[:, j], a]
+            ok = nc >= 0
+            for o in range(k):
+                if o < j:
+                    ok &= (new[:, o] != nc) & ~((nc == cur[:, o]) & (new[:, o] == cur[:, j]))
+                if o > j:
+                    ok &= cur[:, o] != nc
+            d = dist_key(np.where(ok, nc, 0), tgt)
+            better = ok & active & (d < best_d)
+            best_d = np.where(better, d, best_d)
+            best_a = np.where(better, a, best_a)
+        acts[:, j] = best_a
+        new[:, j] = next_cell[cur[:, j], best_a]
+    return acts
 
 
 @dataclass(frozen=True)
@@ -69,9 +141,16 @@ class NetworkPolicy:
     def layer_sizes(self) -> list[int]:
         return [self.weights[0].shape[0]] + [w.shape[1] for w in self.weights[0::2]]
 
+    @property
+    def prior_bonus(self) -> float:
+        """The value added to most-battery-first's move of each charger (0: no prior)."""
+        prior = self.meta.get("architecture", {}).get("prior")
+        return float(prior["bonus"]) if prior else 0.0
+
     def forward(self, obs: np.ndarray) -> np.ndarray:
-        """[..., 9K] move values of each charger's head, for one observation or a batch."""
-        h = np.asarray(obs, dtype=np.float64)
+        """[..., 9K] move values of each charger's head (the prior not included), for one observation or a
+        batch; an observation longer than the network's input (fleet-v2 for a fleet-v1 network) is cut."""
+        h = np.asarray(obs, dtype=np.float64)[..., :self.layer_sizes[0]]
         n_layers = len(self.weights) // 2
         for li in range(n_layers):
             h = h @ self.weights[2 * li] + self.weights[2 * li + 1]
@@ -79,10 +158,24 @@ class NetworkPolicy:
                 h = np.maximum(h, 0.0)
         return h
 
-    def choose(self, obs: np.ndarray, charger_cells, dropped, next_cell: np.ndarray) -> list[int]:
-        """The joint move (one action per charger) for one observation, by the joint-move rule."""
-        return choose_joint(self.forward(obs).reshape(self.n_chargers, grid.N_ACTIONS), charger_cells, dropped,
-                            next_cell)
+    def values(self, obs: np.ndarray, rows: int, cols: int, next_cell: np.ndarray, n_ruavs: int) -> np.ndarray:
+        """[K, 9] move values for one observation, the prior's bonus included."""
+        v = self.forward(obs).reshape(self.n_chargers, grid.N_ACTIONS)
+        if self.prior_bonus > 0.0:
+            prior = most_battery_first_moves(rows, cols, next_cell, self.n_chargers, n_ruavs,
+                                             np.asarray(obs, dtype=np.float64)[None, :])[0]
+            v[np.arange(self.n_chargers), prior] += self.prior_bonus
+        return v
+
+    def choose(self, obs: np.ndarray, charger_cells, dropped, next_cell: np.ndarray, rows: int = 0, cols: int = 0,
+               n_ruavs: int = 0) -> list[int]:
+        """The joint move (one action per charger) for one observation, by the joint-move rule (a network
+        with a prior needs the grid's ``rows``, ``cols`` and the mission's ``n_ruavs``)."""
+        if self.prior_bonus > 0.0:
+            values = self.values(obs, rows, cols, next_cell, n_ruavs)
+        else:
+            values = self.forward(obs).reshape(self.n_chargers, grid.N_ACTIONS)
+        return choose_joint(values, charger_cells, dropped, next_cell)
 
 
 def choose_joint(values: np.ndarray, charger_cells, dropped, next_cell: np.ndarray) -> list[int]:
@@ -117,19 +210,25 @@ def weights_sha256(weights) -> str:
     return h.hexdigest()
 
 
-def architecture_of(weights, n_chargers: int) -> dict[str, Any]:
+def architecture_of(weights, n_chargers: int, observation_name: str = "fleet-v1",
+                    prior_bonus: float = 0.0) -> dict[str, Any]:
     sizes = [int(weights[0].shape[0])] + [int(w.shape[1]) for w in weights[0::2]]
-    return {"kind": "mlp", "layers": sizes, "activation": ACTIVATION, "heads": n_chargers,
-            "head_size": grid.N_ACTIONS, "observation": OBSERVATION}
+    arch = {"kind": "mlp", "layers": sizes, "activation": ACTIVATION, "heads": n_chargers,
+            "head_size": grid.N_ACTIONS, "observation": observation_name}
+    if prior_bonus > 0.0:
+        arch["prior"] = {"policy": "most-battery-first", "bonus": float(prior_bonus)}
+    return arch
 
 
 def save_network_policy(path: str | Path, network: NetworkPolicy, mission, training: dict[str, Any]) -> Path:
     """Write atomically (temp file + rename)."""
     weights = [np.ascontiguousarray(w, dtype=np.float64) for w in network.weights]
-    arch = architecture_of(weights, mission.n_chargers)
-    if arch["layers"][0] != observation_size(mission.n_chargers, mission.n_ruavs) or \
-            arch["layers"][-1] != grid.N_ACTIONS * mission.n_chargers:
-        raise ValueError(f"network layers {arch['layers']} do not fit mission {mission.name}")
+    sizes = {observation_size(mission.n_chargers, mission.n_ruavs, v): v for v in OBSERVATIONS}
+    n_in = int(weights[0].shape[0])
+    if n_in not in sizes or int(weights[-1].shape[0]) != grid.N_ACTIONS * mission.n_chargers:
+        raise ValueError(f"network of {n_in} inputs and {weights[-1].shape[0]} outputs does not fit mission "
+                         f"{mission.name}")
+    arch = architecture_of(weights, mission.n_chargers, sizes[n_in], network.prior_bonus)
     meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "mission": mission.name,
             "fingerprint": mission.fingerprint(), "architecture": arch, "weights_sha256": weights_sha256(weights),
             "training": training}
@@ -176,10 +275,17 @@ def load_network_policy(path: str | Path, mission=None) -> NetworkPolicy:
     layers = arch.get("layers") if isinstance(arch, dict) else None
     if not (isinstance(layers, list) and len(layers) >= 2 and all(isinstance(x, int) and x > 0 for x in layers)):
         raise UserError(f"{p}: architecture.layers must be a list of positive sizes, got {layers!r}")
-    if arch.get("activation") != ACTIVATION or arch.get("observation") != OBSERVATION or \
+    if arch.get("activation") != ACTIVATION or arch.get("observation") not in OBSERVATIONS or \
             arch.get("kind") != "mlp" or arch.get("head_size") != grid.N_ACTIONS:
         raise UserError(f"{p}: architecture {arch!r} is not one this companion runs (mlp, {ACTIVATION}, "
-                        f"observation {OBSERVATION}, heads of {grid.N_ACTIONS})")
+                        f"observation one of {', '.join(OBSERVATIONS)}, heads of {grid.N_ACTIONS})")
+    prior = arch.get("prior")
+    if prior is not None:
+        bonus = prior.get("bonus") if isinstance(prior, dict) else None
+        if not (isinstance(prior, dict) and prior.get("policy") in PRIORS and set(prior) == {"policy", "bonus"}
+                and isinstance(bonus, float) and np.isfinite(bonus) and bonus > 0.0):
+            raise UserError(f"{p}: architecture.prior {prior!r} is not one this companion runs (expected "
+                            f"{{'policy': one of {', '.join(PRIORS)}, 'bonus': a positive number}})")
     weights = []
     for li in range(len(layers) - 1):
         for name, shape in ((f"w{li}", (layers[li], layers[li + 1])), (f"b{li}", (layers[li + 1],))):
@@ -208,7 +314,7 @@ def load_network_policy(path: str | Path, mission=None) -> NetworkPolicy:
 
 def check_network_matches(policy: NetworkPolicy, mission) -> None:
     check_fingerprint(policy.path, policy.meta, mission)
-    size = observation_size(mission.n_chargers, mission.n_ruavs)
+    size = observation_size(mission.n_chargers, mission.n_ruavs, policy.meta["architecture"]["observation"])
     if policy.layer_sizes[0] != size or policy.n_chargers != mission.n_chargers:
         raise UserError(f"{policy.path}: network takes {policy.layer_sizes[0]} inputs and {policy.n_chargers} heads, "
                         f"mission {mission.source} has {size} and {mission.n_chargers}")

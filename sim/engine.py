@@ -326,11 +326,14 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     the Q-learning update of ``q`` after every step (no bootstrap on the last step), the learning
     rate ``alpha_table[visits]`` as in ``train_one_kernel``.
 
-    KIND_NETWORK: the MLP in ``net_params`` (flat: per layer W [in, out] row-major, then b [out]) with
-    layer sizes ``net_sizes``, ReLU between layers, one head of N_ACTIONS per charger, the joint move chosen
-    as in ``companion.network_policy.choose_joint``; with ``eps`` > 0 epsilon-greedy (exploration
-    as the random policy). With ``rec_obs`` of T + 1 rows the observation at each step's start (and
-    after the last step) is recorded.
+    KIND_NETWORK: the MLP in ``net_params`` (flat: per layer W [in, out] row-major, then b [out]; one
+    more number after them is a prior's bonus, see ``net_flat``) with layer sizes ``net_sizes``, ReLU
+    between layers, one head of N_ACTIONS per charger, reading the first ``net_sizes[0]`` entries of
+    the fleet-v2 observation; with a bonus, most-battery-first's move of each charger (its joint move,
+    computed first) gets it added; the joint move chosen as in
+    ``companion.network_policy.choose_joint``; with ``eps`` > 0 epsilon-greedy (exploration as the
+    random policy). With ``rec_obs`` of T + 1 rows the first ``rec_obs.shape[1]`` entries of the
+    observation at each step's start (and after the last step) are recorded.
     """
     (pair_w, next_cell, avail, n_avail, ruav_cells, mob_kind, path, path_len, every, walk_p, dropout_step,
      tour, tour_len, level_pow, cell_pow, action_pow, fp, ip, delta_tab, harv_tab, static_w) = W
@@ -373,11 +376,19 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     rows = ip[0]
     rs = max(1, rows - 1)
     cs = max(1, cols - 1)
-    n_obs = 3 * k + 4 * n
+    n_obs = 3 * k + 6 * n  # fleet-v2 (companion.network_policy.observation)
     obs = np.zeros(n_obs)
+    n_rec_obs = rec_obs.shape[1]
     widest = 1
+    net_len = 0
     for li in range(net_sizes.shape[0]):
         widest = max(widest, net_sizes[li])
+        if li > 0:
+            net_len += net_sizes[li - 1] * net_sizes[li] + net_sizes[li]
+    prior_bonus = 0.0
+    if kind == KIND_NETWORK and net_params.shape[0] > net_len:
+        prior_bonus = net_params[net_len]
+    prior = np.full(k, HOVER, dtype=np.int64)
     h_in = np.zeros(widest)
     h_out = np.zeros(widest)
     allowed = np.zeros(N_ACTIONS, dtype=np.bool_)
@@ -415,8 +426,14 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 obs[3 * k + 4 * i + 1] = 1.0 if live[i] else 0.0
                 obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
                 obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
+                nc = rcell[i]  # fleet-v2: the cell during this step (a path's next; the rest stay or walk unseen)
+                if live[i] and mob_kind[i] == MOB_PATH:
+                    nc = path[i, (t // every[i]) % path_len[i]]
+                obs[3 * k + 4 * n + 2 * i] = (nc // cols) / rs
+                obs[3 * k + 4 * n + 2 * i + 1] = (nc % cols) / cs
             if record_obs:
-                rec_obs[t, :] = obs
+                for x in range(n_rec_obs):
+                    rec_obs[t, x] = obs[x]
         if kind == KIND_RANDOM or explore:
             # Uniform over the available joint moves: each live charger uniform over its on-grid
             # moves, redrawn until the joint move is available (rejection keeps it uniform). One
@@ -467,51 +484,8 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 x //= N_ACTIONS
             for j in range(k):
                 new[j] = next_cell[cur[j], acts[j]]
-        elif kind == KIND_NETWORK:
-            for x in range(n_obs):
-                h_in[x] = obs[x]
-            off = 0
-            n_layers = net_sizes.shape[0] - 1
-            for li in range(n_layers):
-                d_in = net_sizes[li]
-                d_out = net_sizes[li + 1]
-                for o in range(d_out):
-                    h_out[o] = net_params[off + d_in * d_out + o]
-                for x in range(d_in):
-                    hx = h_in[x]
-                    if hx != 0.0:
-                        base = off + x * d_out
-                        for o in range(d_out):
-                            h_out[o] += hx * net_params[base + o]
-                off += d_in * d_out + d_out
-                for o in range(d_out):
-                    h_in[o] = max(h_out[o], 0.0) if li < n_layers - 1 else h_out[o]
-            # h_in[9j + a]: charger j's value of move a; the joint-move rule in index order
-            for j in range(k):
-                if dropped[j]:
-                    acts[j] = HOVER
-                    new[j] = cur[j]
-                    continue
-                best = -np.inf
-                for a in range(N_ACTIONS):
-                    nc = next_cell[cur[j], a]
-                    ok = nc >= 0
-                    for o in range(k):
-                        if o < j and (new[o] == nc or (nc == cur[o] and new[o] == cur[j])):
-                            ok = False
-                        if o > j and cur[o] == nc:
-                            ok = False
-                    allowed[a] = ok
-                    if ok and h_in[N_ACTIONS * j + a] > best:
-                        best = h_in[N_ACTIONS * j + a]
-                best_a = HOVER
-                if not (allowed[HOVER] and h_in[N_ACTIONS * j + HOVER] == best):
-                    for a in range(N_ACTIONS):
-                        if allowed[a] and h_in[N_ACTIONS * j + a] == best:
-                            best_a = a
-                            break
-                acts[j] = best_a
-                new[j] = next_cell[cur[j], best_a]
+        elif kind == KIND_NETWORK and prior_bonus == 0.0:
+            pass  # chosen below, after the prior (if any)
         elif kind == KIND_STATIC:
             for j in range(k):
                 acts[j] = HOVER
@@ -551,7 +525,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                             tour_pos[j] = (tour_pos[j] + 1) % tour_len[j]
                             dwell_count[j] = 0
             else:
-                most = kind == KIND_MOST_FIRST
+                most = kind == KIND_MOST_FIRST or kind == KIND_NETWORK  # a network's prior: most-battery-first
                 for i in range(n):
                     claimed[i] = False
                 for j in range(k):
@@ -600,6 +574,55 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                         if dwell_count[j] >= dwell:
                             dwell_count[j] = 0
                             tour_pos[j] = (tour_pos[j] + 1) % tour_len[j]
+        if kind == KIND_NETWORK and not explore:
+            for j in range(k):
+                prior[j] = acts[j]  # most-battery-first's joint move when there is a prior (D)
+            for x in range(net_sizes[0]):
+                h_in[x] = obs[x]
+            off = 0
+            n_layers = net_sizes.shape[0] - 1
+            for li in range(n_layers):
+                d_in = net_sizes[li]
+                d_out = net_sizes[li + 1]
+                for o in range(d_out):
+                    h_out[o] = net_params[off + d_in * d_out + o]
+                for x in range(d_in):
+                    hx = h_in[x]
+                    if hx != 0.0:
+                        base = off + x * d_out
+                        for o in range(d_out):
+                            h_out[o] += hx * net_params[base + o]
+                off += d_in * d_out + d_out
+                for o in range(d_out):
+                    h_in[o] = max(h_out[o], 0.0) if li < n_layers - 1 else h_out[o]
+            # h_in[9j + a]: charger j's value of move a; the joint-move rule in index order
+            for j in range(k):
+                if dropped[j]:
+                    acts[j] = HOVER
+                    new[j] = cur[j]
+                    continue
+                best = -np.inf
+                for a in range(N_ACTIONS):
+                    nc = next_cell[cur[j], a]
+                    ok = nc >= 0
+                    for o in range(k):
+                        if o < j and (new[o] == nc or (nc == cur[o] and new[o] == cur[j])):
+                            ok = False
+                        if o > j and cur[o] == nc:
+                            ok = False
+                    allowed[a] = ok
+                    if prior_bonus > 0.0 and a == prior[j]:
+                        h_in[N_ACTIONS * j + a] += prior_bonus
+                    if ok and h_in[N_ACTIONS * j + a] > best:
+                        best = h_in[N_ACTIONS * j + a]
+                best_a = HOVER
+                if not (allowed[HOVER] and h_in[N_ACTIONS * j + HOVER] == best):
+                    for a in range(N_ACTIONS):
+                        if allowed[a] and h_in[N_ACTIONS * j + a] == best:
+                            best_a = a
+                            break
+                acts[j] = best_a
+                new[j] = next_cell[cur[j], best_a]
         ja = acts[0]
         for j in range(1, k):
             ja = ja * N_ACTIONS + acts[j]
@@ -740,7 +763,10 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
             obs[3 * k + 4 * i + 1] = 0.0
             obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
             obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
-        rec_obs[t, :] = obs
+            obs[3 * k + 4 * n + 2 * i] = (rcell[i] // cols) / rs  # all gone: nobody moves
+            obs[3 * k + 4 * n + 2 * i + 1] = (rcell[i] % cols) / cs
+        for x in range(n_rec_obs):
+            rec_obs[t, x] = obs[x]
     return t, total
 
 
@@ -826,11 +852,14 @@ def train_kernel(q, visits, eps, alpha_table, gamma, rng, listed_cells, W, out_m
     return steps
 
 
-def net_flat(weights) -> tuple[np.ndarray, np.ndarray]:
-    """A network's weights as the kernels take them: flat parameters and layer sizes."""
+def net_flat(weights, prior_bonus: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """A network's weights as the kernels take them: flat parameters (with a prior, its bonus appended)
+    and layer sizes."""
     sizes = [weights[0].shape[0]] + [w.shape[1] for w in weights[0::2]]
-    flat = np.concatenate([np.ascontiguousarray(w, dtype=np.float64).ravel() for w in weights])
-    return flat, np.array(sizes, dtype=np.int64)
+    parts = [np.ascontiguousarray(w, dtype=np.float64).ravel() for w in weights]
+    if prior_bonus > 0.0:
+        parts.append(np.array([prior_bonus]))
+    return np.concatenate(parts), np.array(sizes, dtype=np.int64)
 
 
 NO_NET = (np.zeros(1), np.zeros(1, dtype=np.int64))

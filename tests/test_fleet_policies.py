@@ -18,8 +18,11 @@ from companion.mission import load_mission
 from companion.network_policy import (
     FORMAT_NAME,
     NetworkPolicy,
+    architecture_of,
     load_network_policy,
+    most_battery_first_moves,
     observation,
+    observation_size,
     save_network_policy,
     weights_sha256,
 )
@@ -44,11 +47,13 @@ MOBILE = load_mission(CONFIGS / "mobile-5x5.yaml")
 SCEN1 = load_mission(CONFIGS / "scenario-1.yaml")
 
 
-def _net(mission, seed=0, hidden=(16, 16)) -> NetworkPolicy:
+def _net(mission, seed=0, hidden=(16, 16), obs="fleet-v1", prior_bonus=0.0, scale=1.0) -> NetworkPolicy:
     k, n = mission.n_chargers, mission.n_ruavs
-    w = dqn.init_weights([3 * k + 4 * n, *hidden, 9 * k], np.random.default_rng(seed))
+    w = dqn.init_weights([observation_size(k, n, obs), *hidden, 9 * k], np.random.default_rng(seed))
     w = [x + np.random.default_rng(seed + 1).normal(scale=0.1, size=x.shape) for x in w]  # nonzero biases too
-    return NetworkPolicy(tuple(w), k, {})
+    w[-2] *= scale
+    w[-1] *= scale
+    return NetworkPolicy(tuple(w), k, {"architecture": architecture_of(w, k, obs, prior_bonus)})
 
 
 # ---------------------------------------------------------------- tables
@@ -82,26 +87,38 @@ def test_table_limit_is_a_clear_error():
 # ---------------------------------------------------------------- network policies
 
 
+NETS = {"fleet-v1": {}, "fleet-v2": {"obs": "fleet-v2"},
+        # small network values beside a prior: the joint move is sometimes the prior's, sometimes not
+        "fleet-v2+prior": {"obs": "fleet-v2", "prior_bonus": 0.3, "scale": 0.3}}
+
+
+@pytest.mark.parametrize("variant", list(NETS))
 @pytest.mark.parametrize("mission", [FLEET, PAIR, MOBILE], ids=lambda m: m.name)
-def test_companion_forward_pass_is_the_engines_twin(mission):
+def test_companion_forward_pass_is_the_engines_twin(mission, variant):
     """The engine flies the network; the companion's numpy pass, fed the same observations, picks the
     same joint move at every step, and its values match the float64 forward pass."""
-    net = _net(mission)
+    net = _net(mission, **NETS[variant])
     fa = fe.fleet_arrays(mission)
     cond = sample_fleet_conditions(mission, 3, 5)
+    followed = deviated = 0
     for e in range(cond.n_episodes):
         rec = record_episode(fa, fe.KIND_NETWORK, np.zeros((1, 1)), cond.battery_wh[e], cond.start_cells[e],
-                             int(cond.keys[e]), np.random.default_rng(0), net=fe.net_flat(net.weights))
+                             int(cond.keys[e]), np.random.default_rng(0), net=fe.net_flat(net.weights, net.prior_bonus))
         s = ref.initial_state(fa, cond.battery_wh[e], cond.start_cells[e], int(cond.keys[e]))
         for t, ja in enumerate(rec["joint_action"]):
             drop = ref.dropped(fa, s)
             obs = observation(fa.rows, fa.cols, fa.capacity_wh, s.charger_cells, ~drop, s.ruav_cells, s.battery_wh,
-                              s.live)
+                              s.live, ref.next_ruav_cells(fa, s))
             np.testing.assert_array_equal(obs, ref.observation(fa, s))
-            acts = net.choose(obs, s.charger_cells, drop, fa.next_cell)
+            acts = net.choose(obs, s.charger_cells, drop, fa.next_cell, fa.rows, fa.cols, fa.n_ruavs)
             assert ref.joint_action(acts) == ja, f"step {t}"
+            prior = most_battery_first_moves(fa.rows, fa.cols, fa.next_cell, fa.n_chargers, fa.n_ruavs, obs[None])[0]
+            followed += ref.joint_action(prior) == ja
+            deviated += ref.joint_action(prior) != ja
             ref.step(fa, s, int(ja))
         assert s.done
+    if net.prior_bonus > 0.0:  # the case is one that tests both branches
+        assert followed > 0 and deviated > 0, (followed, deviated)
 
 
 def test_network_file_round_trip(tmp_path):

@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from companion.errors import UserError
+from companion import network_policy
 from companion.network_policy import NetworkPolicy, architecture_of
 from sim.fleet import dqn
 from sim.fleet import engine as fe
@@ -60,56 +61,13 @@ SPREAD_BATCH = 256  # spread states per gradient step (the margin loss only)
 
 def _obs_cells(fa: fe.FleetArrays, obs: np.ndarray, first: int, count: int, stride: int) -> np.ndarray:
     """Cells read back from the scaled (row, col) pairs at ``first + stride * i`` of the observations."""
-    rows = np.rint(obs[:, first:first + stride * count:stride] * max(1, fa.rows - 1)).astype(np.int64)
-    cols = np.rint(obs[:, first + 1:first + 1 + stride * count:stride] * max(1, fa.cols - 1)).astype(np.int64)
-    return rows * fa.cols + cols
+    return network_policy._obs_cells(fa.rows, fa.cols, obs, first, count, stride)
 
 
 def most_battery_first_actions(fa: fe.FleetArrays, obs: np.ndarray) -> np.ndarray:
-    """int [m, K]: the move most-battery-first takes from each observation (the engine's rule, on a batch:
-    each live charger in index order claims the live unclaimed rUAV of most battery and takes the
-    move closest to its cell, Chebyshev then Euclidean, ties the lower action, among the moves the
-    joint-move rule leaves it; hover when nothing is better). The demonstrator's label for any state
-    the learner visits (tests check it against the engine's own moves)."""
-    m = obs.shape[0]
-    k, n = fa.n_chargers, fa.n_ruavs
-    cur = _obs_cells(fa, obs, 0, k, 3)
-    dropped = obs[:, 2:3 * k:3] < 0.5
-    rcell = _obs_cells(fa, obs, 3 * k + 2, n, 4)
-    battery = obs[:, 3 * k:3 * k + 4 * n:4]
-    live = obs[:, 3 * k + 1:3 * k + 4 * n:4] > 0.5
-    free = live.copy()
-    rows_idx = np.arange(m)
-    new = cur.copy()
-    acts = np.full((m, k), 4, dtype=np.int64)
-
-    def dist_key(cell, tgt):
-        dr = np.abs(cell // fa.cols - tgt // fa.cols)
-        dc = np.abs(cell % fa.cols - tgt % fa.cols)
-        return np.maximum(dr, dc) * 1_000_000 + dr * dr + dc * dc
-
-    for j in range(k):
-        active = ~dropped[:, j] & free.any(axis=1)
-        ti = np.where(free, battery, -np.inf).argmax(axis=1)  # the first of the largest
-        free[rows_idx[active], ti[active]] = False
-        tgt = rcell[rows_idx, ti]
-        best_d = dist_key(cur[:, j], tgt)
-        best_a = np.full(m, 4, dtype=np.int64)
-        for a in range(9):
-            nc = fa.next_cell[cur[:, j], a]
-            ok = nc >= 0
-            for o in range(k):
-                if o < j:
-                    ok &= (new[:, o] != nc) & ~((nc == cur[:, o]) & (new[:, o] == cur[:, j]))
-                if o > j:
-                    ok &= cur[:, o] != nc
-            d = dist_key(np.where(ok, nc, 0), tgt)
-            better = ok & active & (d < best_d)
-            best_d = np.where(better, d, best_d)
-            best_a = np.where(better, a, best_a)
-        acts[:, j] = best_a
-        new[:, j] = fa.next_cell[cur[:, j], best_a]
-    return acts
+    """int [m, K]: the move most-battery-first takes from each observation
+    (``companion.network_policy.most_battery_first_moves``): the demonstrator's label for any state."""
+    return network_policy.most_battery_first_moves(fa.rows, fa.cols, fa.next_cell, fa.n_chargers, fa.n_ruavs, obs)
 
 
 def demonstrations(fa: fe.FleetArrays, mission, rng: np.random.Generator, count: int, kind: int):

@@ -171,13 +171,15 @@ def next_masks(fa: fe.FleetArrays, obs: np.ndarray) -> np.ndarray:
     return mask
 
 
-def greedy_mean_flying_min(fa: fe.FleetArrays, weights, battery, cells, keys, kind: int = fe.KIND_NETWORK) -> float:
-    """Mean flying time (min) of the greedy network (or of the baseline ``kind``, weights None)."""
+def greedy_mean_flying_min(fa: fe.FleetArrays, weights, battery, cells, keys, kind: int = fe.KIND_NETWORK,
+                           prior_bonus: float = 0.0) -> float:
+    """Mean flying time (min) of the greedy network (with a prior's bonus), or of the baseline ``kind``
+    (weights None)."""
     e = battery.shape[0]
     ft = np.empty((e, fa.n_ruavs))
     hv = np.empty(e)
     st = np.empty(e, dtype=np.int64)
-    flat, sizes = fe.NO_NET if weights is None else fe.net_flat(weights)
+    flat, sizes = fe.NO_NET if weights is None else fe.net_flat(weights, prior_bonus)
     fe.evaluate_kernel(kind, np.zeros((1, 1)), battery, cells, keys, np.random.default_rng(0),
                        fe.kernel_args(fa), ft, hv, st, flat, sizes)
     return float(ft.mean())
@@ -187,22 +189,22 @@ class EpisodeBatches:
     """Up to ``EPISODES_PER_COLLECT`` episodes of a network at a time, stepped by the compiled engine
     (``collect_kernel``) into these arrays: row r of ``obs`` is the observation before step r."""
 
-    def __init__(self, fa: fe.FleetArrays, mission):
+    def __init__(self, fa: fe.FleetArrays, mission, n_obs: int | None = None):
         self.fa, self.mission = fa, mission
         self.t_max = fa.max_steps()
         self.W = fe.kernel_args(fa)
         rows = EPISODES_PER_COLLECT * (self.t_max + 1)
-        self.obs = np.zeros((rows, 3 * fa.n_chargers + 4 * fa.n_ruavs))
+        self.obs = np.zeros((rows, 3 * fa.n_chargers + 4 * fa.n_ruavs if n_obs is None else n_obs))
         self.action = np.zeros(rows, dtype=np.int64)
         self.reward = np.zeros(rows)
         self.done = np.zeros(rows, dtype=np.bool_)
         self.steps = np.zeros(EPISODES_PER_COLLECT, dtype=np.int64)
         self.flying_min = np.zeros((EPISODES_PER_COLLECT, fa.n_ruavs))
 
-    def collect(self, weights, eps: float, count: int, env_rng, explore_rng) -> int:
+    def collect(self, weights, eps: float, count: int, env_rng, explore_rng, prior_bonus: float = 0.0) -> int:
         """``count`` new episodes with exploration ``eps``; returns the rows used."""
         battery, cells, keys = _episodes(self.fa, self.mission, env_rng, count)
-        flat, net_sizes = fe.net_flat(weights)
+        flat, net_sizes = fe.net_flat(weights, prior_bonus)
         return fe.collect_kernel(flat, net_sizes, eps, battery, cells, keys, explore_rng, self.W, self.t_max,
                                  self.obs, self.action, self.reward, self.done, self.steps[:count],
                                  self.flying_min[:count])
@@ -211,14 +213,14 @@ class EpisodeBatches:
 class GreedyCurve:
     """The greedy network's evaluations on fixed episodes during training, and the best network so far."""
 
-    def __init__(self, fa: fe.FleetArrays, eval_cond, weights):
-        self.fa, self.cond = fa, eval_cond
+    def __init__(self, fa: fe.FleetArrays, eval_cond, weights, prior_bonus: float = 0.0):
+        self.fa, self.cond, self.prior_bonus = fa, eval_cond, prior_bonus
         self.x: list[int] = []
         self.y: list[float] = []
         self.best_score, self.best_weights = -np.inf, [w.copy() for w in weights]
 
     def evaluate(self, episode: int, weights) -> None:
-        score = greedy_mean_flying_min(self.fa, weights, *self.cond)
+        score = greedy_mean_flying_min(self.fa, weights, *self.cond, prior_bonus=self.prior_bonus)
         self.x.append(episode)
         self.y.append(score)
         if score > self.best_score:

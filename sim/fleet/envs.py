@@ -2,8 +2,9 @@
 env with a ``MultiDiscrete`` joint action. Both step the plain-Python fleet model (sim/fleet/reference.py,
 the compiled engine's tested twin).
 
-Observation (both): docs/model.md's fleet observation, ``Box(0, 1, (3K + 4n,), float64)``, the same
-for every charger (the chargers share what they see).
+Observation (both): the fleet-v2 observation (``companion.network_policy.observation``: docs/model.md's
+fleet observation, then where each rUAV will be during the coming step), ``Box(0, 1, (3K + 6n,),
+float64)``, the same for every charger (the chargers share what they see).
 
 Action masks:
 - Gymnasium: ``info["action_mask"]`` is a tuple of K int8 [9] masks, the moves of each charger that
@@ -32,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from companion import grid
+from companion import grid, network_policy
 from companion.mission import Mission, load_mission
 from sim.episode import check_batteries
 from sim.fleet import reference as ref
@@ -80,7 +81,7 @@ class FleetGymEnv(gym.Env):
         self.mission = mission if isinstance(mission, Mission) else load_mission(mission)
         self.fa = model_arrays(self.mission)
         k, n = self.fa.n_chargers, self.fa.n_ruavs
-        self.observation_space = spaces.Box(0.0, 1.0, (3 * k + 4 * n,), dtype=np.float64)
+        self.observation_space = spaces.Box(0.0, 1.0, (network_policy.observation_size(k, n),), dtype=np.float64)
         self.action_space = AllHoverMultiDiscrete([grid.N_ACTIONS] * k)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
@@ -146,7 +147,7 @@ def parallel_env(mission: str | Mission, render_mode: str | None = None):
             k, n = self.fa.n_chargers, self.fa.n_ruavs
             self.possible_agents = [f"charger_{j}" for j in range(k)]
             self.agents: list[str] = []
-            self._obs_space = spaces.Box(0.0, 1.0, (3 * k + 4 * n,), dtype=np.float64)
+            self._obs_space = spaces.Box(0.0, 1.0, (network_policy.observation_size(k, n),), dtype=np.float64)
             self._act_space = spaces.Discrete(grid.N_ACTIONS)
             self.render_mode = render_mode
             self._state: ref.FleetState | None = None

@@ -107,7 +107,7 @@ def simulate_fleet_episode(mission, policy, battery_wh, start_cells, seed: int =
     rng = stream(seed, STREAM_RANDOM_POLICY)
     if kind == -1:
         rec = record_episode(fa, engine.KIND_NETWORK, np.zeros((1, 1)), b0, cells0, key, rng,
-                             net=engine.net_flat(extra.weights))
+                             net=engine.net_flat(extra.weights, extra.prior_bonus))
     else:
         q = extra if extra is not None else np.zeros((1, 1))
         rec = record_episode(fa, kind, q, b0, cells0, key, rng)

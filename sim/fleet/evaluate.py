@@ -135,7 +135,7 @@ def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: Mo
     elif hasattr(policy, "weights"):  # a companion.network_policy.NetworkPolicy
         kind = engine.KIND_NETWORK
         qm = np.zeros((1, 1))
-        net = engine.net_flat(policy.weights)
+        net = engine.net_flat(policy.weights, policy.prior_bonus)
     elif isinstance(policy, str) and policy in _KINDS:
         kind = _KINDS[policy]
         qm = np.zeros((1, 1))

@@ -165,4 +165,14 @@ def step(fa: ModelArrays, s: FleetState, ja: int) -> FleetStep:
 def observation(fa: ModelArrays, s: FleetState) -> np.ndarray:
     """docs/model.md's fleet observation for function approximation (``companion.network_policy.observation``)."""
     return network_policy.observation(fa.rows, fa.cols, fa.capacity_wh, s.charger_cells, ~dropped(fa, s),
-                                      s.ruav_cells, s.battery_wh, s.live)
+                                      s.ruav_cells, s.battery_wh, s.live, next_ruav_cells(fa, s))
+
+
+def next_ruav_cells(fa: ModelArrays, s: FleetState) -> np.ndarray:
+    """The cells the rUAVs will be on during step ``s.t`` as far as the mission tells (fleet-v2): a live
+    path rUAV's next path cell, every other rUAV's current cell."""
+    out = s.ruav_cells.copy()
+    for i in range(fa.n_ruavs):
+        if s.live[i] and fa.mob_kind[i] == model.MOB_PATH:
+            out[i] = fa.path[i, (s.t // fa.every[i]) % fa.path_len[i]]
+    return out
