@@ -18,8 +18,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=5, help="training seeds 0..N-1 (default 5)")
     p.add_argument("--episodes", type=int, default=10_000, help="common evaluation episodes (default 10000)")
     p.add_argument("--dqn-episodes", type=int, default=None, help="DQN training episodes (default sim.fleet.dqn's)")
-    p.add_argument("--network-learner", default="dqn", choices=("dqn", "dqfd"),
-                   help="the learner of the network missions: dqn (sim.fleet.dqn, default) or dqfd (sim.fleet.dqfd)")
+    p.add_argument("--network-learner", default="residual", choices=("dqn", "dqfd", "residual"),
+                   help="the learner of the network missions: residual (sim.fleet.residual, default), dqn "
+                        "(sim.fleet.dqn) or dqfd (sim.fleet.dqfd)")
     p.add_argument("--render-only", action="store_true",
                    help="only rewrite the table and figures from the fleet_<mission>.json files in --out")
     p.add_argument("--table-episodes", type=int, default=None, help="joint-table training episodes (default the "

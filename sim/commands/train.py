@@ -22,10 +22,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or 'decay' (learning rate 1/visits^0.6, the shipped policies' protocol)")
     p.add_argument("--out", required=True, metavar="FILE", help="policy file to write (.npz)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--learner", default="table", choices=("table", "dqn", "dqfd"),
+    p.add_argument("--learner", default="table", choices=("table", "dqn", "dqfd", "residual"),
                    help="fleet missions: 'table' (joint tabular Q-learning, where the table fits; the default), "
-                        "'dqn' (the network learner, sim.fleet.dqn) or 'dqfd' (the network learner taught by "
-                        "most-battery-first, sim.fleet.dqfd)")
+                        "'dqn' (the network learner, sim.fleet.dqn), 'dqfd' (the network learner taught by "
+                        "most-battery-first, sim.fleet.dqfd) or 'residual' (a network correcting "
+                        "most-battery-first, sim.fleet.residual)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,13 +62,11 @@ def _run_fleet(args: argparse.Namespace, mission) -> int:
     from sim.model import model_arrays
 
     fa = model_arrays(mission)
-    if args.learner in ("dqn", "dqfd"):
+    if args.learner != "table":
         from companion.network_policy import save_network_policy
-        from sim.fleet.dqfd import train_dqfd
-        from sim.fleet.dqn import train_dqn
+        from sim.fleet.reproduce import NETWORK_TRAINERS
 
-        train_network = train_dqfd if args.learner == "dqfd" else train_dqn
-        result = train_network(mission, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
+        result = NETWORK_TRAINERS[args.learner](mission, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
         path = _save(args, save_network_policy, result.network, mission, result.metadata)
         print(f"trained {mission.name} ({args.learner}, seed {args.seed}): {result.env_steps} env steps "
               f"in {result.seconds:.1f} s; "

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.mission import load_mission
-from sim.fleet import dqfd, dqn, tabular
+from sim.fleet import dqfd, dqn, residual, tabular
 from sim.fleet import engine as fe
 from sim.fleet.baselines import FLEET_POLICY_NAMES
 from sim.fleet.evaluate import METRICS, FleetResult, evaluate_fleet, sample_fleet_conditions
@@ -28,7 +28,8 @@ ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "mission_configs"
 # mission -> learner (D): the table where it fits, the network where it does not or where the
 # rUAVs move (the table does not see where they are).
-NETWORK_LEARNERS = ("dqn", "dqfd")
+NETWORK_TRAINERS = {"dqn": dqn.train_dqn, "dqfd": dqfd.train_dqfd, "residual": residual.train_residual}
+NETWORK_LEARNERS = tuple(NETWORK_TRAINERS)
 LEARNERS = {"fleet-2x6": "dqn", "city-10x10": "dqn", "mobile-5x5": "dqn", "pair-3x3-dropout": "table"}
 
 
@@ -65,8 +66,7 @@ def run_mission(name: str, seeds: list[int], eval_episodes: int, dqn_episodes: i
             chunk = max(1, k.size // 50)
             curve = (k[::chunk], np.array([r.episode_flying_time_min[i:i + chunk].mean() for i in k[::chunk]]))
         else:
-            train_network = dqfd.train_dqfd if learner == "dqfd" else dqn.train_dqn
-            r = train_network(mission, seed=seed, episodes=dqn_episodes)
+            r = NETWORK_TRAINERS[learner](mission, seed=seed, episodes=dqn_episodes)
             policy = r.network
             curve = (r.curve_episodes, r.curve_greedy_min)
         run.train_seconds.append(time.perf_counter() - t0)

@@ -1,0 +1,143 @@
+"""The fleet-v2 observation, network policies with a most-battery-first prior and the residual learner."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.errors import UserError
+from companion.mission import load_mission
+from companion.network_policy import (
+    NetworkPolicy,
+    architecture_of,
+    load_network_policy,
+    observation_size,
+    save_network_policy,
+)
+from sim.fleet import dqn, residual
+from sim.fleet import engine as fe
+from sim.fleet import reference as ref
+from sim.fleet.evaluate import evaluate_fleet, sample_fleet_conditions
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "mission_configs"
+FLEET = load_mission(CONFIGS / "fleet-2x6.yaml")
+PAIR = load_mission(CONFIGS / "pair-3x3-dropout.yaml")
+MOBILE = load_mission(CONFIGS / "mobile-5x5.yaml")
+
+
+def _zero_residual(mission, bonus=0.5, hidden=(8,)) -> NetworkPolicy:
+    k, n = mission.n_chargers, mission.n_ruavs
+    w = dqn.init_weights([observation_size(k, n), *hidden, 9 * k], np.random.default_rng(0))
+    w[-2][:] = 0.0
+    w[-1][:] = 0.0
+    return NetworkPolicy(tuple(w), k, {"architecture": architecture_of(w, k, "fleet-v2", bonus)})
+
+
+def test_fleet_v2_shows_where_path_ruavs_will_be():
+    """The last 2n entries: a path rUAV's cell during the coming step (what the step then puts it on),
+    every other rUAV's current cell; the first 3K + 4n are fleet-v1 unchanged."""
+    fa = fe.fleet_arrays(MOBILE)
+    k, n = fa.n_chargers, fa.n_ruavs
+    s = ref.initial_state(fa, [90.0, 80.0, 70.0, 60.0], [12], key=7)
+    moved_ahead = 0
+    for _ in range(40):
+        obs = ref.observation(fa, s)
+        assert obs.shape == (observation_size(k, n),) == (3 * k + 6 * n,)
+        told = ref.network_policy._obs_cells(fa.rows, fa.cols, obs[None], 3 * k + 4 * n, n, 2)[0]
+        now = s.ruav_cells.copy()
+        ref.step(fa, s, 4)  # hover
+        for i in (0, 1):  # the path rUAVs
+            assert told[i] == s.ruav_cells[i]
+            moved_ahead += told[i] != now[i]
+        assert told[3] == now[3] == s.ruav_cells[3]  # static
+        assert told[2] == now[2]  # a random walk is not foretold
+    assert moved_ahead >= 10  # the paths moved, and the observation said so a step ahead
+
+
+@pytest.mark.parametrize("mission", [FLEET, PAIR, MOBILE], ids=lambda m: m.name)
+def test_a_zero_network_with_the_prior_is_most_battery_first(mission):
+    """The residual learner's starting point: every episode's flying times are most-battery-first's."""
+    cond = sample_fleet_conditions(mission, 200, 3)
+    net = _zero_residual(mission)
+    got = evaluate_fleet(mission, net, cond)
+    want = evaluate_fleet(mission, "most-battery-first", cond)
+    np.testing.assert_array_equal(got.flying_time_min, want.flying_time_min)
+    np.testing.assert_array_equal(got.harvested_wh, want.harvested_wh)
+
+
+def test_prior_policy_file_round_trip_and_refusals(tmp_path):
+    net = _zero_residual(FLEET, bonus=0.75)
+    path = save_network_policy(tmp_path / "r.npz", net, FLEET, {"learner": "test"})
+    got = load_network_policy(path, FLEET)
+    assert got.prior_bonus == 0.75 and got.meta["architecture"]["observation"] == "fleet-v2"
+    assert got.layer_sizes[0] == 2 * 3 + 6 * 6
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {name: z[name] for name in z.files if name != "meta"}
+        meta = json.loads(str(z["meta"]))
+
+    def forged(name, **arch):
+        m = dict(meta, architecture=dict(meta["architecture"], **arch))
+        p = tmp_path / name
+        with open(p, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(m)), **arrays)
+        return p
+
+    for name, prior in (("neg.npz", {"policy": "most-battery-first", "bonus": -1.0}),
+                        ("str.npz", {"policy": "most-battery-first", "bonus": "1"}),
+                        ("who.npz", {"policy": "lowest-battery-first", "bonus": 1.0}),
+                        ("extra.npz", {"policy": "most-battery-first", "bonus": 1.0, "scale": 2.0})):
+        with pytest.raises(UserError, match=r"architecture\.prior") as e:
+            load_network_policy(forged(name, prior=prior), FLEET)
+        assert name in str(e.value)
+    with pytest.raises(UserError, match="observation one of fleet-v1, fleet-v2"):
+        load_network_policy(forged("v9.npz", observation="fleet-v9"), FLEET)
+    with pytest.raises(UserError, match="takes 42 inputs"):  # a fleet-v2 network labelled fleet-v1
+        load_network_policy(forged("v1.npz", observation="fleet-v1"), FLEET)
+
+
+def test_harvest_reward_is_read_back_exactly():
+    """The learner's reward: the harvest of each step (in charger-step units) from the engine's reward."""
+    fa = fe.fleet_arrays(MOBILE)
+    batches = dqn.EpisodeBatches(fa, MOBILE, observation_size(1, 4))
+    rows = batches.collect(dqn.init_weights([observation_size(1, 4), 8, 9], np.random.default_rng(0)), 0.5, 2,
+                           np.random.default_rng(1), np.random.default_rng(2))
+    starts = np.flatnonzero(batches.action[:rows] >= 0)
+    units = residual.step_harvest_units(fa, MOBILE, batches.obs[starts], batches.obs[starts + 1],
+                                        batches.reward[starts])
+    unit_wh = fa.pair_w.max() * fa.step_s / 3600.0
+    first = starts[:batches.steps[0]]  # episode 0, replayed in the plain-Python model
+    bat = MOBILE.battery
+    assert units.min() >= 0.0 and 0.9 < units.max() < 1.1  # overhead one rUAV, ~1 % to the others
+    total_wh = units[:first.size].sum() * unit_wh
+    # every Wh harvested is flying time: sum of (flying time - the uncharged one) * consumption
+    ft_s = batches.flying_min[0] * 60.0
+    b0 = batches.obs[0, 3 + 0:3 + 16:4] * bat.capacity_wh
+    uncharged_s = (b0 - bat.reserve_wh) / bat.consumption_w * 3600.0
+    assert total_wh == pytest.approx(((ft_s - uncharged_s) * bat.consumption_w / 3600.0).sum(), rel=1e-9)
+
+
+def test_residual_is_seeded_and_starts_at_most_battery_first(tmp_path, monkeypatch):
+    monkeypatch.setattr(residual, "EVAL_EPISODES", 40)
+    monkeypatch.setattr(residual, "EVAL_EVERY", 8)
+    a = residual.train_residual(MOBILE, seed=2, episodes=16, hidden=(16, 16))
+    b = residual.train_residual(MOBILE, seed=2, episodes=16, hidden=(16, 16))
+    c = residual.train_residual(MOBILE, seed=3, episodes=16, hidden=(16, 16))
+    assert a.updates > 0 and a.network.prior_bonus == residual.PRIOR_BONUS
+    for x, y in zip(a.network.weights, b.network.weights, strict=True):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.curve_greedy_min, b.curve_greedy_min)
+    assert not np.array_equal(a.curve_greedy_min, c.curve_greedy_min) or \
+        not all(np.array_equal(x, y) for x, y in zip(a.network.weights, c.network.weights, strict=True))
+    # the first evaluation is most-battery-first's, on the same episodes
+    cond = dqn._episodes(fe.fleet_arrays(MOBILE), MOBILE, np.random.default_rng(
+        np.random.SeedSequence(2, spawn_key=(residual.STREAM_TRAIN,)).spawn(5)[4]), 40)
+    mbf = dqn.greedy_mean_flying_min(fe.fleet_arrays(MOBILE), None, *cond, kind=fe.KIND_MOST_FIRST)
+    assert a.curve_greedy_min[0] == mbf
+    assert a.metadata["final_greedy_mean_flying_time_min"] == a.curve_greedy_min.max() >= mbf
+    fa_, fb_ = (save_network_policy(tmp_path / f"{n}.npz", r.network, MOBILE, r.metadata) for n, r in (("a", a), ("b", b)))
+    assert Path(fa_).read_bytes() == Path(fb_).read_bytes()
+    assert load_network_policy(fa_, MOBILE).prior_bonus == residual.PRIOR_BONUS
