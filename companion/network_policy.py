@@ -1,8 +1,9 @@
 """Network policies for fleets: the pickle-free ``.npz`` file, the observation and a numpy forward pass.
 
 A network policy is a multilayer perceptron (ReLU hidden layers) from docs/model.md's fleet observation to
-one head of 9 move values per charger, optionally on top of a prior: most-battery-first's move of each
-charger gets ``bonus`` added to its value (a residual policy: with a zero network it is
+one head of 9 move values per charger, optionally on top of a prior: the network then also takes
+most-battery-first's move of each charger (one-hot, 9 per charger, after the observation), and that
+move gets ``bonus`` added to its value (a residual policy: with a zero last layer it is
 most-battery-first exactly). The joint move is chosen charger by charger in index order:
 each takes its head's best move among those the joint-move rule leaves it (on the grid, not an
 earlier charger's new cell, not a later charger's current cell, no swap with an earlier charger;
@@ -46,6 +47,19 @@ PRIORS = ("most-battery-first",)
 
 def observation_size(n_chargers: int, n_ruavs: int, version: str = OBSERVATION) -> int:
     return 3 * n_chargers + (4 if version == "fleet-v1" else 6) * n_ruavs
+
+
+def input_size(n_chargers: int, n_ruavs: int, version: str, prior: bool) -> int:
+    """A network's input: the observation, then with a prior its moves one-hot (9 per charger)."""
+    return observation_size(n_chargers, n_ruavs, version) + (grid.N_ACTIONS * n_chargers if prior else 0)
+
+
+def with_prior_moves(obs: np.ndarray, n_obs: int, moves: np.ndarray) -> np.ndarray:
+    """[m, n_obs + 9K]: the observations' first ``n_obs`` entries, then each charger's prior move one-hot."""
+    m, k = moves.shape
+    onehot = np.zeros((m, k, grid.N_ACTIONS))
+    np.put_along_axis(onehot, moves[:, :, None], 1.0, axis=2)
+    return np.concatenate([obs[:, :n_obs], onehot.reshape(m, k * grid.N_ACTIONS)], axis=1)
 
 
 def observation(rows: int, cols: int, capacity_wh: float, charger_cells, charger_live, ruav_cells, battery_wh,
@@ -148,8 +162,9 @@ class NetworkPolicy:
         return float(prior["bonus"]) if prior else 0.0
 
     def forward(self, obs: np.ndarray) -> np.ndarray:
-        """[..., 9K] move values of each charger's head (the prior not included), for one observation or a
-        batch; an observation longer than the network's input (fleet-v2 for a fleet-v1 network) is cut."""
+        """[..., 9K] the network's outputs for one input or a batch (with a prior: the observation and the
+        prior's moves, ``with_prior_moves``; its bonus not included); an input longer than the network's
+        (fleet-v2 for a fleet-v1 network) is cut."""
         h = np.asarray(obs, dtype=np.float64)[..., :self.layer_sizes[0]]
         n_layers = len(self.weights) // 2
         for li in range(n_layers):
@@ -160,22 +175,20 @@ class NetworkPolicy:
 
     def values(self, obs: np.ndarray, rows: int, cols: int, next_cell: np.ndarray, n_ruavs: int) -> np.ndarray:
         """[K, 9] move values for one observation, the prior's bonus included."""
-        v = self.forward(obs).reshape(self.n_chargers, grid.N_ACTIONS)
-        if self.prior_bonus > 0.0:
-            prior = most_battery_first_moves(rows, cols, next_cell, self.n_chargers, n_ruavs,
-                                             np.asarray(obs, dtype=np.float64)[None, :])[0]
-            v[np.arange(self.n_chargers), prior] += self.prior_bonus
+        if self.prior_bonus <= 0.0:
+            return self.forward(obs).reshape(self.n_chargers, grid.N_ACTIONS)
+        o = np.asarray(obs, dtype=np.float64)[None, :]
+        prior = most_battery_first_moves(rows, cols, next_cell, self.n_chargers, n_ruavs, o)
+        n_obs = self.layer_sizes[0] - grid.N_ACTIONS * self.n_chargers
+        v = self.forward(with_prior_moves(o, n_obs, prior)[0]).reshape(self.n_chargers, grid.N_ACTIONS)
+        v[np.arange(self.n_chargers), prior[0]] += self.prior_bonus
         return v
 
     def choose(self, obs: np.ndarray, charger_cells, dropped, next_cell: np.ndarray, rows: int = 0, cols: int = 0,
                n_ruavs: int = 0) -> list[int]:
         """The joint move (one action per charger) for one observation, by the joint-move rule (a network
         with a prior needs the grid's ``rows``, ``cols`` and the mission's ``n_ruavs``)."""
-        if self.prior_bonus > 0.0:
-            values = self.values(obs, rows, cols, next_cell, n_ruavs)
-        else:
-            values = self.forward(obs).reshape(self.n_chargers, grid.N_ACTIONS)
-        return choose_joint(values, charger_cells, dropped, next_cell)
+        return choose_joint(self.values(obs, rows, cols, next_cell, n_ruavs), charger_cells, dropped, next_cell)
 
 
 def choose_joint(values: np.ndarray, charger_cells, dropped, next_cell: np.ndarray) -> list[int]:
@@ -223,7 +236,8 @@ def architecture_of(weights, n_chargers: int, observation_name: str = "fleet-v1"
 def save_network_policy(path: str | Path, network: NetworkPolicy, mission, training: dict[str, Any]) -> Path:
     """Write atomically (temp file + rename)."""
     weights = [np.ascontiguousarray(w, dtype=np.float64) for w in network.weights]
-    sizes = {observation_size(mission.n_chargers, mission.n_ruavs, v): v for v in OBSERVATIONS}
+    prior = network.prior_bonus > 0.0
+    sizes = {input_size(mission.n_chargers, mission.n_ruavs, v, prior): v for v in OBSERVATIONS}
     n_in = int(weights[0].shape[0])
     if n_in not in sizes or int(weights[-1].shape[0]) != grid.N_ACTIONS * mission.n_chargers:
         raise ValueError(f"network of {n_in} inputs and {weights[-1].shape[0]} outputs does not fit mission "
@@ -314,7 +328,8 @@ def load_network_policy(path: str | Path, mission=None) -> NetworkPolicy:
 
 def check_network_matches(policy: NetworkPolicy, mission) -> None:
     check_fingerprint(policy.path, policy.meta, mission)
-    size = observation_size(mission.n_chargers, mission.n_ruavs, policy.meta["architecture"]["observation"])
+    size = input_size(mission.n_chargers, mission.n_ruavs, policy.meta["architecture"]["observation"],
+                      policy.prior_bonus > 0.0)
     if policy.layer_sizes[0] != size or policy.n_chargers != mission.n_chargers:
         raise UserError(f"{policy.path}: network takes {policy.layer_sizes[0]} inputs and {policy.n_chargers} heads, "
                         f"mission {mission.source} has {size} and {mission.n_chargers}")

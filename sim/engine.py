@@ -329,8 +329,9 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     KIND_NETWORK: the MLP in ``net_params`` (flat: per layer W [in, out] row-major, then b [out]; one
     more number after them is a prior's bonus, see ``net_flat``) with layer sizes ``net_sizes``, ReLU
     between layers, one head of N_ACTIONS per charger, reading the first ``net_sizes[0]`` entries of
-    the fleet-v2 observation; with a bonus, most-battery-first's move of each charger (its joint move,
-    computed first) gets it added; the joint move chosen as in
+    the fleet-v2 observation; with a bonus, most-battery-first's joint move is computed first, the
+    network reads the first ``net_sizes[0] - 9K`` entries of the observation and then those moves
+    one-hot, and each charger's prior move gets the bonus added; the joint move chosen as in
     ``companion.network_policy.choose_joint``; with ``eps`` > 0 epsilon-greedy (exploration as the
     random policy). With ``rec_obs`` of T + 1 rows the first ``rec_obs.shape[1]`` entries of the
     observation at each step's start (and after the last step) are recorded.
@@ -577,7 +578,13 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
         if kind == KIND_NETWORK and not explore:
             for j in range(k):
                 prior[j] = acts[j]  # most-battery-first's joint move when there is a prior (D)
-            for x in range(net_sizes[0]):
+            n_in_obs = net_sizes[0]
+            if prior_bonus > 0.0:  # the observation, then the prior's moves one-hot
+                n_in_obs = net_sizes[0] - N_ACTIONS * k
+                for j in range(k):
+                    for a in range(N_ACTIONS):
+                        h_in[n_in_obs + N_ACTIONS * j + a] = 1.0 if a == prior[j] else 0.0
+            for x in range(n_in_obs):
                 h_in[x] = obs[x]
             off = 0
             n_layers = net_sizes.shape[0] - 1

@@ -76,7 +76,7 @@ def test_parallel_env_applies_available_joint_moves_and_shares_reward():
 def test_gym_fleet_env_matches_model_and_refuses_unavailable():
     env = FleetGymEnv(str(CONFIGS / "pair-3x3-dropout.yaml"))
     obs, info = env.reset(seed=0, options={"battery_wh": [80.0, 70.0, 90.0], "start_cells": [(0, 0), (2, 2)]})
-    assert obs.shape == (3 * 2 + 4 * 3,)
+    assert obs.shape == (3 * 2 + 6 * 3,)  # fleet-v2
     with pytest.raises(ValueError, match="unavailable"):
         env.step([8, 0])  # (0,0) NE -> (1,1) and (2,2) SW -> (1,1): shared cell
     fa = model_arrays(env.mission)

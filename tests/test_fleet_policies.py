@@ -22,7 +22,7 @@ from companion.network_policy import (
     load_network_policy,
     most_battery_first_moves,
     observation,
-    observation_size,
+    input_size,
     save_network_policy,
     weights_sha256,
 )
@@ -49,7 +49,7 @@ SCEN1 = load_mission(CONFIGS / "scenario-1.yaml")
 
 def _net(mission, seed=0, hidden=(16, 16), obs="fleet-v1", prior_bonus=0.0, scale=1.0) -> NetworkPolicy:
     k, n = mission.n_chargers, mission.n_ruavs
-    w = dqn.init_weights([observation_size(k, n, obs), *hidden, 9 * k], np.random.default_rng(seed))
+    w = dqn.init_weights([input_size(k, n, obs, prior_bonus > 0.0), *hidden, 9 * k], np.random.default_rng(seed))
     w = [x + np.random.default_rng(seed + 1).normal(scale=0.1, size=x.shape) for x in w]  # nonzero biases too
     w[-2] *= scale
     w[-1] *= scale

@@ -13,6 +13,7 @@ from companion.mission import load_mission
 from companion.network_policy import (
     NetworkPolicy,
     architecture_of,
+    input_size,
     load_network_policy,
     observation_size,
     save_network_policy,
@@ -31,7 +32,7 @@ MOBILE = load_mission(CONFIGS / "mobile-5x5.yaml")
 
 def _zero_residual(mission, bonus=0.5, hidden=(8,)) -> NetworkPolicy:
     k, n = mission.n_chargers, mission.n_ruavs
-    w = dqn.init_weights([observation_size(k, n), *hidden, 9 * k], np.random.default_rng(0))
+    w = dqn.init_weights([input_size(k, n, "fleet-v2", True), *hidden, 9 * k], np.random.default_rng(0))
     w[-2][:] = 0.0
     w[-1][:] = 0.0
     return NetworkPolicy(tuple(w), k, {"architecture": architecture_of(w, k, "fleet-v2", bonus)})
@@ -74,7 +75,7 @@ def test_prior_policy_file_round_trip_and_refusals(tmp_path):
     path = save_network_policy(tmp_path / "r.npz", net, FLEET, {"learner": "test"})
     got = load_network_policy(path, FLEET)
     assert got.prior_bonus == 0.75 and got.meta["architecture"]["observation"] == "fleet-v2"
-    assert got.layer_sizes[0] == 2 * 3 + 6 * 6
+    assert got.layer_sizes[0] == 2 * 3 + 6 * 6 + 2 * 9  # fleet-v2, then the prior's moves one-hot
     with np.load(path, allow_pickle=False) as z:
         arrays = {name: z[name] for name in z.files if name != "meta"}
         meta = json.loads(str(z["meta"]))
@@ -95,7 +96,7 @@ def test_prior_policy_file_round_trip_and_refusals(tmp_path):
         assert name in str(e.value)
     with pytest.raises(UserError, match="observation one of fleet-v1, fleet-v2"):
         load_network_policy(forged("v9.npz", observation="fleet-v9"), FLEET)
-    with pytest.raises(UserError, match="takes 42 inputs"):  # a fleet-v2 network labelled fleet-v1
+    with pytest.raises(UserError, match="takes 60 inputs"):  # a fleet-v2 network labelled fleet-v1
         load_network_policy(forged("v1.npz", observation="fleet-v1"), FLEET)
 
 

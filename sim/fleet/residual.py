@@ -9,8 +9,10 @@ the policy is most-battery-first plus a learned correction, as in residual polic
 where ``m_k(o)`` is most-battery-first's move of charger k (``companion.network_policy.
 most_battery_first_moves``, a function of the observation) and ``N`` an MLP (ReLU, ``HIDDEN``) from
 the fleet-v2 observation (docs/model.md's, then where each rUAV will be during the coming step:
-a path rUAV's next cell) to 9 values per charger, summed over the chargers (value decomposition,
-as ``sim.fleet.dqn``). The network's last layer starts at zero, so the untrained policy *is*
+a path rUAV's next cell) and the moves ``m(o)`` one-hot to 9 values per charger, summed over the
+chargers (value decomposition, as ``sim.fleet.dqn``). The network sees ``m(o)`` because it must
+learn values that undo the bonus at that move: a sharp function of the batteries that an MLP of the
+raw observation hardly draws (without it, a larger bonus made fleet-2x6's policy worse, not safer). The network's last layer starts at zero, so the untrained policy *is*
 most-battery-first; a charger leaves its move only where the learned values say another is worth
 more than ``BONUS``. The joint move is chosen charger by charger under the joint-move rule, the
 engine's compiled twin flies it (``KIND_NETWORK`` with the bonus after the weights).
@@ -36,15 +38,22 @@ import time
 import numpy as np
 
 from companion.errors import UserError
-from companion.network_policy import NetworkPolicy, architecture_of, most_battery_first_moves, observation_size
+from companion.network_policy import (
+    NetworkPolicy,
+    architecture_of,
+    input_size,
+    most_battery_first_moves,
+    observation_size,
+    with_prior_moves,
+)
 from sim.fleet import dqn
 from sim.fleet import engine as fe
 from sim.train import STREAM_TRAIN
 
 HIDDEN = (128, 128)
-PRIOR_BONUS = 0.5  # in reward units: half a charger-step of harvest over an rUAV
-GAMMA = 0.9
-LEARNING_RATE = 3e-4
+PRIOR_BONUS = 1.0  # in reward units: one charger-step of harvest over an rUAV
+GAMMA = 0.8
+LEARNING_RATE = 1e-3
 GRAD_CLIP = 10.0
 BATCH = 256
 BUFFER = 200_000
@@ -55,7 +64,7 @@ EPS_FRACTION = 0.6
 STEPS_PER_UPDATE = 8  # env steps collected per gradient step
 EVAL_EVERY = 50
 EVAL_EPISODES = 300
-DEFAULT_EPISODES = 300
+DEFAULT_EPISODES = 800
 
 
 def _prior(fa: fe.FleetArrays, obs: np.ndarray) -> np.ndarray:
@@ -94,7 +103,7 @@ def train_residual(mission, seed: int = 0, episodes: int | None = None, progress
     n_obs = observation_size(k, fa.n_ruavs, "fleet-v2")
     ss = np.random.SeedSequence(int(seed), spawn_key=(STREAM_TRAIN,))
     s_init, s_env, s_batch, s_explore, s_eval = ss.spawn(5)
-    sizes = [n_obs, *hidden, 9 * k]
+    sizes = [input_size(k, fa.n_ruavs, "fleet-v2", True), *hidden, 9 * k]
     weights = dqn.init_weights(sizes, np.random.default_rng(s_init))
     weights[-2][:] = 0.0  # the last layer at zero: the untrained policy is most-battery-first
     target = [w.copy() for w in weights]
@@ -152,12 +161,13 @@ def train_residual(mission, seed: int = 0, episodes: int | None = None, progress
                 b = batch_rng.integers(size, size=BATCH)
                 a, r, d = buf_act[b], buf_rew[b], buf_done[b]
                 bonus2 = prior_bonus * _onehot(buf_prior2[b])
-                q2_online = dqn.forward_all(weights, buf_next[b])[-1].reshape(BATCH, k, 9) + bonus2
-                q2_target = dqn.forward_all(target, buf_next[b])[-1].reshape(BATCH, k, 9) + bonus2
+                x2 = with_prior_moves(buf_next[b], n_obs, buf_prior2[b])
+                q2_online = dqn.forward_all(weights, x2)[-1].reshape(BATCH, k, 9) + bonus2
+                q2_target = dqn.forward_all(target, x2)[-1].reshape(BATCH, k, 9) + bonus2
                 a2 = np.where(buf_mask[b], q2_online, -np.inf).argmax(axis=2)
                 nxt = np.take_along_axis(q2_target, a2[:, :, None], axis=2)[:, :, 0].sum(axis=1)
                 y = r + gamma * np.where(d, 0.0, nxt)
-                acts = dqn.forward_all(weights, buf_obs[b])
+                acts = dqn.forward_all(weights, with_prior_moves(buf_obs[b], n_obs, buf_prior[b]))
                 q = acts[-1].reshape(BATCH, k, 9) + prior_bonus * _onehot(buf_prior[b])
                 err = np.take_along_axis(q, a[:, :, None], axis=2)[:, :, 0].sum(axis=1) - y
                 g_err = np.clip(err, -1.0, 1.0) / BATCH  # Huber's derivative
