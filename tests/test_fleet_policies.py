@@ -19,10 +19,10 @@ from companion.network_policy import (
     FORMAT_NAME,
     NetworkPolicy,
     architecture_of,
+    input_size,
     load_network_policy,
     most_battery_first_moves,
     observation,
-    input_size,
     save_network_policy,
     weights_sha256,
 )

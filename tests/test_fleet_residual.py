@@ -139,6 +139,7 @@ def test_residual_is_seeded_and_starts_at_most_battery_first(tmp_path, monkeypat
     mbf = dqn.greedy_mean_flying_min(fe.fleet_arrays(MOBILE), None, *cond, kind=fe.KIND_MOST_FIRST)
     assert a.curve_greedy_min[0] == mbf
     assert a.metadata["final_greedy_mean_flying_time_min"] == a.curve_greedy_min.max() >= mbf
-    fa_, fb_ = (save_network_policy(tmp_path / f"{n}.npz", r.network, MOBILE, r.metadata) for n, r in (("a", a), ("b", b)))
+    fa_, fb_ = (save_network_policy(tmp_path / f"{n}.npz", r.network, MOBILE, r.metadata)
+                for n, r in (("a", a), ("b", b)))
     assert Path(fa_).read_bytes() == Path(fb_).read_bytes()
     assert load_network_policy(fa_, MOBILE).prior_bonus == residual.PRIOR_BONUS

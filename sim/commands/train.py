@@ -66,7 +66,8 @@ def _run_fleet(args: argparse.Namespace, mission) -> int:
         from companion.network_policy import save_network_policy
         from sim.fleet.reproduce import NETWORK_TRAINERS
 
-        result = NETWORK_TRAINERS[args.learner](mission, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
+        result = NETWORK_TRAINERS[args.learner](mission, seed=args.seed, episodes=args.episodes,
+                                                progress=not args.no_progress)
         path = _save(args, save_network_policy, result.network, mission, result.metadata)
         print(f"trained {mission.name} ({args.learner}, seed {args.seed}): {result.env_steps} env steps "
               f"in {result.seconds:.1f} s; "

@@ -26,8 +26,8 @@ import time
 
 import numpy as np
 
-from companion.errors import UserError
 from companion import network_policy
+from companion.errors import UserError
 from companion.network_policy import NetworkPolicy, architecture_of
 from sim.fleet import dqn
 from sim.fleet import engine as fe

@@ -4,7 +4,7 @@ Why: most-battery-first is hard to beat on static fleets and the plain DQN (``si
 DQfD (``sim.fleet.dqfd``) stayed below it (docs/fleets.md). Here (D, every choice is the project's)
 the policy is most-battery-first plus a learned correction, as in residual policy learning:
 
-    Q_k(o, a) = N_k(o, a) + BONUS * [a == m_k(o)]
+    Q_k(o, a) = N_k(o, m(o), a) + PRIOR_BONUS * [a == m_k(o)]
 
 where ``m_k(o)`` is most-battery-first's move of charger k (``companion.network_policy.
 most_battery_first_moves``, a function of the observation) and ``N`` an MLP (ReLU, ``HIDDEN``) from
@@ -12,17 +12,18 @@ the fleet-v2 observation (docs/model.md's, then where each rUAV will be during t
 a path rUAV's next cell) and the moves ``m(o)`` one-hot to 9 values per charger, summed over the
 chargers (value decomposition, as ``sim.fleet.dqn``). The network sees ``m(o)`` because it must
 learn values that undo the bonus at that move: a sharp function of the batteries that an MLP of the
-raw observation hardly draws (without it, a larger bonus made fleet-2x6's policy worse, not safer). The network's last layer starts at zero, so the untrained policy *is*
-most-battery-first; a charger leaves its move only where the learned values say another is worth
-more than ``BONUS``. The joint move is chosen charger by charger under the joint-move rule, the
-engine's compiled twin flies it (``KIND_NETWORK`` with the bonus after the weights).
+raw observation hardly draws (without it, a larger bonus made fleet-2x6's policy worse, not safer).
+The network's last layer starts at zero, so the untrained policy *is* most-battery-first; a charger
+leaves its move only where the learned values say another is worth more than ``PRIOR_BONUS``. The
+joint move is chosen charger by charger under the joint-move rule; the engine's compiled twin flies
+it (``KIND_NETWORK`` with the bonus after the weights).
 
 The reward (D) is the step's harvested energy in units of one charger's step over an rUAV
 (``pair_w`` overhead x T): with the batteries always draining (every mission's summed power is
 below the consumption) an rUAV's flying time is ``(B0 - reserve + harvest) / Pc``, so the episode's
 total harvest *is* the mean flying time the policies are judged by, step by step and undiscounted.
 Then double-DQN targets with ``GAMMA`` (the moves it can improve pay off within a few steps: a
-path rUAV's next cell, the first target), Huber loss, Adam with the global gradient norm clipped,
+path rUAV's next cell), Huber loss, Adam with the global gradient norm clipped,
 a target network every ``TARGET_EVERY`` updates, epsilon-greedy episodes (``EPS_START`` ->
 ``EPS_END``) collected in batches by the compiled engine. Every ``EVAL_EVERY`` episodes the greedy
 policy flies ``EVAL_EPISODES`` fixed training-stream episodes, and the best evaluation is kept; the
