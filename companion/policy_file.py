@@ -74,6 +74,9 @@ def write_npz_atomically(path: str | Path, meta: dict[str, Any], **arrays: np.nd
                 entry = zipfile.ZipInfo(f"{name}.npy", date_time=_FIXED_ZIP_DATE)
                 with z.open(entry, "w", force_zip64=True) as out:
                     np.lib.format.write_array(out, np.asanyarray(arr), allow_pickle=False)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make a policy file private to its writer
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

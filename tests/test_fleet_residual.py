@@ -143,3 +143,25 @@ def test_residual_is_seeded_and_starts_at_most_battery_first(tmp_path, monkeypat
                 for n, r in (("a", a), ("b", b)))
     assert Path(fa_).read_bytes() == Path(fb_).read_bytes()
     assert load_network_policy(fa_, MOBILE).prior_bonus == residual.PRIOR_BONUS
+
+
+def test_cli_residual_train_evaluate_simulate(tmp_path, capsys, monkeypatch):
+    """``tuav train --learner residual`` writes a prior network policy that evaluate and simulate fly."""
+    from sim.cli import main
+
+    monkeypatch.setattr(residual, "EVAL_EPISODES", 20)
+    mission = str(CONFIGS / "mobile-5x5.yaml")
+    pol = tmp_path / "mobile.npz"
+    assert main(["train", "--mission", mission, "--learner", "residual", "--episodes", "8", "--out", str(pol),
+                 "--no-progress"]) == 0
+    assert "residual" in capsys.readouterr().out
+    assert load_network_policy(pol, MOBILE).prior_bonus == residual.PRIOR_BONUS
+    assert main(["evaluate", "--mission", mission, "--policy", str(pol), "most-battery-first", "--episodes", "30",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["policies"]) == {"mobile", "most-battery-first"}
+    dest = tmp_path / "ep.json"
+    assert main(["simulate", "--mission", mission, "--policy", str(pol), "--batteries", "80,70,90,60",
+                 "--start-cell", "2,0", "--out", str(dest)]) == 0
+    ep = json.loads(dest.read_text())
+    assert ep["n_steps"] > 100 and len(ep["charger_paths"][0]) == ep["n_steps"]

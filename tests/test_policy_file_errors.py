@@ -47,6 +47,15 @@ def test_good_file_round_trips(good):
     assert np.array_equal(pol.q, _q(SCEN1)) and pol.meta["training"] == TRAINING
 
 
+def test_written_file_has_the_umask_mode_not_the_temp_files(good):
+    """Written through a mkstemp temp file (mode 0600), the policy ends with the mode any new file gets."""
+    import os
+
+    umask = os.umask(0)
+    os.umask(umask)
+    assert good.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
 def test_same_policy_same_bytes(tmp_path):
     """The file holds no write time: the same table saved twice is the same file, byte for byte."""
     a = save_policy(tmp_path / "a.npz", _q(SCEN1), SCEN1, TRAINING)
