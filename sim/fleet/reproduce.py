@@ -30,7 +30,8 @@ CONFIGS = ROOT / "mission_configs"
 # rUAVs move (the table does not see where they are).
 NETWORK_TRAINERS = {"dqn": dqn.train_dqn, "dqfd": dqfd.train_dqfd, "residual": residual.train_residual}
 NETWORK_LEARNERS = tuple(NETWORK_TRAINERS)
-LEARNERS = {"fleet-2x6": "dqn", "city-10x10": "dqn", "mobile-5x5": "dqn", "pair-3x3-dropout": "table"}
+LEARNERS = {"fleet-2x6": "residual", "city-10x10": "residual", "mobile-5x5": "residual", "pair-3x3-dropout": "table"}
+EPISODE_TOP_RUAV = {"mobile-5x5": 0}  # the episode picture's rUAV of most battery (default: the last)
 
 
 @dataclass
@@ -53,7 +54,7 @@ def _mean_se(x: np.ndarray) -> tuple[float, float]:
 def run_mission(name: str, seeds: list[int], eval_episodes: int, dqn_episodes: int | None, table_episodes: int | None,
                 learner: str | None = None, log=print) -> MissionRun:
     mission = load_mission(CONFIGS / f"{name}.yaml")
-    learner = learner or LEARNERS.get(name, "dqn")
+    learner = learner or LEARNERS.get(name, "residual")
     run = MissionRun(name, learner, list(seeds))
     cond = sample_fleet_conditions(mission, eval_episodes, 0)
     fa = fe.fleet_arrays(mission)
@@ -161,13 +162,23 @@ def figures(summaries: list[dict], out: Path) -> list[Path]:
 
     fig, axes = plt.subplots(1, len(summaries), figsize=(4.2 * len(summaries), 3.4), squeeze=False)
     for ax, sm in zip(axes[0], summaries, strict=True):
-        for c in sm["curves"]:
-            ax.plot(c["episodes"], c["mean_min"], label=f"seed {c['seed']}", lw=1)
-        for ref_name, style in (("most-battery-first", "--"), ("static", ":")):
-            ax.axhline(sm["policies"][ref_name]["mean_min"]["mean"], ls=style, color="k", lw=0.8, label=ref_name)
+        if sm["learner"] == "residual":
+            # Each seed evaluates on its own episodes, and its first evaluation is most-battery-first
+            # there: the curves as gains over it, on the same episodes, are comparable across seeds.
+            for c in sm["curves"]:
+                y = np.asarray(c["mean_min"])
+                ax.plot(c["episodes"], y - y[0], label=f"seed {c['seed']}", lw=1)
+            ax.axhline(0.0, ls="--", color="k", lw=0.8, label="most-battery-first")
+            ax.set_ylabel("greedy - most-battery-first (min)")
+        else:
+            for c in sm["curves"]:
+                ax.plot(c["episodes"], c["mean_min"], label=f"seed {c['seed']}", lw=1)
+            for ref_name, style in (("most-battery-first", "--"), ("static", ":")):
+                ax.axhline(sm["policies"][ref_name]["mean_min"]["mean"], ls=style, color="k", lw=0.8,
+                           label=ref_name)
+            ax.set_ylabel("greedy mean flying time (min)" if sm["learner"] in NETWORK_LEARNERS
+                          else "training mean flying time (min)")
         ax.set_xlabel("training episodes")
-        ax.set_ylabel("greedy mean flying time (min)" if sm["learner"] in NETWORK_LEARNERS
-                      else "training mean flying time (min)")
         ax.set_title(sm["mission"], fontsize=9)
         ax.legend(fontsize=6)
     fig.tight_layout()
@@ -178,7 +189,10 @@ def figures(summaries: list[dict], out: Path) -> list[Path]:
 
 
 def episode_figure(mission_name: str, policy, out: Path, battery=None, key: int = 0) -> Path:
-    """One episode: the grid with the chargers' paths and the rUAVs' cells, and the batteries over time."""
+    """One episode: the grid with the chargers' paths and the rUAVs' cells, the batteries over time, and
+    the energy harvested so far against most-battery-first's on the same episode (where they part is
+    what the learner does differently). Default batteries: 62 .. 98 Wh, the most for the rUAV that
+    ``EPISODE_TOP_RUAV`` names (mobile-5x5: the path rUAV that moves every 3 steps), else the last."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -189,9 +203,13 @@ def episode_figure(mission_name: str, policy, out: Path, battery=None, key: int 
     mission = load_mission(CONFIGS / f"{mission_name}.yaml")
     k = mission.n_chargers
     cells = [(0, 0), (mission.grid.rows - 1, mission.grid.cols - 1), (0, mission.grid.cols - 1)][:k]
-    battery = battery or list(np.linspace(62.0, 98.0, mission.n_ruavs))
+    if battery is None:
+        battery = list(np.linspace(62.0, 98.0, mission.n_ruavs))
+        top = EPISODE_TOP_RUAV.get(mission_name, mission.n_ruavs - 1)
+        battery[top], battery[-1] = battery[-1], battery[top]
     ep = simulate_fleet_episode(mission, policy, battery, cells, key=key)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4.2))
+    ref_ep = simulate_fleet_episode(mission, "most-battery-first", battery, cells, key=key)
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(15, 4.2))
     g = mission.grid
     for r in range(g.rows + 1):
         a1.axhline(r, color="0.85", lw=0.5)
@@ -210,7 +228,7 @@ def episode_figure(mission_name: str, policy, out: Path, battery=None, key: int 
     a1.set_ylim(0, g.rows)
     a1.set_aspect("equal")
     label = Path(ep["policy"]).stem if str(ep["policy"]).endswith(".npz") else ep["policy"]
-    a1.set_title(f"{mission_name}: chargers' paths ({label}); squares: rUAVs' start cells", fontsize=9)
+    a1.set_title(f"{mission_name}: chargers' paths ({label})\nsquares: rUAVs' start cells", fontsize=9)
     a1.legend(fontsize=7, loc="upper right")
     t = np.array([s["t_s"] for s in ep["steps"]]) / 60.0
     b = np.array([s["battery_wh"] for s in ep["steps"]])
@@ -221,6 +239,14 @@ def episode_figure(mission_name: str, policy, out: Path, battery=None, key: int 
     a2.set_title(f"batteries; mean flying time {ep['mean_flying_time_min']:.2f} min", fontsize=9)
     if b.shape[1] <= 8:
         a2.legend(fontsize=7)
+    for e, name, style in ((ep, label, "-"), (ref_ep, "most-battery-first", "--")):
+        te = np.array([st["t_s"] for st in e["steps"]]) / 60.0
+        a3.plot(te, np.cumsum([st["harvested_wh"] for st in e["steps"]]), style, lw=1,
+                label=f"{name}: mean flying time {e['mean_flying_time_min']:.2f} min")
+    a3.set_xlabel("minutes")
+    a3.set_ylabel("harvested so far (Wh, all rUAVs)")
+    a3.set_title("the same episode under most-battery-first", fontsize=9)
+    a3.legend(fontsize=7)
     fig.tight_layout()
     path = out / f"fleet_episode_{mission_name}.png"
     fig.savefig(path, dpi=110)
@@ -229,12 +255,12 @@ def episode_figure(mission_name: str, policy, out: Path, battery=None, key: int 
 
 
 def reproduce(out: Path, missions: list[str], seeds: list[int], eval_episodes: int, dqn_episodes: int | None,
-              table_episodes: int | None, log=print, network_learner: str = "dqn") -> dict:
+              table_episodes: int | None, log=print, network_learner: str = "residual") -> dict:
     """Train, evaluate and write ``fleet_<mission>.json`` per mission, then render everything in ``out``;
-    ``network_learner`` (dqn | dqfd) trains the missions whose learner is a network."""
+    ``network_learner`` (residual | dqn | dqfd) trains the missions whose learner is a network."""
     out.mkdir(parents=True, exist_ok=True)
     for m in missions:
-        learner = network_learner if LEARNERS.get(m, "dqn") in NETWORK_LEARNERS else None
+        learner = network_learner if LEARNERS.get(m, "residual") in NETWORK_LEARNERS else None
         run = run_mission(m, seeds, eval_episodes, dqn_episodes, table_episodes, learner=learner, log=log)
         run.summary["dqn_episodes"] = dqn_episodes
         run.summary["table_episodes"] = table_episodes
