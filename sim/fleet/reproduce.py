@@ -134,8 +134,24 @@ def table_markdown(summaries: list[dict]) -> str:
         lines += ["", f"Share of most-battery-first's gain over no-charge: "
                       f"{100 * s['share_of_most_battery_first_gain']:.1f} %. Per seed (mean min): "
                       + ", ".join(f"{x:.3f}" for x in s["learned_per_seed_mean_min"])
-                      + f". Training time per seed (s, 2 shared cores): {s['train_seconds']}.", ""]
+                      + f". Training time per seed (s, 2 shared cores): {s['train_seconds']}."
+                      + _kept_note(s), ""]
     return "\n".join(lines)
+
+
+def _kept_note(s: dict) -> str:
+    """For the residual learner: at which training episode each seed's kept policy was evaluated (0: the
+    untrained start, most-battery-first itself), and its gain there over that start."""
+    if s["learner"] != "residual":
+        return ""
+    parts = []
+    for c in s["curves"]:
+        y = np.asarray(c["mean_min"])
+        best = int(np.argmax(y))
+        parts.append(f"{c['episodes'][best]} ({y[best] - y[0]:+.3f} min)")
+    return (" Kept policy per seed: its evaluation at training episode (gain over most-battery-first on that "
+            "seed's evaluation episodes; episode 0 is the untrained start, most-battery-first itself): "
+            + ", ".join(parts) + ".")
 
 
 def figures(summaries: list[dict], out: Path) -> list[Path]:
