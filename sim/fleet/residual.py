@@ -12,7 +12,7 @@ the fleet-v2 observation (docs/model.md's, then where each rUAV will be during t
 a path rUAV's next cell) and the moves ``m(o)`` one-hot to 9 values per charger, summed over the
 chargers (value decomposition, as ``sim.fleet.dqn``). The network sees ``m(o)`` because it must
 learn values that undo the bonus at that move: a sharp function of the batteries that an MLP of the
-raw observation hardly draws (without it, a larger bonus made fleet-2x6's policy worse, not safer).
+raw observation hardly draws (with it, mobile-5x5's correction came in half the episodes).
 The network's last layer starts at zero, so the untrained policy *is* most-battery-first; a charger
 leaves its move only where the learned values say another is worth more than ``PRIOR_BONUS``. The
 joint move is chosen charger by charger under the joint-move rule; the engine's compiled twin flies
