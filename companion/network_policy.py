@@ -40,7 +40,7 @@ FORMAT_VERSION = 1
 # MODEL.md's observation shows where moving rUAVs are, not where they will be; issue 12 asks for a
 # learner that sees it.
 OBSERVATIONS = ("fleet-v1", "fleet-v2")
-OBSERVATION = "fleet-v2"  # what the learners write
+OBSERVATION = "fleet-v2"  # what ``observation()`` builds (fleet-v1 is its prefix)
 ACTIVATION = "relu"
 PRIORS = ("most-battery-first",)
 
@@ -177,6 +177,9 @@ class NetworkPolicy:
         """[K, 9] move values for one observation, the prior's bonus included."""
         if self.prior_bonus <= 0.0:
             return self.forward(obs).reshape(self.n_chargers, grid.N_ACTIONS)
+        if rows < 1 or cols < 1 or n_ruavs < 1:
+            raise ValueError(f"{self.path}: a network with a prior needs the grid's rows and cols and the number of "
+                             f"rUAVs (got {rows}, {cols}, {n_ruavs})")
         o = np.asarray(obs, dtype=np.float64)[None, :]
         prior = most_battery_first_moves(rows, cols, next_cell, self.n_chargers, n_ruavs, o)
         n_obs = self.layer_sizes[0] - grid.N_ACTIONS * self.n_chargers
