@@ -165,3 +165,27 @@ def test_cli_residual_train_evaluate_simulate(tmp_path, capsys, monkeypatch):
                  "--start-cell", "2,0", "--out", str(dest)]) == 0
     ep = json.loads(dest.read_text())
     assert ep["n_steps"] > 100 and len(ep["charger_paths"][0]) == ep["n_steps"]
+
+
+def test_fleet_reproduce_writes_table_figures_and_policy(tmp_path, capsys, monkeypatch):
+    """``tuav fleet-reproduce`` end to end on one mission, small: the JSON, the table (with where each
+    residual seed kept its policy), the three figures and the first seed's policy file, which loads;
+    ``--render-only`` rebuilds the same table from the JSON."""
+    from sim.cli import main
+
+    monkeypatch.setattr(residual, "EVAL_EPISODES", 20)
+    monkeypatch.setattr(residual, "EVAL_EVERY", 8)
+    out, pols = tmp_path / "fleet", tmp_path / "pols"
+    assert main(["fleet-reproduce", "--missions", "mobile-5x5", "--seeds", "2", "--episodes", "40",
+                 "--dqn-episodes", "16", "--out", str(out), "--policies", str(pols)]) == 0
+    assert json.loads(capsys.readouterr().out)["mobile-5x5"] > 70.0
+    summary = json.loads((out / "fleet_mobile-5x5.json").read_text())
+    assert summary["learner"] == "residual" and summary["eval_episodes"] == 40 and len(summary["curves"]) == 2
+    table = (out / "fleet_table.md").read_text()
+    assert "learner residual" in table and "Kept policy per seed" in table
+    for name in ("fleet_policies.png", "fleet_learning_curves.png", "fleet_episode_mobile-5x5.png"):
+        assert (out / name).stat().st_size > 10_000
+    assert load_network_policy(pols / "mobile-5x5-residual-seed0.npz", MOBILE).prior_bonus == residual.PRIOR_BONUS
+    (out / "fleet_table.md").unlink()
+    assert main(["fleet-reproduce", "--render-only", "--out", str(out), "--policies", str(pols)]) == 0
+    assert (out / "fleet_table.md").read_text() == table

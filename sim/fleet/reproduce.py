@@ -26,6 +26,7 @@ from sim.fleet.evaluate import METRICS, FleetResult, evaluate_fleet, sample_flee
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "mission_configs"
+POLICY_DIR = ROOT / "policies" / "fleet"  # where the first seed's network policy ships
 # mission -> learner (D): the table where it fits, the network where it does not or where the
 # rUAVs move (the table does not see where they are).
 NETWORK_TRAINERS = {"dqn": dqn.train_dqn, "dqfd": dqfd.train_dqfd, "residual": residual.train_residual}
@@ -52,7 +53,7 @@ def _mean_se(x: np.ndarray) -> tuple[float, float]:
 
 
 def run_mission(name: str, seeds: list[int], eval_episodes: int, dqn_episodes: int | None, table_episodes: int | None,
-                learner: str | None = None, log=print) -> MissionRun:
+                learner: str | None = None, log=print, policy_dir: Path = POLICY_DIR) -> MissionRun:
     mission = load_mission(CONFIGS / f"{name}.yaml")
     learner = learner or LEARNERS.get(name, "residual")
     run = MissionRun(name, learner, list(seeds))
@@ -76,8 +77,8 @@ def run_mission(name: str, seeds: list[int], eval_episodes: int, dqn_episodes: i
             if learner in NETWORK_LEARNERS:
                 from companion.network_policy import save_network_policy
 
-                (ROOT / "policies" / "fleet").mkdir(parents=True, exist_ok=True)
-                save_network_policy(ROOT / "policies" / "fleet" / f"{name}-{learner}-seed{seed}.npz", policy, mission,
+                policy_dir.mkdir(parents=True, exist_ok=True)
+                save_network_policy(policy_dir / f"{name}-{learner}-seed{seed}.npz", policy, mission,
                                     r.metadata)
         run.curves.append(curve)
         run.per_seed.append(evaluate_fleet(mission, policy, cond, fa=fa))
@@ -271,21 +272,25 @@ def episode_figure(mission_name: str, policy, out: Path, battery=None, key: int 
 
 
 def reproduce(out: Path, missions: list[str], seeds: list[int], eval_episodes: int, dqn_episodes: int | None,
-              table_episodes: int | None, log=print, network_learner: str = "residual") -> dict:
+              table_episodes: int | None, log=print, network_learner: str = "residual",
+              policy_dir: Path = POLICY_DIR) -> dict:
     """Train, evaluate and write ``fleet_<mission>.json`` per mission, then render everything in ``out``;
-    ``network_learner`` (residual | dqn | dqfd) trains the missions whose learner is a network."""
+    ``network_learner`` (residual | dqn | dqfd) trains the missions whose learner is a network; the first
+    seed's network policy goes to ``policy_dir``."""
     out.mkdir(parents=True, exist_ok=True)
     for m in missions:
         learner = network_learner if LEARNERS.get(m, "residual") in NETWORK_LEARNERS else None
-        run = run_mission(m, seeds, eval_episodes, dqn_episodes, table_episodes, learner=learner, log=log)
+        run = run_mission(m, seeds, eval_episodes, dqn_episodes, table_episodes, learner=learner, log=log,
+                          policy_dir=policy_dir)
         run.summary["dqn_episodes"] = dqn_episodes
         run.summary["table_episodes"] = table_episodes
         (out / f"fleet_{m}.json").write_text(json.dumps(run.summary, indent=1) + "\n")
-    return render(out)
+    return render(out, policy_dir)
 
 
-def render(out: Path) -> dict:
-    """The table and the figures from every ``fleet_<mission>.json`` in ``out`` (missions may be run apart)."""
+def render(out: Path, policy_dir: Path = POLICY_DIR) -> dict:
+    """The table and the figures from every ``fleet_<mission>.json`` in ``out`` (missions may be run apart;
+    the episode pictures fly the first seed's policy from ``policy_dir``)."""
     order = {m: i for i, m in enumerate(LEARNERS)}
     summaries = sorted((json.loads(p.read_text()) for p in out.glob("fleet_*.json") if p.name != "fleet_results.json"),
                        key=lambda s: order.get(s["mission"], 99))
@@ -294,7 +299,7 @@ def render(out: Path) -> dict:
         {k: v for k, v in s.items() if k != "curves"} for s in summaries]}, indent=1) + "\n")
     figures(summaries, out)
     for s in summaries:
-        policy = ROOT / "policies" / "fleet" / f"{s['mission']}-{s['learner']}-seed{s['seeds'][0]}.npz"
+        policy = policy_dir / f"{s['mission']}-{s['learner']}-seed{s['seeds'][0]}.npz"
         if s["learner"] in NETWORK_LEARNERS and policy.exists():
             episode_figure(s["mission"], str(policy), out)
         elif s["learner"] == "table":
