@@ -17,8 +17,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--missions", nargs="+", default=list(MISSIONS), choices=MISSIONS, help="fleet missions")
     p.add_argument("--seeds", type=int, default=5, help="training seeds 0..N-1 (default 5)")
     p.add_argument("--episodes", type=int, default=10_000, help="common evaluation episodes (default 10000)")
-    p.add_argument("--dqn-episodes", type=int, default=None, help="network learners' training episodes (default: the learner's own, "
-                        "sim.fleet.residual 800)")
+    p.add_argument("--dqn-episodes", type=int, default=None,
+                   help="network learners' training episodes (default: the learner's own, sim.fleet.residual 800)")
     p.add_argument("--network-learner", default="residual", choices=("dqn", "dqfd", "residual"),
                    help="the learner of the network missions: residual (sim.fleet.residual, default), dqn "
                         "(sim.fleet.dqn) or dqfd (sim.fleet.dqfd)")
