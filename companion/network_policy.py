@@ -54,12 +54,17 @@ def input_size(n_chargers: int, n_ruavs: int, version: str, prior: bool) -> int:
     return observation_size(n_chargers, n_ruavs, version) + (grid.N_ACTIONS * n_chargers if prior else 0)
 
 
+def moves_onehot(moves: np.ndarray) -> np.ndarray:
+    """float [m, K, 9]: 1 at each charger's move."""
+    out = np.zeros((*moves.shape, grid.N_ACTIONS))
+    np.put_along_axis(out, moves[..., None], 1.0, axis=-1)
+    return out
+
+
 def with_prior_moves(obs: np.ndarray, n_obs: int, moves: np.ndarray) -> np.ndarray:
     """[m, n_obs + 9K]: the observations' first ``n_obs`` entries, then each charger's prior move one-hot."""
     m, k = moves.shape
-    onehot = np.zeros((m, k, grid.N_ACTIONS))
-    np.put_along_axis(onehot, moves[:, :, None], 1.0, axis=2)
-    return np.concatenate([obs[:, :n_obs], onehot.reshape(m, k * grid.N_ACTIONS)], axis=1)
+    return np.concatenate([obs[:, :n_obs], moves_onehot(moves).reshape(m, k * grid.N_ACTIONS)], axis=1)
 
 
 def observation(rows: int, cols: int, capacity_wh: float, charger_cells, charger_live, ruav_cells, battery_wh,

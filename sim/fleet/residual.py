@@ -44,6 +44,7 @@ from companion.network_policy import (
     architecture_of,
     input_size,
     most_battery_first_moves,
+    moves_onehot,
     observation_size,
     with_prior_moves,
 )
@@ -55,7 +56,6 @@ HIDDEN = (128, 128)
 PRIOR_BONUS = 1.0  # in reward units: one charger-step of harvest over an rUAV
 GAMMA = 0.8
 LEARNING_RATE = 1e-3
-GRAD_CLIP = 10.0
 BATCH = 256
 BUFFER = 200_000
 TARGET_EVERY = 500
@@ -70,13 +70,6 @@ DEFAULT_EPISODES = 800
 
 def _prior(fa: fe.FleetArrays, obs: np.ndarray) -> np.ndarray:
     return most_battery_first_moves(fa.rows, fa.cols, fa.next_cell, fa.n_chargers, fa.n_ruavs, obs)
-
-
-def _onehot(moves: np.ndarray) -> np.ndarray:
-    """float [m, K, 9]: 1 at each charger's prior move."""
-    out = np.zeros((*moves.shape, 9))
-    np.put_along_axis(out, moves[..., None], 1.0, axis=-1)
-    return out
 
 
 def step_harvest_units(fa: fe.FleetArrays, mission, obs, next_obs, reward) -> np.ndarray:
@@ -161,7 +154,7 @@ def train_residual(mission, seed: int = 0, episodes: int | None = None, progress
                 pending -= 1.0
                 b = batch_rng.integers(size, size=BATCH)
                 a, r, d = buf_act[b], buf_rew[b], buf_done[b]
-                bonus2 = prior_bonus * _onehot(buf_prior2[b])
+                bonus2 = prior_bonus * moves_onehot(buf_prior2[b])
                 x2 = with_prior_moves(buf_next[b], n_obs, buf_prior2[b])
                 q2_online = dqn.forward_all(weights, x2)[-1].reshape(BATCH, k, 9) + bonus2
                 q2_target = dqn.forward_all(target, x2)[-1].reshape(BATCH, k, 9) + bonus2
@@ -169,16 +162,12 @@ def train_residual(mission, seed: int = 0, episodes: int | None = None, progress
                 nxt = np.take_along_axis(q2_target, a2[:, :, None], axis=2)[:, :, 0].sum(axis=1)
                 y = r + gamma * np.where(d, 0.0, nxt)
                 acts = dqn.forward_all(weights, with_prior_moves(buf_obs[b], n_obs, buf_prior[b]))
-                q = acts[-1].reshape(BATCH, k, 9) + prior_bonus * _onehot(buf_prior[b])
+                q = acts[-1].reshape(BATCH, k, 9) + prior_bonus * moves_onehot(buf_prior[b])
                 err = np.take_along_axis(q, a[:, :, None], axis=2)[:, :, 0].sum(axis=1) - y
                 g_err = np.clip(err, -1.0, 1.0) / BATCH  # Huber's derivative
                 d_out = np.zeros((BATCH, k, 9))
                 np.put_along_axis(d_out, a[:, :, None], g_err[:, None, None] * np.ones((BATCH, k, 1)), axis=2)
-                grads = dqn._grads(weights, acts, d_out.reshape(BATCH, 9 * k))
-                norm = np.sqrt(sum(float((g * g).sum()) for g in grads))
-                if norm > GRAD_CLIP:
-                    grads = [g * (GRAD_CLIP / norm) for g in grads]
-                opt.step(weights, grads)
+                dqn.clipped_adam_step(opt, weights, dqn._grads(weights, acts, d_out.reshape(BATCH, 9 * k)))
                 updates += 1
                 if updates % TARGET_EVERY == 0:
                     target = [w.copy() for w in weights]
@@ -198,7 +187,7 @@ def train_residual(mission, seed: int = 0, episodes: int | None = None, progress
             "architecture": arch,
             "parameters": {"hidden": list(hidden), "prior": "most-battery-first", "prior_bonus": prior_bonus,
                            "gamma": gamma, "reward": "harvest per charger-step overhead",
-                           "learning_rate": LEARNING_RATE, "batch": BATCH, "grad_clip": GRAD_CLIP,
+                           "learning_rate": LEARNING_RATE, "batch": BATCH, "grad_clip": dqn.GRAD_CLIP,
                            "buffer": BUFFER, "target_every": TARGET_EVERY, "eps_start": EPS_START,
                            "eps_end": EPS_END, "eps_fraction": EPS_FRACTION,
                            "steps_per_update": STEPS_PER_UPDATE, "eval_every": EVAL_EVERY,
