@@ -63,4 +63,4 @@ sitl: $(STAMP)
 # Short scenario-1, -2, -3 missions (5 battery sets each) on both SITLs vs `tuav simulate` (the
 # hover-error model on PX4 SIH): results/sitl_accuracy.md. 30 flights, about half an hour.
 sitl-accuracy: $(STAMP)
-	$(BIN)/python -m sim.sitl_accuracy --out results/sitl_accuracy.md
+	$(BIN)/python -m sim.e2e.sitl_accuracy --out results/sitl_accuracy.md

@@ -21,11 +21,11 @@ import numpy as np
 
 from companion import autopilot as ap
 from companion.control_state import State
+from companion.core.mission import load_mission
+from companion.core.policy_file import load_policy
 from companion.flight_log import FlightLog
 from companion.link import open_link
 from companion.mavlink import mavlink
-from companion.mission import load_mission
-from companion.policy_file import load_policy
 from companion.ruav_telemetry import battery_status_fields
 from companion.runner import Companion, Options
 

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.demo import DEFAULT_MISSION, DemoOptions, run_demo
+from sim.e2e.demo import DEFAULT_MISSION, DemoOptions, run_demo
 
-SPEEDUP = None  # the demo's own choice (sim.demo.auto_speedup): 100 for seed 0
+SPEEDUP = None  # the demo's own choice (sim.e2e.demo.auto_speedup): 100 for seed 0
 SEED = 0
 LONGEST_SEED = 6  # scenario-1's longest episode among seeds 0-39 (102.5 min): the demo picks 120x
 

@@ -2,10 +2,10 @@
 
 Three targets:
 
-- the mock vehicle (sim/fault_runs.py): the shipped scenario-1 mission, full-length episode, seed 0,
+- the mock vehicle (sim/e2e/fault_runs.py): the shipped scenario-1 mission, full-length episode, seed 0,
   in lockstep (``tuav demo``'s default): clean, 10 % loss + 50 ms, a 3 s blackout, a pilot override,
   signing against an unsigned intruder;
-- ArduCopter SITL and PX4 SIH (sim/sitl_fault_runs.py), where ``../shared/sitl`` is present: short
+- ArduCopter SITL and PX4 SIH (sim/e2e/sitl_fault_runs.py), where ``../shared/sitl`` is present: short
   scenario-1 episodes at 4x, 10 % loss + 50 ms and a 3 s blackout through the fault proxy, and the
   companion killed and restarted mid-mission. Where a SITL cannot run, its section says why (never
   a pass).
@@ -21,8 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from sim.demo import DEFAULT_MISSION
-from sim.fault_runs import SEED, fault_runs, write_markdown
+from sim.e2e.demo import DEFAULT_MISSION
+from sim.e2e.fault_runs import SEED, fault_runs, write_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT_MD = ROOT / "results" / "faults.md"
@@ -42,7 +42,7 @@ def _mock_section() -> tuple[str, str, list[dict]]:
 
 
 def _sitl_section(autopilot: str) -> tuple[str, str, list[dict]]:
-    from sim import sitl_fault_runs as s
+    from sim.e2e import sitl_fault_runs as s
     from sim.standins.sitl import missing_reason
 
     title = SITL_TITLES[autopilot]
@@ -56,7 +56,7 @@ def _sitl_section(autopilot: str) -> tuple[str, str, list[dict]]:
     intro = (f"`tuav demo --autopilot-sitl {autopilot} --speedup {s.SPEEDUP:g} --batteries "
              f"{','.join(f'{b:g}' for b in s.BATTERIES_WH)} --faults SPEC` (the companion's link through "
              f"`tuav fault-proxy`), and for the restart the emulator and two companions started by hand "
-             f"(sim/sitl_fault_runs.py); {params}. Short scenario-1 episodes (2.4 min). Times are the "
+             f"(sim/e2e/sitl_fault_runs.py); {params}. Short scenario-1 episodes (2.4 min). Times are the "
              "autopilot's vehicle seconds (its `time_boot_ms`).")
     return title, intro, rows
 
@@ -69,7 +69,7 @@ def run(targets: tuple[str, ...] = TARGETS) -> dict:
         print(f"== faults {t}: {time.monotonic() - t0:.0f} s wall", flush=True)
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     preface = (f"`make faults` ({when}; `python -m benchmarks.bench_faults`), one run each; the pass criteria are "
-               "in sim/fault_runs.py (mock) and sim/sitl_fault_runs.py (SITLs).")
+               "in sim/e2e/fault_runs.py (mock) and sim/e2e/sitl_fault_runs.py (SITLs).")
     write_markdown(sections, OUT_MD, preface)
     out: dict = {"table": str(OUT_MD.relative_to(ROOT)), "when": when}
     for (title, _, rows), t in zip(sections, targets, strict=True):

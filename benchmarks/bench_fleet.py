@@ -1,4 +1,4 @@
-"""Fleet engine speed (sim/fleet): env steps/s on one core of the compiled fleet engine, random policy
+"""Fleet engine speed (sim/engine/kernels.py): env steps/s on one core of the compiled fleet engine, random policy
 (the joint-move rule included: rejection of unavailable joint moves) and most-battery-first, per fleet
 mission; joint-table training speed; compile excluded (numba's on-disk cache). Goals (issue 12):
 10 M steps/s for fleet-2x6 and 1 M for city-10x10, random policy."""
@@ -18,7 +18,7 @@ EPISODES = {"scenario-1": 20_000, "fleet-2x6": 20_000, "city-10x10": 5_000, "mob
 
 
 def _rate(mission, policy, cond) -> float:
-    from sim.fleet.evaluate import evaluate_fleet
+    from sim.evaluate.fleet import evaluate_fleet
 
     best = 0.0
     for _ in range(3):  # the best of three: the machine is shared, the slowest runs measure the others
@@ -29,9 +29,9 @@ def _rate(mission, policy, cond) -> float:
 
 
 def run() -> dict:
-    from companion.mission import load_mission
-    from sim.fleet import tabular
-    from sim.fleet.evaluate import evaluate_fleet, sample_fleet_conditions
+    from companion.core.mission import load_mission
+    from sim.evaluate.fleet import evaluate_fleet, sample_fleet_conditions
+    from sim.learn import joint_tabular as tabular
 
     out: dict = {"what": "env steps/s, one core, compile excluded, best of 3; random policy includes the "
                          "joint-move rule", "load_average_1min_before": round(os.getloadavg()[0], 2)}

@@ -1,6 +1,6 @@
 """Fleet learner training time and memory (issue 12: per mission on 2 cores, city-10x10 under 15 min).
 
-Per network mission, the residual learner (``sim.fleet.residual``, its default episodes) trains the 5
+Per network mission, the residual learner (``sim.learn.residual``, its default episodes) trains the 5
 seeds ``tuav fleet-reproduce`` trains, on a pool of 2 worker processes (one BLAS thread each: with
 the default threads the two workers' OpenBLAS threads spin against each other). Recorded: the
 mission's wall time, each seed's training time and each worker's peak RSS."""
@@ -23,9 +23,8 @@ GOAL_S = {"city-10x10": 15 * 60}
 def _train(name: str, seed: int) -> tuple[float, float, int]:
     import resource
 
-    from companion.mission import load_mission
-    from sim.fleet import residual
-
+    from companion.core.mission import load_mission
+    from sim.learn import residual
     mission = load_mission(ROOT / "mission_configs" / f"{name}.yaml")
     t0 = time.perf_counter()
     r = residual.train_residual(mission, seed=seed)

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from companion.mavlink import mavlink, mavutil
-from sim.netutil import free_udp_port
+from sim.standins.netutil import free_udp_port
 
 REPO = Path(__file__).resolve().parents[1]
 MEASURE_WALL_S = 4.0

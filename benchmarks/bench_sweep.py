@@ -1,4 +1,4 @@
-"""Sweeps (sim.sweeps): the reproduce sweep on 1 and on 2 local workers (alternating, best of two), the
+"""Sweeps (sim.experiments.sweeps): the reproduce sweep on 1 and on 2 local workers (alternating, best of two), the
 per-point overhead of the local pool and of a local Ray instance (2 CPUs, in its own network
 namespace: Ray binds every interface), and a 2,200-point tabular sweep on both.
 
@@ -29,7 +29,7 @@ def _load() -> float:
 
 
 def _spec(tmp: Path, name: str, body: str) -> list:
-    from sim.sweeps.spec import expand, load_spec
+    from sim.experiments.sweeps.spec import expand, load_spec
 
     p = tmp / f"{name}.yaml"
     p.write_text(f"missions: {{s1: {MISSION}}}\n{body}")
@@ -37,7 +37,7 @@ def _spec(tmp: Path, name: str, body: str) -> list:
 
 
 def _timed_sweep(points, out: Path, **kw) -> tuple[float, object]:
-    from sim.sweeps.runner import run_sweep
+    from sim.experiments.sweeps.runner import run_sweep
 
     t0 = time.perf_counter()
     rep = run_sweep(points, out, progress=False, **kw)
@@ -45,7 +45,7 @@ def _timed_sweep(points, out: Path, **kw) -> tuple[float, object]:
 
 
 def _reproduce(tmp: Path, workers: int, run: int) -> dict:
-    from sim.reproduce import run_reproduction
+    from sim.experiments.reproduce import run_reproduction
 
     load0 = _load()
     t0 = time.perf_counter()
@@ -65,8 +65,8 @@ def _reproduce(tmp: Path, workers: int, run: int) -> dict:
 def _overhead(tmp: Path, tag: str, compute_ms: float, executor) -> dict:
     """Steady-state wall time per point (first task's return -> last one's, so start-up is excluded),
     stores included; times the workers, minus the point's own compute: the executor's cost per point."""
-    from sim.sweeps import batching
-    from sim.sweeps.store import PointStore
+    from sim.experiments.sweeps import batching
+    from sim.experiments.sweeps.store import PointStore
 
     pts = _spec(tmp, "tiny", f"learners: [paper]\nseeds: {{start: 0, count: {N_TINY}}}\n"
                              "training: {episodes: 1}\nevaluation: {episodes: 2, seed: 0}\n")
@@ -109,7 +109,7 @@ def _tabular(tmp: Path, tag: str, **kw) -> dict:
 
 
 def run() -> dict:
-    from sim.sweeps.point import run_point
+    from sim.experiments.sweeps.point import run_point
 
     result: dict = {"cpu_count": os.cpu_count()}
     with tempfile.TemporaryDirectory(prefix="tuav-bench-sweep-") as d:
@@ -131,7 +131,7 @@ def run() -> dict:
         for p in tiny:
             run_point(p.config)
         compute_ms = 1e3 * (time.perf_counter() - t0) / len(tiny)
-        from sim.sweeps.executors import LocalExecutor
+        from sim.experiments.sweeps.executors import LocalExecutor
 
         with LocalExecutor(2) as ex:
             result["per_point"] = {"compute_ms_in_process": round(compute_ms, 3),
@@ -155,7 +155,7 @@ def _ray_part(tmp: Path, compute_ms: float) -> dict:
     """The Ray measurements, in this process (run inside a network namespace by ``run``)."""
     import ray
 
-    from sim.sweeps.executors import RayExecutor
+    from sim.experiments.sweeps.executors import RayExecutor
 
     t0 = time.perf_counter()
     ray.init(num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False, object_store_memory=200 * 2**20,

@@ -24,9 +24,9 @@ def _tuav_train(out: Path, protocol: str) -> float:
 
 
 def run() -> dict:
-    from companion.mission import load_mission
-    from sim import train
-    from sim.evaluate import evaluate, sample_conditions
+    from companion.core.mission import load_mission
+    from sim.evaluate.charger import evaluate, sample_conditions
+    from sim.learn import qlearning as train
 
     mission = load_mission(SCENARIO)
     train.train(mission, "paper", episodes=50)  # compile (or load the on-disk cache) first

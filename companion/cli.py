@@ -14,7 +14,7 @@ import json
 import signal
 import sys
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 
 DEFAULT_AUTOPILOT = "udpin:127.0.0.1:14540"
 
@@ -91,9 +91,9 @@ def run(args) -> int:
 def prepare(args):
     """Mission, policy (against the mission), arguments, signing key, log directory: each refused
     with one clear line (UserError) before anything is sent."""
+    from companion.core.mission import load_mission
+    from companion.core.policy_file import load_policy
     from companion.flight_log import check_log_dir
-    from companion.mission import load_mission
-    from companion.policy_file import load_policy
     from companion.runner import Options
     from companion.signing import load_signing_key
 

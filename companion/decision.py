@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion import grid
+from companion.core import grid
 from companion.geofence import Geofence
 
 

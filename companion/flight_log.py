@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 from companion.jsonlog import JsonLinesLog, json_safe
 
 LOG_NAME = "flight_log.jsonl"

@@ -12,9 +12,10 @@ import gc
 import math
 
 from companion import autopilot as ap
-from companion import autopilot_params, episode_resume, failsafe_params, grid, landing, speed_limits
+from companion import autopilot_params, episode_resume, failsafe_params, landing, speed_limits
 from companion.control_state import State
-from companion.errors import UserError
+from companion.core import grid
+from companion.core.errors import UserError
 from companion.mavlink import mavlink
 from companion.readiness import wait_until_ready
 

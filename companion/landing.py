@@ -5,9 +5,10 @@ ground) nor a speed-up makes the companion give up early.
 
 from __future__ import annotations
 
-from companion import autopilot as ap
+from companion import (
+    autopilot as ap,  # The descent-speed parameter, and its stock value should the autopilot not answer.
+)
 
-# The descent-speed parameter, and its stock value should the autopilot not answer.
 # name, default, factor to m/s
 DESCENT_PARAM = {ap.PX4: ("MPC_LAND_SPEED", 0.7, 1.0), ap.ARDUPILOT: ("LAND_SPEED", 50.0, 0.01)}
 # (D) The descent at the slowest speed times 1.5 (the final approach slows), plus touchdown

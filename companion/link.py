@@ -16,7 +16,7 @@ import struct
 import time
 from dataclasses import dataclass, field
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 from companion.framing import reset_parser, split_frames
 from companion.mavlink import mavlink, mavutil
 from companion.signing import enable_signing, signing_counts

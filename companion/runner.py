@@ -15,10 +15,11 @@ import math
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
-from companion import grid, lockstep
+from companion import lockstep
 from companion.clock import VehicleClock, WallClock
 from companion.commands import CommandsMixin, Pending
 from companion.control_state import ControlState, State
+from companion.core import grid
 from companion.decision import DecisionTable
 from companion.episode_resume import EpisodeRecords
 from companion.flight_log import FlightLog

@@ -25,7 +25,7 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 
 ENV_VAR = "TUAV_SIGNING_KEY"
 KEY_FILE_OPTION = "--signing-key-file"

@@ -18,9 +18,8 @@ v1.16: a 40 m OFFBOARD hop peaked at 9.4 m/s with MPC_XY_CRUISE 5 and 9.5 m/s wi
 from __future__ import annotations
 
 from companion import autopilot as ap
-from companion import autopilot_params
+from companion import autopilot_params  # flavour -> ((parameter, mission field, autopilot units per SI unit), ...)
 
-# flavour -> ((parameter, mission field, autopilot units per SI unit), ...)
 LIMIT_PARAMS = {
     ap.PX4: (("MPC_XY_VEL_MAX", "max_speed_m_s", 1.0), ("MPC_ACC_HOR_MAX", "max_accel_m_s2", 1.0)),
     ap.ARDUPILOT: (("WPNAV_SPEED", "max_speed_m_s", 100.0), ("WPNAV_ACCEL", "max_accel_m_s2", 100.0)),

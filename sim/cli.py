@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 
 # name -> (module with add_arguments/run, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

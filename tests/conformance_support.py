@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from companion.mavlink import mavlink, mavutil
-from sim.netutil import free_udp_ports
+from sim.standins.netutil import free_udp_ports
 
 REPO = Path(__file__).resolve().parents[1]
 POS_ONLY_MASK = 0b110111111000  # SET_POSITION_TARGET_LOCAL_NED: position only, yaw/yaw rate ignored
@@ -277,7 +277,6 @@ class VClient:
     def set_mode(self, name: str):
         """MAV_CMD_DO_SET_MODE with the flavour's custom mode; the ACK."""
         from companion import autopilot as ap
-
         if self.flavour == "px4":
             main, _, sub = name.partition(".")
             spec = ap.px4_mode(main, sub or None)
@@ -288,7 +287,6 @@ class VClient:
 
     def mode_is(self, name: str) -> bool:
         from companion import autopilot as ap
-
         if self.hb is None:
             return False
         if self.flavour == "px4":
@@ -300,7 +298,6 @@ class VClient:
 
     def mode_name(self) -> str:
         from companion import autopilot as ap
-
         return "-" if self.hb is None else ap.mode_name(self.flavour, self.hb.custom_mode)
 
     @property

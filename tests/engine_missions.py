@@ -6,7 +6,7 @@ from pathlib import Path
 
 import yaml
 
-from companion.mission import load_mission, mission_from_dict
+from companion.core.mission import load_mission, mission_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 

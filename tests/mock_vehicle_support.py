@@ -13,10 +13,10 @@ import time
 from pathlib import Path
 
 from companion.mavlink import mavlink, mavutil
-from sim.faults import FaultSpec
-from sim.mock_vehicle import FLAVOURS, MockVehicleServer, ServerConfig, VehicleConfig
-from sim.mock_vehicle.events import NullLog
-from sim.netutil import free_udp_port
+from sim.standins.faults import FaultSpec
+from sim.standins.mock_vehicle import FLAVOURS, MockVehicleServer, ServerConfig, VehicleConfig
+from sim.standins.mock_vehicle.events import NullLog
+from sim.standins.netutil import free_udp_port
 
 REPO = Path(__file__).resolve().parents[1]
 POS_ONLY_MASK = 0b110111111000  # SET_POSITION_TARGET_LOCAL_NED: position only, yaw/yaw rate ignored

@@ -38,8 +38,8 @@ def ray_task_pids() -> list[int]:
 def main(spec: str, out: str, kill_spec: str, kill_out: str, report_path: str) -> int:
     import ray
 
-    from sim.sweeps.runner import run_sweep
-    from sim.sweeps.spec import expand, load_spec
+    from sim.experiments.sweeps.runner import run_sweep
+    from sim.experiments.sweeps.spec import expand, load_spec
 
     ray.init(num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False, object_store_memory=100 * 2**20,
              log_to_driver=False)

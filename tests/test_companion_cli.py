@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.mission import load_mission
-from companion.policy_file import save_policy
+from companion.core.mission import load_mission
+from companion.core.policy_file import save_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "mission_configs/scenario-1.yaml"

@@ -13,11 +13,11 @@ from companion import autopilot as ap
 from companion import lockstep
 from companion.clock import ManualClock
 from companion.control_state import State
+from companion.core.mission import load_mission
+from companion.core.policy_file import Policy
 from companion.flight_log import FlightLog
 from companion.link import LinkCounters
 from companion.mavlink import mavlink
-from companion.mission import load_mission
-from companion.policy_file import Policy
 from companion.ruav_telemetry import battery_status_fields
 from companion.runner import Companion, Options
 

@@ -3,8 +3,8 @@ makes the reaction to a lost companion differ from the mission's failsafe sectio
 
 from __future__ import annotations
 
+from companion.core.mission import load_mission
 from companion.failsafe_params import assess
-from companion.mission import load_mission
 
 FS = load_mission("mission_configs/scenario-1.yaml").failsafe  # resume_after_link_loss: true
 

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from sim.demo import Children, _read_jsonl, _tuav
-from sim.netutil import free_udp_ports
-from sim.sitl_fault_runs import wait_until
+from sim.e2e.demo import Children, _read_jsonl, _tuav
+from sim.e2e.sitl_fault_runs import wait_until
+from sim.standins.netutil import free_udp_ports
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = str(ROOT / "mission_configs" / "scenario-1.yaml")

@@ -9,8 +9,8 @@ import pytest
 
 from companion import autopilot as ap
 from companion import speed_limits
+from companion.core.mission import load_mission
 from companion.mavlink import mavlink
-from companion.mission import load_mission
 
 
 class FakeAutopilot:

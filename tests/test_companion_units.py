@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 
 from companion import autopilot as ap
-from companion import grid
 from companion.clock import VehicleClock
+from companion.core import grid
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
 from companion.decision import DecisionTable
-from companion.errors import UserError
 from companion.flight_log import FlightLog, check_log_dir
 from companion.geofence import Geofence
 from companion.link import Link, check_url, open_link, split_device
 from companion.mavlink import mavlink, mavutil
-from companion.mission import load_mission
 from companion.ruav_state import RuavTracker
 from companion.ruav_telemetry import battery_status_fields
 from companion.signing import ENV_VAR, derive_secret, enable_signing, load_signing_key, signing_counts

@@ -405,7 +405,6 @@ def test_setpoint_loss_with_hold_fallback(target):
     c = connect(target)
     if px4(c):
         from companion import autopilot_params
-
         m = c.set_param("COM_OBL_RC_ACT", autopilot_params.encode("px4", 5, mavlink.MAV_PARAM_TYPE_INT32),
                         mavlink.MAV_PARAM_TYPE_INT32)
         assert m is not None and autopilot_params.decode("px4", m.param_value, m.param_type) == 5

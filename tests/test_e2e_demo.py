@@ -81,7 +81,7 @@ def test_policy_for_another_mission_is_refused_before_anything_starts(tmp_path):
 def test_events_are_merged_sorted_and_routine_mock_lines_dropped(tmp_path):
     import json
 
-    from sim.demo import _events
+    from sim.e2e.demo import _events
 
     comp = tmp_path / "companion"
     comp.mkdir()
@@ -124,8 +124,8 @@ def test_the_summary_folds_stream_pauses_into_one_line():
 
 
 def test_default_timeout_covers_the_longest_episode():
-    from companion.mission import load_mission
-    from sim.demo import default_timeout_s
+    from companion.core.mission import load_mission
+    from sim.e2e.demo import default_timeout_s
 
     m = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")
     longest_s = (100.0 - 20.0) / 50.0 * 3600.0  # full battery, no charging: a lower bound on the longest
@@ -134,8 +134,14 @@ def test_default_timeout_covers_the_longest_episode():
 
 
 def test_auto_speedup_keeps_every_episode_of_the_shipped_missions_under_a_minute():
-    from companion.mission import load_mission
-    from sim.demo import DEMO_FLIGHT_WALL_S, MIN_AUTO_SPEEDUP, TAKEOFF_AND_LANDING_S, auto_speedup, longest_episode_s
+    from companion.core.mission import load_mission
+    from sim.e2e.demo import (
+        DEMO_FLIGHT_WALL_S,
+        MIN_AUTO_SPEEDUP,
+        TAKEOFF_AND_LANDING_S,
+        auto_speedup,
+        longest_episode_s,
+    )
 
     assert auto_speedup(60.0 * 82.6) == MIN_AUTO_SPEEDUP  # seed 0: the usual 100x
     assert auto_speedup(60.0 * 102.5) == 120.0  # seed 6, the longest of the first 40
@@ -150,8 +156,8 @@ def test_auto_speedup_keeps_every_episode_of_the_shipped_missions_under_a_minute
 def test_a_fault_demo_says_when_its_blackout_is_too_short_for_the_failsafe_at_this_speedup():
     """Free-running, a blackout has no vehicle clock: the companion sees it after the heartbeat
     timeout (1.5 s) of wall time, so a 3 s one only at speed-ups up to 2."""
-    from companion.mission import load_mission
-    from sim.demo import DemoOptions, _warn_if_blackout_hidden
+    from companion.core.mission import load_mission
+    from sim.e2e.demo import DemoOptions, _warn_if_blackout_hidden
 
     m = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")
     said: list[str] = []

@@ -1,5 +1,5 @@
-"""The compiled engine against the plain-Python twin (sim/model.py) for one charger over static rUAVs:
-its general loop step by step (a replayed action sequence), its fast path per policy (sim.evaluate)."""
+"""The compiled engine against the plain-Python twin (sim/model/reference.py) for one charger over static rUAVs:
+its general loop step by step (a replayed action sequence), its fast path per policy (sim.evaluate.charger)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from engine_missions import MISSIONS
 
-from companion import grid
-from sim import model
-from sim.evaluate import Conditions, evaluate
-from sim.fleet.episode import run_actions
+from companion.core import grid
+from sim.evaluate.charger import Conditions, evaluate
+from sim.model import reference as model
+from sim.model.fleet_episode import run_actions
 
 
 def twin_episode(m: model.ModelArrays, battery, start_cell, choose):
@@ -91,7 +91,7 @@ def test_random_policy_matches_twin_with_same_stream():
     m = model.model_arrays(mission)
     cond = _conditions(mission, 10, 4)
     res = evaluate(mission, "random", cond, seed=5)
-    from sim.train import STREAM_RANDOM_POLICY, stream
+    from sim.learn.qlearning import STREAM_RANDOM_POLICY, stream
 
     rng = stream(5, STREAM_RANDOM_POLICY)
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from engine_missions import MISSIONS
 
-from companion.errors import UserError
-from companion.policy_file import load_policy
+from companion.core.errors import UserError
+from companion.core.policy_file import load_policy
 from sim.cli import main
-from sim.evaluate import POLICY_NAMES, Conditions, EvalResult, compare, evaluate, sample_conditions
+from sim.evaluate.charger import POLICY_NAMES, Conditions, EvalResult, compare, evaluate, sample_conditions
 
 ROOT = Path(__file__).resolve().parents[1]
 SC1 = str(ROOT / "mission_configs" / "scenario-1.yaml")

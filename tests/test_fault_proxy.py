@@ -16,10 +16,8 @@ import time
 import pytest
 from mock_vehicle_support import REPO, Client, mock_process
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 from companion.mavlink import mavlink
-from sim.faults import parse_faults
-from sim.netutil import free_udp_port, free_udp_ports
 from sim.standins.fault_proxy import (
     ClockFromStamps,
     Endpoint,
@@ -29,6 +27,8 @@ from sim.standins.fault_proxy import (
     parse_url,
     time_boot_ms,
 )
+from sim.standins.faults import parse_faults
+from sim.standins.netutil import free_udp_port, free_udp_ports
 
 
 class _Sink:
@@ -283,7 +283,7 @@ def test_fault_proxy_between_the_mock_and_a_client(tmp_path):
     ({"injector": "unsigned"}, "--intruder"),
 ])
 def test_demo_on_a_sitl_refuses_faults_the_proxy_cannot_apply_before_anything_starts(opts, match):
-    from sim.demo import DemoOptions, prepare
+    from sim.e2e.demo import DemoOptions, prepare
 
     with pytest.raises(UserError, match=match):
         prepare(DemoOptions(autopilot_sitl="px4", **opts), say=lambda _t: None)
@@ -304,7 +304,7 @@ def test_demo_sitl_param_argument():
 
 
 def test_the_proxys_events_join_the_demos_and_its_counters_are_read(tmp_path):
-    from sim.demo import _events, _stop_record
+    from sim.e2e.demo import _events, _stop_record
 
     path = tmp_path / "fault-proxy-events.jsonl"
     recs = [{"t_vehicle_s": 0.3, "src": "fault_proxy", "event": "start"},

@@ -3,7 +3,7 @@
 The mission is scenario-1 with initial batteries in [22, 27] Wh (episodes of 2-8 min, same policy
 fingerprint), at speed-up 40 (the blackout run: [22, 24] Wh at speed-up 10; the override run:
 [22, 22.5] Wh at speed-up 5); the fault times are scaled down to fit. The checks are those of
-``make faults`` (sim/fault_runs.py).
+``make faults`` (sim/e2e/fault_runs.py).
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from companion.mission import load_mission
-from sim.fault_runs import fault_runs
+from companion.core.mission import load_mission
+from sim.e2e.fault_runs import fault_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED = 1

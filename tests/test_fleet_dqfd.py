@@ -1,4 +1,4 @@
-"""The DQfD learner (sim.fleet.dqfd): its demonstrator's rule on observations is the engine's
+"""The DQfD learner (sim.learn.dqfd): its demonstrator's rule on observations is the engine's
 most-battery-first move for move; spread states keep everything but the live chargers' cells; the
 learner is seeded and reproducible and writes a network policy file the companion loads."""
 
@@ -9,10 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.mission import load_mission
-from companion.network_policy import load_network_policy, save_network_policy
-from sim.fleet import dqfd
-from sim.fleet import engine as fe
+from companion.core.mission import load_mission
+from companion.core.network_policy import load_network_policy, save_network_policy
+from sim.engine import kernels as fe
+from sim.learn import dqfd
+from sim.model.reference import model_arrays
 
 pytestmark = pytest.mark.xdist_group("fleet-kernels")
 
@@ -21,7 +22,7 @@ MISSIONS = ["fleet-2x6", "city-10x10", "mobile-5x5", "pair-3x3-dropout", "scenar
 
 
 def _transitions(mission, episodes, seed):
-    fa = fe.fleet_arrays(mission)
+    fa = model_arrays(mission)
     obs, action, _, done, rows = dqfd.demonstrations(fa, mission, np.random.default_rng(seed), episodes,
                                                      fe.KIND_MOST_FIRST)
     buf = dqfd.Replay(rows, obs.shape[1], fa.n_chargers)

@@ -1,6 +1,6 @@
 """The engine's general loop (``run_episode``): bit-identical to its one-charger fast path for one
 charger over static rUAVs (evaluation and training), the same as its plain-Python twin
-(``sim.fleet.reference``) for fleets and moving rUAVs, and the fleet rules of docs/model.md."""
+(``sim.model.fleet_reference``) for fleets and moving rUAVs, and the fleet rules of docs/model.md."""
 
 from __future__ import annotations
 
@@ -11,14 +11,17 @@ import numpy as np
 import pytest
 from engine_missions import MISSIONS
 
-from companion import grid
-from companion.mission import load_mission
-from sim import engine, evaluate, model, train
-from sim.fleet import reference as ref
-from sim.fleet import tabular
-from sim.fleet.episode import record_episode, run_actions
-from sim.fleet.evaluate import FleetResult, compare_fleet, evaluate_fleet, sample_fleet_conditions
-from sim.model import model_arrays
+from companion.core import grid
+from companion.core.mission import load_mission
+from sim.engine import kernels as engine
+from sim.evaluate import charger as evaluate
+from sim.evaluate.fleet import FleetResult, compare_fleet, evaluate_fleet, sample_fleet_conditions
+from sim.learn import joint_tabular as tabular
+from sim.learn import qlearning as train
+from sim.model import fleet_reference as ref
+from sim.model import reference as model
+from sim.model.fleet_episode import record_episode, run_actions
+from sim.model.reference import model_arrays
 
 # One worker runs every fleet test: the fleet kernels then compile once per test run, not once per
 # worker (numba's compile dominates these tests' time in a fresh clone).
@@ -34,7 +37,7 @@ def _mission(name):
 
 @pytest.mark.parametrize("name", list(MISSIONS))
 def test_one_charger_static_fast_path_is_bit_identical_to_the_general_loop(name):
-    """sim.evaluate runs the fast path, sim.fleet.evaluate run_episode: the same numbers, every policy."""
+    """sim.evaluate.charger runs the fast path, sim.evaluate.fleet run_episode: the same numbers, every policy."""
     mission = MISSIONS[name]()
     cond = evaluate.sample_conditions(mission, 300, 5)
     fc = sample_fleet_conditions(mission, 300, 5)
@@ -52,7 +55,7 @@ def test_one_charger_static_fast_path_is_bit_identical_to_the_general_loop(name)
 @pytest.mark.parametrize("name", list(MISSIONS))
 @pytest.mark.parametrize("protocol", ["paper", "decay"])
 def test_one_charger_fast_path_trains_the_general_kernels_table(name, protocol):
-    """sim.train runs the engine's one-charger fast path, the joint learner run_episode: the same Q-table."""
+    """sim.learn.qlearning runs the engine's one-charger fast path, the joint learner run_episode: the same Q-table."""
     mission = MISSIONS[name]()
     fast = train.train(mission, protocol, seed=2, episodes=300)
     general = tabular.train_table(mission, protocol, seed=2, episodes=300)

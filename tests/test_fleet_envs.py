@@ -11,11 +11,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-import sim.gym_env
-from companion import grid
-from sim.fleet import reference as ref
-from sim.fleet.envs import FleetGymEnv, parallel_env
-from sim.model import model_arrays
+import sim.envs.gym_env
+from companion.core import grid
+from sim.envs.fleet_envs import FleetGymEnv, parallel_env
+from sim.model import fleet_reference as ref
+from sim.model.reference import model_arrays
 
 # One worker runs every fleet test: the fleet kernels then compile once per test run, not once per
 # worker (numba's compile dominates these tests' time in a fresh clone).
@@ -38,15 +38,15 @@ def test_pettingzoo_parallel_seed_test(name):
 
 @pytest.mark.parametrize("name", ENV_MISSIONS)
 def test_gymnasium_env_checker_fleet(name):
-    env = gym.make(sim.gym_env.ENV_ID, mission=str(CONFIGS / f"{name}.yaml"))
+    env = gym.make(sim.envs.gym_env.ENV_ID, mission=str(CONFIGS / f"{name}.yaml"))
     assert isinstance(env.unwrapped, FleetGymEnv)
     assert env.action_space.shape == (env.unwrapped.fa.n_chargers,)
     check_env(env.unwrapped, skip_render_check=True)
 
 
 def test_one_charger_mission_keeps_todays_env():
-    env = gym.make(sim.gym_env.ENV_ID, mission=str(CONFIGS / "scenario-1.yaml"))
-    assert isinstance(env.unwrapped, sim.gym_env.ChargingGridEnv)
+    env = gym.make(sim.envs.gym_env.ENV_ID, mission=str(CONFIGS / "scenario-1.yaml"))
+    assert isinstance(env.unwrapped, sim.envs.gym_env.ChargingGridEnv)
 
 
 def test_parallel_env_applies_available_joint_moves_and_shares_reward():

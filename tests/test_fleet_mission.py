@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from companion.errors import UserError
-from companion.mission import load_mission
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "mission_configs"
@@ -61,7 +61,7 @@ def test_one_charger_static_keeps_todays_fingerprint_and_config():
     d = yaml.safe_load((CONFIGS / "scenario-1.yaml").read_text())
     d["chargers"] = {"count": 1}
     d["ruavs"][0]["mobility"] = "static"
-    from companion.mission import mission_from_dict
+    from companion.core.mission import mission_from_dict
     same = mission_from_dict(d, "<explicit>")
     assert same.fingerprint() == s1.fingerprint() and same.to_dict() == s1.to_dict()
     # Fleet missions carry what makes a policy theirs.

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion import grid
-from companion.errors import UserError
-from companion.mission import load_mission
-from companion.network_policy import (
+from companion.core import grid
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
+from companion.core.network_policy import (
     FORMAT_NAME,
     NetworkPolicy,
     architecture_of,
@@ -26,14 +26,16 @@ from companion.network_policy import (
     save_network_policy,
     weights_sha256,
 )
-from companion.policy_file import load_policy, save_policy
-from sim import train
+from companion.core.policy_file import load_policy, save_policy
 from sim.cli import main
-from sim.fleet import dqn, tabular
-from sim.fleet import engine as fe
-from sim.fleet import reference as ref
-from sim.fleet.episode import record_episode
-from sim.fleet.evaluate import evaluate_fleet, sample_fleet_conditions
+from sim.engine import kernels as fe
+from sim.evaluate.fleet import evaluate_fleet, sample_fleet_conditions
+from sim.learn import dqn
+from sim.learn import joint_tabular as tabular
+from sim.learn import qlearning as train
+from sim.model import fleet_reference as ref
+from sim.model.fleet_episode import record_episode
+from sim.model.reference import model_arrays
 
 # One worker runs every fleet test: the fleet kernels then compile once per test run, not once per
 # worker (numba's compile dominates these tests' time in a fresh clone).
@@ -98,7 +100,7 @@ def test_companion_forward_pass_is_the_engines_twin(mission, variant):
     """The engine flies the network; the companion's numpy pass, fed the same observations, picks the
     same joint move at every step, and its values match the float64 forward pass."""
     net = _net(mission, **NETS[variant])
-    fa = fe.fleet_arrays(mission)
+    fa = model_arrays(mission)
     cond = sample_fleet_conditions(mission, 3, 5)
     followed = deviated = 0
     for e in range(cond.n_episodes):

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.errors import UserError
-from companion.mission import load_mission
-from companion.network_policy import (
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
+from companion.core.network_policy import (
     NetworkPolicy,
     architecture_of,
     input_size,
@@ -18,10 +18,11 @@ from companion.network_policy import (
     observation_size,
     save_network_policy,
 )
-from sim.fleet import dqn, residual
-from sim.fleet import engine as fe
-from sim.fleet import reference as ref
-from sim.fleet.evaluate import evaluate_fleet, sample_fleet_conditions
+from sim.engine import kernels as fe
+from sim.evaluate.fleet import evaluate_fleet, sample_fleet_conditions
+from sim.learn import dqn, residual
+from sim.model import fleet_reference as ref
+from sim.model.reference import model_arrays
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "mission_configs"
@@ -41,7 +42,7 @@ def _zero_residual(mission, bonus=0.5, hidden=(8,)) -> NetworkPolicy:
 def test_fleet_v2_shows_where_path_ruavs_will_be():
     """The last 2n entries: a path rUAV's cell during the coming step (what the step then puts it on),
     every other rUAV's current cell; the first 3K + 4n are fleet-v1 unchanged."""
-    fa = fe.fleet_arrays(MOBILE)
+    fa = model_arrays(MOBILE)
     k, n = fa.n_chargers, fa.n_ruavs
     s = ref.initial_state(fa, [90.0, 80.0, 70.0, 60.0], [12], key=7)
     moved_ahead = 0
@@ -102,7 +103,7 @@ def test_prior_policy_file_round_trip_and_refusals(tmp_path):
 
 def test_harvest_reward_is_read_back_exactly():
     """The learner's reward: the harvest of each step (in charger-step units) from the engine's reward."""
-    fa = fe.fleet_arrays(MOBILE)
+    fa = model_arrays(MOBILE)
     batches = dqn.EpisodeBatches(fa, MOBILE, observation_size(1, 4))
     rows = batches.collect(dqn.init_weights([observation_size(1, 4), 8, 9], np.random.default_rng(0)), 0.5, 2,
                            np.random.default_rng(1), np.random.default_rng(2))
@@ -134,9 +135,9 @@ def test_residual_is_seeded_and_starts_at_most_battery_first(tmp_path, monkeypat
     assert not np.array_equal(a.curve_greedy_min, c.curve_greedy_min) or \
         not all(np.array_equal(x, y) for x, y in zip(a.network.weights, c.network.weights, strict=True))
     # the first evaluation is most-battery-first's, on the same episodes
-    cond = dqn._episodes(fe.fleet_arrays(MOBILE), MOBILE, np.random.default_rng(
+    cond = dqn._episodes(model_arrays(MOBILE), MOBILE, np.random.default_rng(
         np.random.SeedSequence(2, spawn_key=(residual.STREAM_TRAIN,)).spawn(5)[4]), 40)
-    mbf = dqn.greedy_mean_flying_min(fe.fleet_arrays(MOBILE), None, *cond, kind=fe.KIND_MOST_FIRST)
+    mbf = dqn.greedy_mean_flying_min(model_arrays(MOBILE), None, *cond, kind=fe.KIND_MOST_FIRST)
     assert a.curve_greedy_min[0] == mbf
     assert a.metadata["final_greedy_mean_flying_time_min"] == a.curve_greedy_min.max() >= mbf
     fa_, fb_ = (save_network_policy(tmp_path / f"{n}.npz", r.network, MOBILE, r.metadata)

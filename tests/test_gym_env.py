@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import sim.gym_env
-from companion import grid
-from companion.mission import load_mission
-from sim.episode import simulate_episode
+import sim.envs.gym_env
+from companion.core import grid
+from companion.core.mission import load_mission
+from sim.model.episode import simulate_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN1 = str(ROOT / "mission_configs" / "scenario-1.yaml")
@@ -46,7 +46,7 @@ def test_env_checker_other_scenarios():
 
 
 def test_make_with_module_prefix():
-    e = gym.make("sim.gym_env:tuav/ChargingGrid-v0", mission=SCEN1)
+    e = gym.make("sim.envs.gym_env:tuav/ChargingGrid-v0", mission=SCEN1)
     assert e.observation_space.n == 1125
     e.close()
 
@@ -77,7 +77,7 @@ def test_unavailable_action_raises(env):
 
 
 def test_step_before_reset_and_after_end():
-    e = sim.gym_env.ChargingGridEnv(SCEN1)
+    e = sim.envs.gym_env.ChargingGridEnv(SCEN1)
     with pytest.raises(RuntimeError, match="reset"):
         e.step(4)
     e.reset(seed=1)
@@ -125,7 +125,7 @@ def test_matches_simulate_episode(env):
 
 
 def test_render_ansi():
-    e = sim.gym_env.ChargingGridEnv(SCEN1, render_mode="ansi")
+    e = sim.envs.gym_env.ChargingGridEnv(SCEN1, render_mode="ansi")
     e.reset(seed=0, options={"start_cell": 4})
     text = e.render()
     assert "T" in text and "0" in text and "t=0s" in text
@@ -142,7 +142,7 @@ def test_reset_random_conditions_in_range(env):
 def test_5x5_grid_four_ruavs():
     import yaml
 
-    from companion.mission import mission_from_dict
+    from companion.core.mission import mission_from_dict
 
     d = yaml.safe_load(Path(SCEN1).read_text())
     d["grid"].update(rows=5, cols=5)

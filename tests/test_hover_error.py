@@ -19,15 +19,15 @@ import numpy as np
 import pytest
 import yaml
 
-from companion.errors import UserError
+from companion.core.errors import UserError
+from companion.core.mission import HoverError, Transit, load_mission, mission_from_dict
+from companion.core.power import harvest_power_table, received_power_w
 from companion.mavlink import mavlink
-from companion.mission import HoverError, Transit, load_mission, mission_from_dict
-from companion.power import harvest_power_table, received_power_w
-from sim import model
-from sim.engine import kernel_args
-from sim.episode import simulate_episode
-from sim.hover_error_log import format_block, hover_error_figures, measure, measure_hops, transit_figures
-from sim.hover_power import expected_harvest_power_table
+from sim.e2e.hover_error_log import format_block, hover_error_figures, measure, measure_hops, transit_figures
+from sim.engine.kernels import kernel_args
+from sim.model import reference as model
+from sim.model.episode import simulate_episode
+from sim.model.hover_power import expected_harvest_power_table
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN1 = ROOT / "mission_configs" / "scenario-1.yaml"

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from companion.errors import UserError
-from companion.mission import load_mission
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN1 = ROOT / "mission_configs" / "scenario-1.yaml"

@@ -11,7 +11,7 @@ import time
 import pytest
 from mock_vehicle_support import REPO, Client, mock_process
 
-from sim.netutil import free_udp_port
+from sim.standins.netutil import free_udp_port
 
 
 def _run(*args: str, timeout_s: float = 20.0) -> subprocess.CompletedProcess:
@@ -107,7 +107,7 @@ def test_mission_sets_speed_limits(tmp_path):
     assert "max_speed_m_s: 12.0" in text
     mission.write_text(text.replace("max_speed_m_s: 12.0", "max_speed_m_s: 3.5"))
     cfg = cmd.build_config(p.parse_args(["--mission", str(mission), "--flavour", "ardupilot"]))
-    from sim.mock_vehicle import MockVehicle
+    from sim.standins.mock_vehicle import MockVehicle
     v = MockVehicle(cfg.vehicle)
     assert v.params.get("WPNAV_SPEED") == 350.0 and v.kin.limits.max_speed_xy_m_s == 3.5
     assert cfg.links == ["udpout:127.0.0.1:14540"]

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from mock_vehicle_support import Client, mock_in_thread, mock_process
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 from companion.mavlink import mavlink
-from sim.faults import REORDER_HOLD_S, FaultSpec, parse_faults
-from sim.mock_vehicle.events import NullLog
-from sim.mock_vehicle.link_faults import LinkFaults
-from sim.netutil import free_udp_port
+from sim.standins.faults import REORDER_HOLD_S, FaultSpec, parse_faults
+from sim.standins.mock_vehicle.events import NullLog
+from sim.standins.mock_vehicle.link_faults import LinkFaults
+from sim.standins.netutil import free_udp_port
 
 
 # ------------------------------------------------------------------ parser

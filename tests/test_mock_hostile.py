@@ -10,7 +10,7 @@ import numpy as np
 from mock_vehicle_support import Client, mock_in_thread
 
 from companion.mavlink import mavlink
-from sim.netutil import free_tcp_port, free_udp_port
+from sim.standins.netutil import free_tcp_port, free_udp_port
 
 SEED = 20261212
 

@@ -12,7 +12,7 @@ from mavsdk.plugins.offboard import Offboard, PositionNedYaw
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 from mock_vehicle_support import mock_process
 
-from sim.netutil import free_udp_port
+from sim.standins.netutil import free_udp_port
 
 SPEEDUP = 2.0  # MAVSDK streams setpoints at 20 Hz wall = 10 Hz vehicle: above PX4's 2 Hz
 

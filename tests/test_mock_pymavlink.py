@@ -8,7 +8,7 @@ import time
 from mock_vehicle_support import Client, mock_in_thread, near
 
 from companion.mavlink import mavlink
-from sim.netutil import free_tcp_port, free_udp_port
+from sim.standins.netutil import free_tcp_port, free_udp_port
 
 SPEEDUP = 5.0
 
@@ -159,7 +159,7 @@ def test_several_links_and_tcpin():
 def test_tcpin_backpressure_keeps_frames_whole():
     """A stalled TCP client: what the socket does not take waits; when the buffer limit is hit,
     whole new frames are dropped, never a part of one (a fake socket, deterministic)."""
-    from sim.mock_vehicle import links as links_mod
+    from sim.standins.mock_vehicle import links as links_mod
 
     class FakeSock:
         def __init__(self):

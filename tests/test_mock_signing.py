@@ -9,7 +9,7 @@ from mock_vehicle_support import Client, mock_in_thread, mock_process
 
 from companion.mavlink import mavlink
 from companion.signing import derive_secret, enable_signing
-from sim.netutil import free_udp_port
+from sim.standins.netutil import free_udp_port
 
 KEY_TEXT = b"correct horse battery staple"
 SECRET = derive_secret(KEY_TEXT)

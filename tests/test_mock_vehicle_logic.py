@@ -7,10 +7,10 @@ import math
 import pytest
 
 from companion.mavlink import mavlink, mavutil
-from sim.mock_vehicle.flavours import ARDUPILOT, PX4
-from sim.mock_vehicle.kinematics import Kinematics, Limits
-from sim.mock_vehicle.params import ParamTable
-from sim.mock_vehicle.vehicle import Faults, MockVehicle, VehicleConfig
+from sim.standins.mock_vehicle.flavours import ARDUPILOT, PX4
+from sim.standins.mock_vehicle.kinematics import Kinematics, Limits
+from sim.standins.mock_vehicle.params import ParamTable
+from sim.standins.mock_vehicle.vehicle import Faults, MockVehicle, VehicleConfig
 
 MASK = 0b110111111000
 DT = 0.02

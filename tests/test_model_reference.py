@@ -1,4 +1,4 @@
-"""The model (sim/model.py, companion/power.py, companion/grid.py) against hand-computed values.
+"""The model (sim/model/reference.py, companion/core/power.py, companion/core/grid.py) against hand-computed values.
 
 Each expected number is worked out here from docs/model.md's formulas with the paper's parameters
 (Pt 35 W, Gt = Gr = 25 dBi, f 25 GHz, eta 1, h 1 m, L 10 m, Pc 50 W, T 20 s, R 20 Wh), not
@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion import grid
-from companion.mission import load_mission
-from companion.power import friis_received_power_w, harvest_power_table, received_power_w
-from sim import model
+from companion.core import grid
+from companion.core.mission import load_mission
+from companion.core.power import friis_received_power_w, harvest_power_table, received_power_w
+from sim.model import reference as model
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN1 = ROOT / "mission_configs" / "scenario-1.yaml"

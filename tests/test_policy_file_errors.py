@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.errors import UserError
-from companion.mission import load_mission
-from companion.policy_file import FORMAT_NAME, FORMAT_VERSION, load_policy, q_sha256, save_policy
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
+from companion.core.policy_file import FORMAT_NAME, FORMAT_VERSION, load_policy, q_sha256, save_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN1 = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from sim import reproduce
 from sim.cli import main
+from sim.experiments import reproduce
 
 FILES = ("config.json", "summary.json", "learning_curves.npz", "fig3_training.png", "fig4_policies.png",
          "fig5_power.png", "results_table.md", "results_table.csv", "timing.json")
@@ -53,7 +53,7 @@ def test_reproduce_tiny_end_to_end(tmp_path, capsys):
 
 
 def _conditions_of(config) -> list[float]:
-    from companion.mission import mission_from_dict
+    from companion.core.mission import mission_from_dict
 
     st = config["settings"][0]
     m = mission_from_dict(st["mission"], "x")

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion import grid
-from companion.mission import load_mission
-from companion.power import received_power_w
-from sim import model
-from sim.ruav_emulator import BatteryIntegrator, initial_batteries_from_seed, ruav_positions_ned
+from companion.core import grid
+from companion.core.mission import load_mission
+from companion.core.power import received_power_w
+from sim.model import reference as model
+from sim.standins.ruav_emulator import BatteryIntegrator, initial_batteries_from_seed, ruav_positions_ned
 
 MISSION = Path(__file__).resolve().parents[1] / "mission_configs" / "scenario-1.yaml"
 
@@ -117,7 +117,7 @@ def test_a_teleporting_charger_reproduces_the_model_episode(mission):
 
 
 def test_seed_gives_the_simulators_initial_conditions(mission):
-    from sim.evaluate import sample_conditions
+    from sim.evaluate.charger import sample_conditions
 
     b, cell = initial_batteries_from_seed(mission, 3)
     c = sample_conditions(mission, 1, 3)

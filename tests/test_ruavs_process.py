@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion import grid
+from companion.core import grid
+from companion.core.mission import load_mission
+from companion.core.power import received_power_w
 from companion.mavlink import mavlink, mavutil
-from companion.mission import load_mission
-from companion.power import received_power_w
 from companion.ruav_telemetry import decode_battery_status
-from sim.netutil import free_udp_ports
+from sim.standins.netutil import free_udp_ports
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "mission_configs" / "scenario-1.yaml"
@@ -168,14 +168,22 @@ def test_emulator_reports_drain_harvest_and_leaving(tmp_path, mission):
         gone = [(tv, m) for tv, m in reps if decode_battery_status(m, 100.0).gone]
         assert 1 <= len(gone) <= 3  # EMERGENCY a few times, then silence
         assert reps[-1][1].charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY
+        # A report carries the battery of the whole vehicle second it was sent at, within the encoding's
+        # 0.028 Wh steps. It is received later than that (by how much depends on the machine's load, the
+        # vehicle running 50x faster than the wall), so the second is not read off the time of receipt:
+        # each report must match some whole second at or before its receipt, and these seconds must not
+        # go back from report to report.
+        last_w = fake.t0_s
+        checked = 0
         for tv, m in reps:
             if fake.t0_s + 4.0 < tv < fake.t0_s + fly_s[i] - 1.0:
-                # A report carries the battery of the whole vehicle second it was sent at (received a
-                # little later, more so on a busy machine): within the encoding's 0.028 Wh steps.
                 got = decode_battery_status(m, 100.0).battery_wh
-                err = min(abs(got - (batteries[i] - (50.0 - pr[i]) * (w - fake.t0_s) / 3600.0))
-                          for w in (np.floor(tv) - k for k in range(12)))
-                assert err < 0.0145
+                fits = [w for w in np.arange(last_w, np.floor(tv) + 1.0)
+                        if abs(got - (batteries[i] - (50.0 - pr[i]) * (w - fake.t0_s) / 3600.0)) < 0.0145]
+                assert fits, f"rUAV {sid}: {got} Wh at vehicle {tv:.2f} s fits no whole second since {last_w}"
+                last_w = fits[0]
+                checked += 1
+        assert checked > 0.5 * (fly_s[i] - 5.0)  # about one report per vehicle second was checked
         assert (sid, mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC) in fake.hb_kinds
     assert summary["t0_s"] == pytest.approx(fake.t0_s)
     assert summary["harvested_wh"] == pytest.approx(sum(r["harvested_wh"] for r in summary["ruavs"]))

@@ -1,4 +1,4 @@
-"""``tuav simulate`` and ``sim.episode.simulate_episode``: one episode from given initial conditions."""
+"""``tuav simulate`` and ``sim.model.episode.simulate_episode``: one episode from given initial conditions."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion import grid
-from companion.errors import UserError
-from companion.mission import load_mission
-from companion.policy_file import save_policy
+from companion.core import grid
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
+from companion.core.policy_file import save_policy
 from sim.cli import main
-from sim.episode import simulate_episode
+from sim.model.episode import simulate_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN1_PATH = ROOT / "mission_configs" / "scenario-1.yaml"

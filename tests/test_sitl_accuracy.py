@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import pytest
 
-from sim.sitl_accuracy import BATTERY_SETS, Flight, fly
+from sim.e2e.sitl_accuracy import BATTERY_SETS, Flight, fly
 from tests.sitl_support import SINGLE_FLIGHT_HARVEST_TOL as HARVEST_TOL
 from tests.sitl_support import require_sitl
 

@@ -1,11 +1,11 @@
-"""``make sitl-accuracy``'s verdicts without flying (sim/sitl_accuracy.py): a flight against the
+"""``make sitl-accuracy``'s verdicts without flying (sim/e2e/sitl_accuracy.py): a flight against the
 model at 10 %, a scenario's flights together at 10 % (ArduCopter) or 5 % (PX4)."""
 
 from __future__ import annotations
 
 import pytest
 
-from sim.sitl_accuracy import FLIGHT_HARVEST_TOL, HARVEST_TOL, all_passed, format_table, scenario_totals
+from sim.e2e.sitl_accuracy import FLIGHT_HARVEST_TOL, HARVEST_TOL, all_passed, format_table, scenario_totals
 
 
 def _row(autopilot, scenario, e2e, model, passed=True):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from sim.commands.demo import format_summary
-from sim.demo import DemoOptions, run_demo
+from sim.e2e.demo import DemoOptions, run_demo
 from tests.sitl_support import SINGLE_FLIGHT_HARVEST_TOL as HARVEST_TOL
 from tests.sitl_support import require_sitl
 

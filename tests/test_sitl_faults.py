@@ -1,11 +1,11 @@
-"""Fault runs through the fault proxy on the real autopilots (sim/sitl_fault_runs.py; ``make faults``
+"""Fault runs through the fault proxy on the real autopilots (sim/e2e/sitl_fault_runs.py; ``make faults``
 runs all three runs on both, with longer episodes):
 
 * ArduCopter SITL, 10 % loss + 50 ms both ways: completes, flying times within 0.25 min of
   ``tuav simulate``, the proxy dropped 7-13 % of the frames each way;
 * PX4 SIH at 4x, a blackout of 3 s of wall time mid-episode (12 vehicle s; COM_OF_LOSS_T 1 s,
   COM_OBL_RC_ACT 5): the companion's heartbeat failsafe within 1.5 s of wall time (it counts a silent
-  link in wall time, as at 1x: sim/sitl_fault_runs.py), PX4 falls back to Hold, the companion re-enters OFFBOARD and
+  link in wall time, as at 1x: sim/e2e/sitl_fault_runs.py), PX4 falls back to Hold, the companion re-enters OFFBOARD and
   the mission completes, flying times as above.
 """
 
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import pytest
 
-from sim import sitl_fault_runs as runs
+from sim.e2e import sitl_fault_runs as runs
 from tests.sitl_support import require_sitl
 
 # flying times ~1.0, 0.6, 1.2 min: short, so that both runs together stay well under two minutes

@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 from sim.standins import sitl as sitl_mod
 from sim.standins.sitl import Sitl, find_binaries, missing_reason
 from tests.sitl_support import require_sitl

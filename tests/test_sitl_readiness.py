@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from companion import autopilot as ap
-from companion.errors import UserError
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
+from companion.core.policy_file import Policy
 from companion.flight_log import FlightLog
 from companion.link import open_link
 from companion.mavlink import mavlink
-from companion.mission import load_mission
-from companion.policy_file import Policy
 from companion.readiness import wait_until_ready
 from companion.runner import Companion, Options
 from sim.standins.sitl import Sitl

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from sim.demo import _read_jsonl
-from sim.sitl_fault_runs import SitlFlight
+from sim.e2e.demo import _read_jsonl
+from sim.e2e.sitl_fault_runs import SitlFlight
 from sim.standins.sitl import Sitl
 from tests.sitl_support import require_sitl
 

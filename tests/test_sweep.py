@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 
 from sim.cli import main
-from sim.sweeps import batching
-from sim.sweeps.point import run_point
-from sim.sweeps.runner import run_sweep
-from sim.sweeps.spec import LEARNED, expand, load_spec
+from sim.experiments.sweeps import batching
+from sim.experiments.sweeps.point import run_point
+from sim.experiments.sweeps.runner import run_sweep
+from sim.experiments.sweeps.spec import LEARNED, expand, load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,7 +78,7 @@ def test_spec_expansion_keys_and_table_columns(tmp_path):
 
 
 def test_points_of_other_code_are_other_points(tmp_path, monkeypatch):
-    from sim.sweeps import spec as spec_module
+    from sim.experiments.sweeps import spec as spec_module
 
     points = expand(load_spec(_spec(tmp_path, "a", 500, 1)))
     assert len(spec_module.code_fingerprint()) == 16  # every SCIENCE_MODULES entry found and read
@@ -296,9 +296,10 @@ def test_cli_argument_errors(tmp_path, capsys):
 
 
 def test_tuav_reproduce_is_the_shipped_spec():
-    # tuav reproduce's points (from its config.json) are exactly those of `tuav sweep sim/sweeps/reproduce.yaml`.
-    from sim import reproduce
-    from sim.sweeps import REPRODUCE_SPEC
+    # tuav reproduce's points (from its config.json) are exactly those of
+    # `tuav sweep sim/experiments/sweeps/reproduce.yaml`.
+    from sim.experiments import reproduce
+    from sim.experiments.sweeps import REPRODUCE_SPEC
 
     config = reproduce.build_config(5, 0, None, 10_000)
     spec_points = expand(load_spec(REPRODUCE_SPEC))
@@ -311,7 +312,7 @@ def test_tuav_reproduce_is_the_shipped_spec():
 
 
 def test_gain_figure_from_a_sweep_table(tmp_path, capsys):
-    from sim.sweeps import plot
+    from sim.experiments.sweeps import plot
 
     spec = tmp_path / "fig.yaml"
     spec.write_text(f"missions: {{s1: {ROOT / 'mission_configs' / 'scenario-1.yaml'}}}\n"
@@ -328,8 +329,8 @@ def test_gain_figure_from_a_sweep_table(tmp_path, capsys):
 
 
 def test_a_worker_with_other_code_is_refused(tmp_path, monkeypatch):
-    from companion.errors import UserError
-    from sim.sweeps import runner
+    from companion.core.errors import UserError
+    from sim.experiments.sweeps import runner
 
     points = expand(load_spec(_spec(tmp_path, "other", 100, 1)))
     monkeypatch.setattr(runner, "code_fingerprint", lambda: "the-driver's")  # the worker (here: in-process) differs

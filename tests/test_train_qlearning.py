@@ -8,15 +8,17 @@ import numpy as np
 import pytest
 from engine_missions import MISSIONS
 
-from companion import grid
-from companion.errors import UserError
-from companion.policy_file import load_policy, save_policy
-from sim import model, train
-from sim.evaluate import compare, evaluate, sample_conditions
+from companion.core import grid
+from companion.core.errors import UserError
+from companion.core.policy_file import load_policy, save_policy
+from sim.evaluate.charger import compare, evaluate, sample_conditions
+from sim.learn import qlearning as train
+from sim.model import reference as model
 
 
 def python_q_learning(mission, proto: train.Protocol, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """docs/model.md's Q-learning written plainly over sim.model, drawing the kernel's random numbers in its order."""
+    """docs/model.md's Q-learning written plainly over sim.model.reference, drawing the kernel's random numbers in
+    its order."""
     m = model.model_arrays(mission)
     q = np.zeros((m.n_states, 9))
     visits = np.zeros((m.n_states, 9), dtype=np.int64)

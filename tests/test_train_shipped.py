@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.mission import load_mission
-from companion.policy_file import load_policy
-from sim.evaluate import compare, sample_conditions
+from companion.core.mission import load_mission
+from companion.core.policy_file import load_policy
+from sim.evaluate.charger import compare, sample_conditions
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = [(f"policies/{sub}scenario-{k}.npz", k) for sub in ("", "paper-protocol/") for k in (1, 2, 3)]
@@ -33,7 +33,7 @@ def test_shipped_policy_loads_and_beats_random(path, k):
 def test_shipped_default_policy_beats_static_too(k):
     mission = load_mission(ROOT / "mission_configs" / f"scenario-{k}.yaml")
     pol = load_policy(ROOT / f"policies/scenario-{k}.npz", mission)
-    from sim.train import DEPLOYMENT_PROTOCOL
+    from sim.learn.qlearning import DEPLOYMENT_PROTOCOL
 
     assert pol.meta["training"]["protocol"] == DEPLOYMENT_PROTOCOL
     cond = sample_conditions(mission, 2000, 18)
@@ -45,7 +45,7 @@ def test_shipped_default_policy_beats_static_too(k):
 @pytest.mark.parametrize(("path", "k"), SHIPPED)
 def test_retraining_gives_the_shipped_table_bit_for_bit(path, k):
     """The engine (its one-charger fast path) still trains exactly the shipped policies."""
-    from sim.train import train
+    from sim.learn.qlearning import train
 
     mission = load_mission(ROOT / "mission_configs" / f"scenario-{k}.yaml")
     pol = load_policy(ROOT / path, mission)

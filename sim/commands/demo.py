@@ -1,4 +1,4 @@
-"""``tuav demo``: one mission end to end on loopback beside the offline simulation (sim/demo.py)."""
+"""``tuav demo``: one mission end to end on loopback beside the offline simulation (sim/e2e/demo.py)."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ import json
 import sys
 from pathlib import Path
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 from companion.signing import add_signing_argument
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from sim.demo import DEFAULT_MISSION
+    from sim.e2e.demo import DEFAULT_MISSION
 
     p.add_argument("--mission", default=str(DEFAULT_MISSION), metavar="YAML",
                    help="mission config (default mission_configs/scenario-1.yaml)")
@@ -108,10 +108,10 @@ def parse_sitl_params(args: argparse.Namespace) -> dict[str, float] | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.demo import DemoOptions, run_demo
+    from sim.e2e.demo import DemoOptions, run_demo
 
     if args.faults:
-        from sim.faults import parse_faults
+        from sim.standins.faults import parse_faults
 
         parse_faults(args.faults)  # a bad SPEC is the user's error, reported before anything starts
     batteries = None

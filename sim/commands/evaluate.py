@@ -6,9 +6,9 @@ import argparse
 import json
 from pathlib import Path
 
-from companion.errors import UserError
-from companion.mission import load_mission
-from companion.policy_file import load_policy
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
+from companion.core.policy_file import load_policy
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,7 +30,7 @@ def _label(spec: str, taken: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.evaluate import POLICY_NAMES, compare, sample_conditions
+    from sim.evaluate.charger import POLICY_NAMES, compare, sample_conditions
 
     mission = load_mission(args.mission)
     if args.seed < 0:
@@ -69,9 +69,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_fleet(args: argparse.Namespace, mission) -> int:
     """Fleets and moving rUAVs: the fleet baselines and policy files, every metric, paired."""
-    from sim.fleet.baselines import FLEET_POLICY_NAMES
-    from sim.fleet.evaluate import METRICS, compare_fleet, sample_fleet_conditions
-    from sim.fleet.policies import load_fleet_policy
+    from sim.evaluate.baselines import FLEET_POLICY_NAMES
+    from sim.evaluate.fleet import METRICS, compare_fleet, sample_fleet_conditions
+    from sim.evaluate.policies import load_fleet_policy
 
     policies: dict[str, object] = {}
     for spec in args.policy:

@@ -7,7 +7,7 @@ import argparse
 import math
 import signal
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,8 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.faults import parse_faults
     from sim.standins.fault_proxy import Endpoint, FaultProxy, check_link_faults_only
+    from sim.standins.faults import parse_faults
 
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1000):
         raise UserError(f"--speedup: expected a number in (0, 1000], got {args.speedup}")

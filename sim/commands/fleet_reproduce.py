@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 
 MISSIONS = ("fleet-2x6", "city-10x10", "mobile-5x5", "pair-3x3-dropout")
 
@@ -18,10 +18,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=5, help="training seeds 0..N-1 (default 5)")
     p.add_argument("--episodes", type=int, default=10_000, help="common evaluation episodes (default 10000)")
     p.add_argument("--dqn-episodes", type=int, default=None,
-                   help="network learners' training episodes (default: the learner's own, sim.fleet.residual 800)")
+                   help="network learners' training episodes (default: the learner's own, sim.learn.residual 800)")
     p.add_argument("--network-learner", default="residual", choices=("dqn", "dqfd", "residual"),
-                   help="the learner of the network missions: residual (sim.fleet.residual, default), dqn "
-                        "(sim.fleet.dqn) or dqfd (sim.fleet.dqfd)")
+                   help="the learner of the network missions: residual (sim.learn.residual, default), dqn "
+                        "(sim.learn.dqn) or dqfd (sim.learn.dqfd)")
     p.add_argument("--policies", default="policies/fleet", metavar="DIR",
                    help="where the first seed's network policy of each mission is written (default policies/fleet)")
     p.add_argument("--render-only", action="store_true",
@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.fleet.reproduce import render, reproduce
+    from sim.experiments.fleet_reproduce import render, reproduce
 
     if args.seeds < 1 or args.episodes < 2:
         raise UserError("--seeds: expected >= 1 and --episodes >= 2")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from sim.hover_error_log import (
+from sim.e2e.hover_error_log import (
     DEFAULT_SETTLE_S,
     format_block,
     format_transit_block,
@@ -28,8 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion.mission import HoverError, load_mission
-    from sim.hover_power import overhead_factor
+    from companion.core.mission import HoverError, load_mission
+    from sim.model.hover_power import overhead_factor
 
     mission = load_mission(args.mission)
     off = measure(args.logs, args.settle_s)

@@ -1,4 +1,4 @@
-"""``tuav mock-vehicle``: a lightweight MAVLink 2 multicopter (sim/mock_vehicle/)."""
+"""``tuav mock-vehicle``: a lightweight MAVLink 2 multicopter (sim/standins/mock_vehicle/)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import math
 import signal
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 from companion.signing import add_signing_argument, load_signing_key
 
 DEFAULT_LINK = "udpout:127.0.0.1:14540"  # PX4 SITL's onboard (offboard API) link
@@ -72,10 +72,10 @@ def parse_home(text: str | None) -> tuple[float, float]:
 
 def build_config(args: argparse.Namespace):
     """Validate the arguments (UserError on anything wrong) and build the server config."""
+    from companion.core.mission import load_mission
     from companion.link import check_url
-    from companion.mission import load_mission
-    from sim.faults import parse_faults
-    from sim.mock_vehicle import FLAVOURS, ServerConfig, VehicleConfig
+    from sim.standins.faults import parse_faults
+    from sim.standins.mock_vehicle import FLAVOURS, ServerConfig, VehicleConfig
 
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1000):
         raise UserError(f"--speedup: expected a number in (0, 1000], got {args.speedup}")
@@ -102,8 +102,8 @@ def build_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.mock_vehicle import MockVehicleServer
-    from sim.mock_vehicle.events import EventLog
+    from sim.standins.mock_vehicle import MockVehicleServer
+    from sim.standins.mock_vehicle.events import EventLog
 
     cfg = build_config(args)
     try:

@@ -1,5 +1,5 @@
 """``tuav reproduce``: regenerate the paper's Fig. 3-5 and the results table from nothing (the shipped
-sweep spec sim/sweeps/reproduce.yaml, run like any ``tuav sweep``, then aggregated)."""
+sweep spec sim/experiments/sweeps/reproduce.yaml, run like any ``tuav sweep``, then aggregated)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,8 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim import reproduce
-
+    from sim.experiments import reproduce
     out = Path(args.out)
     if args.replot:
         if not (out / "summary.json").exists():

@@ -1,4 +1,4 @@
-"""``tuav ruavs``: emulate the mission's rUAVs' battery telemetry over MAVLink (sim/ruav_emulator.py)."""
+"""``tuav ruavs``: emulate the mission's rUAVs' battery telemetry over MAVLink (sim/standins/ruav_emulator.py)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import signal
 import sys
 from pathlib import Path
 
-from companion.errors import UserError
-from companion.mission import load_mission
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
 from companion.signing import add_signing_argument, load_signing_key
 
 
@@ -56,7 +56,7 @@ def parse_batteries(text: str, mission) -> list[float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.ruav_emulator import EmulatorConfig, RuavEmulator, initial_batteries_from_seed
+    from sim.standins.ruav_emulator import EmulatorConfig, RuavEmulator, initial_batteries_from_seed
 
     mission = load_mission(args.mission)
     if not (args.speedup > 0 and math.isfinite(args.speedup)):

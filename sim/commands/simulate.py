@@ -6,10 +6,10 @@ import argparse
 import json
 import sys
 
-from companion import grid
-from companion.errors import UserError
-from companion.mission import load_mission
-from sim.episode import POLICY_NAMES, simulate_episode
+from companion.core import grid
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
+from sim.model.episode import POLICY_NAMES, simulate_episode
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -107,7 +107,7 @@ def _write_out(args: argparse.Namespace, result: dict) -> None:
 
 def _run_fleet(args: argparse.Namespace, mission) -> int:
     """A fleet (or moving-rUAV) mission: the fleet engine, every charger's path."""
-    from sim.fleet.episode import format_fleet_table, simulate_fleet_episode
+    from sim.model.fleet_episode import format_fleet_table, simulate_fleet_episode
 
     if args.episode_key < 0:
         raise UserError(f"--episode-key: expected a non-negative integer, got {args.episode_key}")

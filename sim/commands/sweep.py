@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -21,8 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.sweeps.runner import run_sweep
-    from sim.sweeps.spec import expand, load_spec
+    from sim.experiments.sweeps.runner import run_sweep
+    from sim.experiments.sweeps.spec import expand, load_spec
 
     for name in ("workers", "batch_size"):
         v = getattr(args, name)

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from companion.errors import UserError
-from companion.mission import load_mission
-from companion.policy_file import save_policy
+from companion.core.errors import UserError
+from companion.core.mission import load_mission
+from companion.core.policy_file import save_policy
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from sim.train import PROTOCOLS
+    from sim.learn.qlearning import PROTOCOLS
 
     p.add_argument("--mission", required=True, metavar="YAML", help="mission config")
     p.add_argument("--seed", type=int, default=0, help="training seed (numpy SeedSequence); default 0")
@@ -24,13 +24,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--learner", default="table", choices=("table", "dqn", "dqfd", "residual"),
                    help="fleet missions: 'table' (joint tabular Q-learning, where the table fits; the default), "
-                        "'dqn' (the network learner, sim.fleet.dqn), 'dqfd' (the network learner taught by "
-                        "most-battery-first, sim.fleet.dqfd) or 'residual' (a network correcting "
-                        "most-battery-first, sim.fleet.residual)")
+                        "'dqn' (the network learner, sim.learn.dqn), 'dqfd' (the network learner taught by "
+                        "most-battery-first, sim.learn.dqfd) or 'residual' (a network correcting "
+                        "most-battery-first, sim.learn.residual)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.train import train, training_metadata
+    from sim.learn.qlearning import train, training_metadata
 
     mission = load_mission(args.mission)
     if args.seed < 0:
@@ -59,12 +59,12 @@ def _save(args, save, *what):
 
 def _run_fleet(args: argparse.Namespace, mission) -> int:
     """Fleets and moving rUAVs: the joint table where it fits, or the network learner."""
-    from sim.model import model_arrays
+    from sim.model.reference import model_arrays
 
     fa = model_arrays(mission)
     if args.learner != "table":
-        from companion.network_policy import save_network_policy
-        from sim.fleet.reproduce import NETWORK_TRAINERS
+        from companion.core.network_policy import save_network_policy
+        from sim.experiments.fleet_reproduce import NETWORK_TRAINERS
 
         result = NETWORK_TRAINERS[args.learner](mission, seed=args.seed, episodes=args.episodes,
                                                 progress=not args.no_progress)
@@ -73,7 +73,7 @@ def _run_fleet(args: argparse.Namespace, mission) -> int:
               f"in {result.seconds:.1f} s; "
               f"greedy evaluation {result.metadata['final_greedy_mean_flying_time_min']:.2f} min; wrote {path}")
         return 0
-    from sim.fleet.tabular import table_metadata, train_table
+    from sim.learn.joint_tabular import table_metadata, train_table
 
     result = train_table(mission, args.protocol, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
     meta = table_metadata(result, fa)

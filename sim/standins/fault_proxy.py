@@ -1,8 +1,8 @@
 """A MAVLink fault proxy between a companion and an autopilot (``tuav fault-proxy``).
 
 The mock vehicle injects link faults itself (``tuav mock-vehicle --faults``); a real autopilot
-does not, so this proxy sits on the companion's link and applies the same spec (sim/faults.py)
-with the same code (sim/mock_vehicle/link_faults.LinkFaults): loss, latency, duplication,
+does not, so this proxy sits on the companion's link and applies the same spec (sim/standins/faults.py)
+with the same code (sim/standins/mock_vehicle/link_faults.LinkFaults): loss, latency, duplication,
 reordering, garbage bytes and blackouts, on whole MAVLink frames (split by companion/framing.py),
 in both directions, timed in the **autopilot's** vehicle seconds. The faults that act inside the
 vehicle (``override``, ``nak``, ``refuse_mode``) need the mock and are refused here.
@@ -35,12 +35,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 from companion.framing import STX_V1, STX_V2, split_frames
 from companion.jsonlog import JsonLinesLog
 from companion.mavlink import mavlink
-from sim.faults import FaultSpec
-from sim.mock_vehicle.link_faults import LinkFaults
+from sim.standins.faults import FaultSpec
+from sim.standins.mock_vehicle.link_faults import LinkFaults
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
 URL_KINDS = ("udpin", "udpout", "tcp")

@@ -34,7 +34,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from companion.errors import UserError
+from companion.core.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_SITL_DIRS = (ROOT.parent / "shared" / "sitl", Path("/work/shared/sitl"))

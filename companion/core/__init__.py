@@ -1,0 +1,1 @@
+"""The domain core that sim imports too: mission, grid, power, policy files, errors."""

@@ -1,0 +1,1 @@
+"""The compiled engine: numba kernels stepping every mission (docs/model.md)."""

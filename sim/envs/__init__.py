@@ -1,0 +1,1 @@
+"""Missions as environments: Gymnasium (one charger, fleets) and PettingZoo (fleets)."""

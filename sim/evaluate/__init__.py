@@ -1,0 +1,1 @@
+"""Evaluation of policies on common random numbers, the baselines and fleet policy files."""

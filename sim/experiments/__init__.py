@@ -1,0 +1,1 @@
+"""Experiments: the paper's reproduction, its figures, the fleet table and sweeps."""

@@ -1,1 +1,0 @@
-"""Fleets of chargers and moving rUAVs (docs/model.md, "Fleets"): engine, baselines, evaluator, learners."""

@@ -1,0 +1,1 @@
+"""Learners: tabular Q-learning (one charger, joint table) and the DQN family for fleets."""
