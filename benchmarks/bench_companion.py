@@ -1,6 +1,6 @@
 """``make bench`` (companion): the companion's decision path in isolation, over real UDP on loopback.
 
-A scripted vehicle and three scripted rUAVs in this process feed a Companion (real links, real
+A scripted vehicle and three scripted rUAVs in this process feed a Controller (real links, real
 pymavlink parsing, real socket sends, flight log on disk): for every decision, a position at the
 decision time, then the three BATTERY_STATUS reports. Latency = from the parse of the last report
 to the setpoint written to the socket (what the flight log's ``latency_us`` records). Without the
@@ -21,13 +21,13 @@ import numpy as np
 
 from companion import autopilot as ap
 from companion.control_state import State
+from companion.controller import Controller, Options
 from companion.core.mission import load_mission
 from companion.core.policy_file import load_policy
 from companion.flight_log import FlightLog
 from companion.link import open_link
 from companion.mavlink import mavlink
 from companion.ruav_telemetry import battery_status_fields
-from companion.runner import Companion, Options
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "mission_configs/scenario-1.yaml"
@@ -62,7 +62,7 @@ def run() -> dict:
     rng = np.random.default_rng(np.random.SeedSequence(5))
     with tempfile.TemporaryDirectory(prefix="tuav-bench-companion-") as tmp:
         log = FlightLog(Path(tmp) / "log")
-        c = Companion(m, policy, ap_link, ru_link, log, Options())
+        c = Controller(m, policy, ap_link, ru_link, log, Options())
         t_ms = 10_000
 
         def send_vehicle(t):
@@ -73,14 +73,14 @@ def run() -> dict:
         send_vehicle(t_ms)
         send_vehicle(t_ms)
         t_end = time.monotonic() + 5
-        while (c.v.sysid is None or not c.clock.valid or c.v.hb_v is None) and time.monotonic() < t_end:
+        while (c.pilot.v.sysid is None or not c.clock.valid or c.pilot.v.hb_v is None) and time.monotonic() < t_end:
             c.spin()
         for r in c.ruavs.ruavs:
             r.battery_wh = 90.0
             r.last_report_v = t_ms / 1000.0
-        c.control.go(State.PREPARE)  # in control over cell 4, the episode starting now
-        c.start_streaming(4)
-        c.enter_control()
+        c.pilot.control.go(State.PREPARE)  # in control over cell 4, the episode starting now
+        c.begin_at(4)
+        c.pilot.confirm_control(4)
         c.start_episode(t_ms)
         c.start_mission()
         for k in range(DECISIONS):

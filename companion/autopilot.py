@@ -43,6 +43,10 @@ class CommandTimeout(FlightError):
     pass
 
 
+class LinkLost(FlightError):
+    """The autopilot's HEARTBEAT was lost during a wait outside the flight stages, and stayed lost."""
+
+
 def flavour_of(heartbeat) -> str | None:
     """'px4' / 'ardupilot' for a vehicle's HEARTBEAT, None for anything we do not fly."""
     if heartbeat.type in NON_VEHICLE_TYPES:

@@ -91,10 +91,10 @@ def run(args) -> int:
 def prepare(args):
     """Mission, policy (against the mission), arguments, signing key, log directory: each refused
     with one clear line (UserError) before anything is sent."""
+    from companion.controller import Options
     from companion.core.mission import load_mission
     from companion.core.policy_file import load_policy
     from companion.flight_log import check_log_dir
-    from companion.runner import Options
     from companion.signing import load_signing_key
 
     mission = load_mission(args.mission)
@@ -138,34 +138,32 @@ def fly(args, mission, policy, opts, secret, ap_link, ruav_link, log, tlog):
     """Run the companion (SIGINT/SIGTERM stop it cleanly); write the summary and close everything,
     whatever happened. Returns (companion, summary, its path, exit code, a UserError met in flight or None)."""
     from companion.autopilot import FlightError
+    from companion.controller import Controller, Interrupted
     from companion.progress import printer
-    from companion.runner import Companion, Interrupted
 
     say = printer("tuav companion: ", quiet=args.quiet)
-    comp = Companion(mission, policy, ap_link, ruav_link, log, opts, say)
+    comp = Controller(mission, policy, ap_link, ruav_link, log, opts, say)
     # (the links' URLs are in the summary: the log of a lockstep flight is the same from run to run)
     log.record("start", mission=mission.name, policy=policy.path, signing=secret is not None, sysid=opts.sysid,
                lockstep=opts.lockstep)
     say(f"log: {log.dir}; signing {'on' if secret is not None else 'off'}")
 
     def on_signal(signum, _frame):
-        comp.stop_signal = signal.Signals(signum).name
+        comp.request_stop(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code, user_error = 0, None
     try:
         comp.run()
     except Interrupted as e:
-        comp.event("interrupted", signal=e.signame, detail="stopped streaming and exited")
-        comp.failure = f"interrupted by {e.signame}"
+        comp.fail(f"interrupted by {e.signame}", "interrupted", signal=e.signame,
+                  detail="stopped streaming and exited")
         code = 130 if e.signame == "SIGINT" else 143
     except FlightError as e:
-        comp.failure = str(e)
-        comp.event("flight_failure", detail=str(e))
+        comp.fail(str(e), "flight_failure", detail=str(e))
         code = FlightError.exit_code
     except UserError as e:
-        comp.failure = str(e)
-        comp.event("user_error", detail=str(e))
+        comp.fail(str(e), "user_error", detail=str(e))  # the CLI says it, in one line
         user_error = e
     finally:
         for s, h in old.items():

@@ -51,7 +51,7 @@ class VehicleClock:
     between and nothing extrapolated: when no timestamp arrives, vehicle time stands still.
 
     ``last_wall_s`` is the wall time at which vehicle time last moved: how long the autopilot has
-    been silent (a dead link has no vehicle clock; companion.link_failsafe). ``rate()`` is the
+    been silent (a dead link has no vehicle clock; companion.pilot). ``rate()`` is the
     vehicle seconds per wall second over the whole flight, reported in the summary only."""
 
     def __init__(self, wall=time.perf_counter):

@@ -15,7 +15,6 @@ exits (FlightError, exit code 1).
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 from companion import autopilot as ap
@@ -59,43 +58,34 @@ class EpisodeRecords:
         return t0s[0] if max(t0s) - min(t0s) <= T0_TOLERANCE_MS else None
 
 
-def listen(comp) -> int | None:
-    """Give the announcements one report period to arrive; the running episode's t0 (ms) or None."""
-    rec = comp.episodes
-    if rec.running() is None:
-        with contextlib.suppress(ap.FlightError):
-            comp.wait_for(rec.complete, "the rUAVs' episode announcements", vehicle_s=LISTEN_VEHICLE_S)
-        # a timeout: no episode running, the normal case
-    return rec.running()
+def listen(records: EpisodeRecords, pilot) -> int | None:
+    """Give the announcements one report period to arrive (a wait of ``pilot``, companion.pilot);
+    the running episode's t0 (ms) or None."""
+    if records.running() is None:
+        try:
+            pilot.wait_for(records.complete, "the rUAVs' episode announcements", vehicle_s=LISTEN_VEHICLE_S)
+        except ap.LinkLost:
+            raise
+        except ap.FlightError:
+            pass  # a timeout: no episode running, the normal case
+    return records.running()
 
 
-def refuse_if_landed_mid_episode(comp, airborne: bool) -> None:
+def refuse_if_landed_mid_episode(records: EpisodeRecords, airborne: bool, event) -> None:
     """An episode runs but the vehicle is on the ground: do not arm by surprise."""
-    t0_ms = comp.episodes.running()
+    t0_ms = records.running()
     if t0_ms is not None and not airborne:
-        comp.event("mid_episode_on_ground", t0_ms=t0_ms)
+        event("mid_episode_on_ground", t0_ms=t0_ms)
         raise MidEpisodeOnGround(
             f"the rUAVs' episode (started at vehicle time {t0_ms / 1000:g} s) is still running, but the vehicle is "
             "on the ground (the autopilot gave up?): not arming mid-episode. Start a new episode (restart the rUAVs) "
             "to fly again")
 
 
-def resume(comp, t0_ms: int) -> None:
-    """Adopt the running episode: t0, the decision phase, the batteries at t0, who already left."""
-    rec = comp.episodes
-    comp.t0_ms, comp.t0_v = t0_ms, t0_ms / 1000.0
-    now = comp.clock.now()
-    for r in comp.ruavs.ruavs:
-        r.initial_wh = rec.b0_wh[r.sysid]
-        if r.left_s is not None and not r.gone:
-            r.gone, r.gone_v = True, comp.t0_v + r.left_s  # left before we came back
-    # the next decision due: k with t0 + k*T not yet past (the same phase as before the restart)
-    comp.k = max(0, math.ceil((now - comp.t0_v) / comp.m.step_s - 1e-9))
-    comp.next_ep_start_v = 0.0
-    comp.event("episode_resumed", t0_ms=t0_ms, next_decision=comp.k, start_cell=comp.start_cell,
-               batteries_at_t0_wh=[round(rec.b0_wh[s], 3) for s in rec.sysids],
-               already_left=[r.sysid for r in comp.ruavs.ruavs if r.gone])
-    comp._send_ep_start(now)
+def next_decision(t0_v: float, now_v: float, step_s: float) -> int:
+    """The next decision due in a running episode: k with t0 + k*T not yet past (the same phase
+    as before the restart)."""
+    return max(0, math.ceil((now_v - t0_v) / step_s - 1e-9))
 
 
 def _name(msg) -> str:

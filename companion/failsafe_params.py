@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from companion import autopilot as ap
-from companion import autopilot_params
 
 PX4_OBL_ACTIONS = {0: "Position mode", 1: "Altitude mode", 2: "Manual mode", 3: "Return (RTL)", 4: "Land",
                    5: "Hold", 6: "Terminate", 7: "Disarm"}
@@ -109,13 +108,14 @@ def assess(flavour: str, failsafe, p: dict[str, float | None]) -> list[Finding]:
     return out
 
 
-def check(comp) -> list[Finding]:
-    """Read the settings, log them all (event ``failsafe_params``), say each that differs."""
-    fl = comp.v.flavour
-    values = autopilot_params.read(comp, PARAMS[fl])
-    findings = assess(fl, comp.m.failsafe, values)
+def check(pilot) -> list[Finding]:
+    """Read the settings through ``pilot`` (companion.pilot), log them all (event
+    ``failsafe_params``), say each that differs."""
+    fl = pilot.v.flavour
+    values = pilot.read_params(PARAMS[fl])
+    findings = assess(fl, pilot.m.failsafe, values)
     differ = [f for f in findings if f.differs]
-    comp.event("failsafe_params", differs=[f.param for f in differ], settings=[f.as_dict() for f in findings])
+    pilot.event("failsafe_params", differs=[f.param for f in differ], settings=[f.as_dict() for f in findings])
     for f in differ:
-        comp.event("failsafe_param_differs", param=f.param, value=f.value, reaction=f.reaction, fix=f.fix)
+        pilot.event("failsafe_param_differs", param=f.param, value=f.value, reaction=f.reaction, fix=f.fix)
     return findings

@@ -54,20 +54,23 @@ class Readiness:
         return out
 
 
-def wait_until_ready(comp, limit_vehicle_s: float = READY_TIMEOUT_VEHICLE_S) -> float:
-    """Run the companion's loop until ready; the vehicle seconds it took. Raises FlightError, with
-    what was missing and the autopilot's last STATUSTEXTs, after ``limit_vehicle_s``."""
-    r = comp.readiness
-    v0 = comp.clock.now()
-    if not r.missing(comp.v):
+def wait_until_ready(pilot, limit_vehicle_s: float = READY_TIMEOUT_VEHICLE_S) -> float:
+    """Run the companion's loop (through ``pilot.wait_for``, companion.pilot) until ready; the vehicle
+    seconds it took. Raises FlightError, with what was missing and the autopilot's last STATUSTEXTs,
+    after ``limit_vehicle_s``."""
+    r = pilot.readiness
+    v0 = pilot.clock.now()
+    if not r.missing(pilot.v):
         return 0.0
-    comp.event("waiting_for_readiness", missing=r.missing(comp.v))
+    pilot.event("waiting_for_readiness", missing=r.missing(pilot.v))
     try:
-        comp.wait_for(lambda: not r.missing(comp.v), "the autopilot's readiness to arm", vehicle_s=limit_vehicle_s)
+        pilot.wait_for(lambda: not r.missing(pilot.v), "the autopilot's readiness to arm", vehicle_s=limit_vehicle_s)
+    except ap.LinkLost:
+        raise
     except ap.FlightError as e:
         said = "; ".join(r.texts) if r.texts else "no STATUSTEXT"
         raise ap.FlightError(f"the autopilot did not become ready to arm within {limit_vehicle_s:g} vehicle s: "
-                             f"{', '.join(r.missing(comp.v))} (its last messages: {said})") from e
-    took = comp.clock.now() - v0
-    comp.event("ready_to_arm", waited_vehicle_s=round(took, 2))
+                             f"{', '.join(r.missing(pilot.v))} (its last messages: {said})") from e
+    took = pilot.clock.now() - v0
+    pilot.event("ready_to_arm", waited_vehicle_s=round(took, 2))
     return took

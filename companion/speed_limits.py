@@ -18,7 +18,8 @@ v1.16: a 40 m OFFBOARD hop peaked at 9.4 m/s with MPC_XY_CRUISE 5 and 9.5 m/s wi
 from __future__ import annotations
 
 from companion import autopilot as ap
-from companion import autopilot_params  # flavour -> ((parameter, mission field, autopilot units per SI unit), ...)
+
+# flavour -> ((parameter, mission field, autopilot units per SI unit), ...)
 
 LIMIT_PARAMS = {
     ap.PX4: (("MPC_XY_VEL_MAX", "max_speed_m_s", 1.0), ("MPC_ACC_HOR_MAX", "max_accel_m_s2", 1.0)),
@@ -38,13 +39,13 @@ def mismatches(want: dict[str, float], found: dict[str, float | None]) -> dict[s
             if found.get(n) is None or abs(found[n] - w) > REL_TOL * max(abs(w), 1e-9)}
 
 
-def apply(comp) -> dict[str, float]:
-    """Write the mission's limits, read them back; the values read. Raises FlightError (nothing
-    armed yet) when the autopilot did not take them."""
-    want = wanted(comp.v.flavour, comp.m.deployment)
+def apply(pilot) -> dict[str, float]:
+    """Write the mission's limits through ``pilot`` (companion.pilot), read them back; the values
+    read. Raises FlightError (nothing armed yet) when the autopilot did not take them."""
+    want = wanted(pilot.v.flavour, pilot.m.deployment)
     for name, value in want.items():
-        autopilot_params.write(comp, name, value)
-    found = autopilot_params.read(comp, list(want))
+        pilot.write_param(name, value)
+    found = pilot.read_params(list(want))
     bad = mismatches(want, found)
     if bad:
         what = ", ".join(f"{n} = {'no answer' if v is None else f'{v:g}'} (mission: {want[n]:g})"
@@ -52,5 +53,5 @@ def apply(comp) -> dict[str, float]:
         raise ap.FlightError(f"the autopilot did not take the mission's speed/acceleration limits: {what}; "
                              "not flying (set them on the autopilot or change deployment.max_speed_m_s / "
                              "max_accel_m_s2)")
-    comp.event("limits_set", **{n: round(v, 3) for n, v in found.items()})
+    pilot.event("limits_set", **{n: round(v, 3) for n, v in found.items()})
     return found

@@ -13,13 +13,13 @@ from companion import autopilot as ap
 from companion import lockstep
 from companion.clock import ManualClock
 from companion.control_state import State
+from companion.controller import Controller, Options
 from companion.core.mission import load_mission
 from companion.core.policy_file import Policy
 from companion.flight_log import FlightLog
 from companion.link import LinkCounters
 from companion.mavlink import mavlink
 from companion.ruav_telemetry import battery_status_fields
-from companion.runner import Companion, Options
 
 MISSION = "mission_configs/scenario-1.yaml"
 SPEEDUP = 1.0  # free-running at a real vehicle's pace: a wall second is a vehicle second
@@ -69,10 +69,12 @@ def wire(msg, sysid=1, compid=1):
     return mavlink.MAVLink(None).decode(bytearray(msg.pack(mav)))
 
 
-def heartbeat(mode: ap.ModeSpec, armed=True, sysid=1, autopilot=mavlink.MAV_AUTOPILOT_PX4):
+def heartbeat(mode: ap.ModeSpec, armed=True, sysid=1, autopilot=mavlink.MAV_AUTOPILOT_PX4, failsafe=False):
+    """``failsafe``: PX4 is in a failsafe it took (system_status CRITICAL, companion.failsafe_table)."""
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    return wire(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, autopilot, base, mode.custom_mode, 4, 3),
-                sysid)
+    status = mavlink.MAV_STATE_CRITICAL if failsafe else mavlink.MAV_STATE_ACTIVE
+    return wire(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, autopilot, base, mode.custom_mode,
+                                                  status, 3), sysid)
 
 
 def position(t_ms, x=5.0, y=5.0, z=-11.0):
@@ -83,11 +85,14 @@ def battery(sysid, wh, gone=False):
     return wire(mavlink.MAVLink_battery_status_message(**battery_status_fields(wh, 100.0, 50.0, gone)), sysid)
 
 
-def queued(t0_ms, modes, autopilot=mavlink.MAV_AUTOPILOT_PX4):
+def queued(t0_ms, modes, autopilot=mavlink.MAV_AUTOPILOT_PX4, failsafe=False):
     """What queues up while this process is not scheduled: a position and a HEARTBEAT (in each of
-    ``modes``) per vehicle second after ``t0_ms``."""
+    ``modes``) per vehicle second after ``t0_ms``; ``failsafe``: PX4 reports its failsafe in every
+    HEARTBEAT out of OFFBOARD."""
+    offboard = ap.guided_mode(ap.PX4)
     return [m for i, mode in enumerate(modes, 1)
-            for m in (position(t0_ms + 1000 * i), heartbeat(mode, autopilot=autopilot))]
+            for m in (position(t0_ms + 1000 * i),
+                      heartbeat(mode, autopilot=autopilot, failsafe=failsafe and mode != offboard))]
 
 
 class Rig:
@@ -95,17 +100,17 @@ class Rig:
     (vehicle time from the timestamps only), or in lockstep (``lockstep=True``: each 50 ms step of
     the vehicle ends with its TIMESYNC tick, which passes even in a telemetry blackout)."""
 
-    def __init__(self, tmp_path, flavour=ap.PX4, lockstep=False, **failsafe):
+    def __init__(self, tmp_path, flavour=ap.PX4, lockstep=False, ap_link=None, **failsafe):
         m = load_mission(MISSION)
         if failsafe:
             m = m.replace("failsafe", **failsafe)
         self.m = m
         q = np.zeros((m.n_states, 9))
-        self.ap, self.ru = FakeLink(), FakeLink("ruav")
+        self.ap, self.ru = ap_link or FakeLink(), FakeLink("ruav")
         self.log = FlightLog(tmp_path / "log")
         self.clock = ManualClock(1000.0)
-        self.c = Companion(m, Policy(q, {}, "fake.npz"), self.ap, self.ru, self.log,
-                           Options(lockstep=lockstep), wall=self.clock)
+        self.c = Controller(m, Policy(q, {}, "fake.npz"), self.ap, self.ru, self.log,
+                            Options(lockstep=lockstep), wall=self.clock)
         self.lockstep = lockstep
         self.t_ms = 10_000
         self.mode = ap.guided_mode(flavour)
@@ -115,12 +120,12 @@ class Rig:
         for s in m.deployment.ruav_system_ids:
             self.feed_ruav(battery(s, 80.0))
         c = self.c  # prepared, in control over cell 4, the episode starting now
-        c.control.go(State.PREPARE)
-        c.start_streaming(4)
-        c.enter_control()
+        c.pilot.control.go(State.PREPARE)
+        c.begin_at(4)
+        c.pilot.confirm_control(4)
         c.start_episode(self.t_ms)
         c.start_mission()
-        assert c.control.state is State.MISSION
+        assert c.pilot.control.state is State.MISSION
 
     @property
     def wall(self) -> float:
@@ -132,7 +137,7 @@ class Rig:
 
     @property
     def state(self) -> State:
-        return self.c.control.state
+        return self.c.pilot.control.state
 
     def feed(self, *msgs):
         for msg in msgs:
@@ -144,16 +149,16 @@ class Rig:
             self.c.on_ruav_message(msg, self.wall)
         self.c.tick(self.wall)
 
-    def advance(self, vehicle_s, step_s=0.05, hb=True, pos=True, mode=None, armed=True, ruavs=True):
-        """Let vehicle time pass; the vehicle sends 20 Hz positions and 1 Hz heartbeats, the rUAVs
-        1 Hz batteries (80 Wh), unless told not to."""
+    def advance(self, vehicle_s, step_s=0.05, hb=True, pos=True, mode=None, armed=True, ruavs=True, failsafe=False):
+        """Let vehicle time pass; the vehicle sends 20 Hz positions and 1 Hz heartbeats (``failsafe``:
+        reporting PX4's failsafe), the rUAVs 1 Hz batteries (80 Wh), unless told not to."""
         n = round(vehicle_s / step_s)
         for _ in range(n):
             self.wall += step_s / SPEEDUP
             self.t_ms += int(step_s * 1000)
             msgs = [position(self.t_ms)] if pos else []
             if hb and self.t_ms % 1000 == 0:
-                msgs.append(heartbeat(mode or self.mode, armed, autopilot=self.autopilot))
+                msgs.append(heartbeat(mode or self.mode, armed, autopilot=self.autopilot, failsafe=failsafe))
             if self.lockstep:
                 msgs.append(wire(lockstep.request(lockstep.tick_ns(self.t_ms / 1000.0))))
             self.feed(*msgs)
@@ -187,7 +192,7 @@ def test_pilot_override_stops_streaming_and_never_switches_back(tmp_path):
     r.feed(heartbeat(posctl))
     r.advance(10.0, mode=posctl)
     assert "pilot_override" in r.events()
-    assert r.state is State.PASSIVE and r.c.control.taken_over
+    assert r.state is State.PASSIVE and r.c.pilot.control.taken_over
     assert setpoints(r.ap) == []
     assert "COMMAND_LONG" not in r.ap.types()  # no attempt to take the mode back
     r.advance(5.0, mode=r.mode)  # even if the vehicle comes back to OFFBOARD by itself
@@ -233,12 +238,12 @@ def test_resume_after_link_loss_reenters_offboard_after_link_stable(tmp_path):
     r.advance(3.0, hb=False, pos=False)
     assert r.state is State.LINK_LOST
     r.ap.clear()
-    r.feed(heartbeat(posctl), position(r.t_ms))  # PX4 fell back during the loss
+    r.feed(heartbeat(posctl, failsafe=True), position(r.t_ms))  # PX4 fell back during the loss
     assert "failsafe_resume_wait" in r.events() and r.state is State.RESUMING
-    r.advance(1.9, mode=posctl)
+    r.advance(1.9, mode=posctl, failsafe=True)
     assert "COMMAND_LONG" not in r.ap.types()  # waits for link_stable_s = 2 s
     assert len(setpoints(r.ap)) > 10  # pre-streams meanwhile (PX4 needs > 1 s before OFFBOARD)
-    r.advance(0.2, mode=posctl)
+    r.advance(0.2, mode=posctl, failsafe=True)
     cmds = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
     assert len(cmds) == 1 and cmds[0].command == mavlink.MAV_CMD_DO_SET_MODE and cmds[0].param2 == 6
     r.feed(wire(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED)))
@@ -256,10 +261,10 @@ def test_mode_left_right_after_a_silent_gap_is_the_autopilots_failsafe_not_a_pil
     # 3 s of vehicle time pass in one jump, nothing ticked in between
     r.wall += 3.0 / SPEEDUP
     r.t_ms += 3000
-    r.feed(position(r.t_ms), heartbeat(posctl))
+    r.feed(position(r.t_ms), heartbeat(posctl, failsafe=True))
     assert "pilot_override" not in r.events() and r.state is State.RESUMING
     assert "failsafe_mode_lost" in r.events() and r.state is State.RESUMING
-    r.advance(2.5, mode=posctl)
+    r.advance(2.5, mode=posctl, failsafe=True)
     cmds = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
     assert cmds and cmds[-1].command == mavlink.MAV_CMD_DO_SET_MODE
 
@@ -270,7 +275,7 @@ def test_mode_left_after_our_own_stall_is_the_autopilots_failsafe(tmp_path):
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(1.0)
-    burst = queued(r.t_ms, (r.mode, r.mode, posctl))
+    burst = queued(r.t_ms, (r.mode, r.mode, posctl), failsafe=True)
     r.t_ms += 3000
     r.wall += 3.0 / SPEEDUP
     r.feed(*burst)
@@ -278,13 +283,13 @@ def test_mode_left_after_our_own_stall_is_the_autopilots_failsafe(tmp_path):
     assert r.state is State.RESUMING
 
 
-def _stall_then_backlog(r, modes):
+def _stall_then_backlog(r, modes, failsafe=False):
     """This process is not scheduled for len(modes) vehicle s; then it reads the backlog (a position
     and a HEARTBEAT per vehicle second, in each of ``modes``) and its stream resumes."""
     t0 = r.t_ms
     r.wall += len(modes) / SPEEDUP
     r.t_ms = t0 + 1000 * len(modes)
-    r.feed(*queued(t0, modes, r.autopilot))  # Companion.spin: the input, then the periodic work
+    r.feed(*queued(t0, modes, r.autopilot, failsafe))  # Controller.spin: the input, then the periodic work
 
 
 def test_fallback_in_the_backlog_read_after_a_stall_is_the_autopilots(tmp_path):
@@ -294,7 +299,7 @@ def test_fallback_in_the_backlog_read_after_a_stall_is_the_autopilots(tmp_path):
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(1.0)
-    _stall_then_backlog(r, (r.mode, r.mode, posctl))
+    _stall_then_backlog(r, (r.mode, r.mode, posctl), failsafe=True)
     assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
     ev = next(e for e in r.log.events if e["event"] == "failsafe_mode_lost")
     assert ev["reason"] == "our setpoint stream is paused"
@@ -328,13 +333,13 @@ def test_fallback_after_a_short_blackout_is_the_autopilots(tmp_path):
     r.advance(1.0)
     r.advance(1.2, hb=False, pos=False)
     assert r.state is State.MISSION  # under the timeout: no loss
-    r.feed(heartbeat(posctl), position(r.t_ms))
+    r.feed(heartbeat(posctl, failsafe=True), position(r.t_ms))
     assert "pilot_override" not in r.events() and "failsafe_mode_lost" in r.events()
     assert r.state is State.RESUMING
     r.ap.clear()
-    r.advance(1.9, mode=posctl)
+    r.advance(1.9, mode=posctl, failsafe=True)
     assert "COMMAND_LONG" not in r.ap.types()  # link_stable_s (2 s) from the position after the HEARTBEAT
-    r.advance(0.2, mode=posctl)
+    r.advance(0.2, mode=posctl, failsafe=True)
     assert [m.command for m in r.ap.sent if m.get_type() == "COMMAND_LONG"] == [mavlink.MAV_CMD_DO_SET_MODE]
 
 
@@ -362,7 +367,7 @@ def test_other_mode_right_after_our_stream_resumed_is_a_takeover(tmp_path, flavo
     r.t_ms += 50
     r.feed(position(r.t_ms), heartbeat(mode, autopilot=r.autopilot))  # just after
     assert "pilot_override" in r.events() and "failsafe_mode_lost" not in r.events()
-    assert r.state is State.PASSIVE and r.c.control.taken_over
+    assert r.state is State.PASSIVE and r.c.pilot.control.taken_over
 
 
 def test_fallback_right_after_the_link_returned_is_the_autopilots(tmp_path):
@@ -374,7 +379,7 @@ def test_fallback_right_after_the_link_returned_is_the_autopilots(tmp_path):
     assert r.state is State.LINK_LOST
     r.feed(position(r.t_ms), heartbeat(r.mode))
     assert r.state is State.MISSION
-    r.advance(1.0, mode=posctl)
+    r.advance(1.0, mode=posctl, failsafe=True)
     assert "failsafe_mode_lost" in r.events() and "pilot_override" not in r.events()
     assert r.state is State.RESUMING
 
@@ -383,15 +388,15 @@ def test_link_lost_again_while_resuming(tmp_path):
     r = Rig(tmp_path)
     posctl = ap.px4_mode("POSCTL")
     r.advance(3.0, hb=False, pos=False)
-    r.feed(heartbeat(posctl), position(r.t_ms))
+    r.feed(heartbeat(posctl, failsafe=True), position(r.t_ms))
     assert r.state is State.RESUMING
-    r.advance(1.0, mode=posctl)
+    r.advance(1.0, mode=posctl, failsafe=True)
     r.advance(3.0, hb=False, pos=False)  # lost again before re-entering
     assert r.state is State.LINK_LOST
     r.ap.clear()
-    r.feed(heartbeat(posctl), position(r.t_ms))
+    r.feed(heartbeat(posctl, failsafe=True), position(r.t_ms))
     assert r.state is State.RESUMING  # waits for a stable link again
-    r.advance(2.2, mode=posctl)
+    r.advance(2.2, mode=posctl, failsafe=True)
     assert any(m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE for m in r.ap.sent)
 
 
@@ -440,8 +445,8 @@ def test_no_resume_when_not_configured(tmp_path):
     posctl = ap.px4_mode("POSCTL")
     r.advance(3.0, hb=False, pos=False)
     r.ap.clear()
-    r.feed(heartbeat(posctl), position(r.t_ms))
-    r.advance(5.0, mode=posctl)
+    r.feed(heartbeat(posctl, failsafe=True), position(r.t_ms))
+    r.advance(5.0, mode=posctl, failsafe=True)
     assert r.state is State.PASSIVE and "failsafe_passive" in r.events()
     assert r.ap.sent == [] or set(r.ap.types()) <= {"HEARTBEAT"}
 
@@ -475,9 +480,9 @@ def test_stale_ruav_counts_as_level_zero(tmp_path):
 def test_geofence_clamp_is_logged_and_never_sent_outside(tmp_path):
     r = Rig(tmp_path)
     r.ap.clear()
-    r.c.send_setpoint((500.0, -3.0, -200.0), r.c.clock.now())
+    r.c.pilot.send_setpoint((500.0, -3.0, -200.0), r.c.clock.now())
     sp = setpoints(r.ap)[-1]
-    assert r.c.fence.contains(sp.x, sp.y, sp.z)
+    assert r.c.pilot.fence.contains(sp.x, sp.y, sp.z)
     assert "geofence_clamp" in r.events()
 
 
@@ -485,7 +490,7 @@ def test_command_without_ack_is_retried_then_fails_clearly(tmp_path):
     r = Rig(tmp_path, command_timeout_s=0.02, command_retries=2)
     r.ap.clear()
     with pytest.raises(ap.CommandTimeout, match=r"no COMMAND_ACK.*3 attempts"):
-        r.c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
+        r.c.pilot.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
     cmds = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
     assert [m.confirmation for m in cmds] == [0, 1, 2]
 
@@ -495,7 +500,7 @@ def test_command_pending_through_a_short_link_loss_is_resent_once_the_link_is_ba
     command's window (attempts x timeout, 4 s here) lets the resends go on."""
     r = Rig(tmp_path)
     r.ap.clear()
-    p = r.c.start_command(mavlink.MAV_CMD_NAV_TAKEOFF, 0)
+    p = r.c.pilot.start_command(mavlink.MAV_CMD_NAV_TAKEOFF, 0)
     r.advance(2.5, hb=False, pos=False)  # lost after 1.5 s of silence; a resend was due at 2 s
     assert r.state is State.LINK_LOST and not p.done
     sent = [m for m in r.ap.sent if m.get_type() == "COMMAND_LONG"]
@@ -511,12 +516,12 @@ def test_command_whose_acks_are_all_lost_but_whose_effect_shows_is_taken(tmp_pat
     """A lossy link can lose every ACK and resend while the command got through: the telemetry
     showing its effect (here: armed) makes it a success, reported, not a flight failure."""
     r = Rig(tmp_path, command_timeout_s=0.02, command_retries=2)
-    assert r.c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm",
-                       done=lambda: r.c.v.armed) == mavlink.MAV_RESULT_ACCEPTED
+    assert r.c.pilot.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm",
+                       done=lambda: r.c.pilot.v.armed) == mavlink.MAV_RESULT_ACCEPTED
     ev = next(e for e in r.log.events if e["event"] == "command_ack_lost")
     assert ev["attempts"] == 3 and ev["command"] == "MAV_CMD_COMPONENT_ARM_DISARM"
     with pytest.raises(ap.CommandTimeout):  # no effect seen: the failure stands
-        r.c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm", done=lambda: False)
+        r.c.pilot.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm", done=lambda: False)
 
 
 class TakeoffOnALossyLink(FakeLink):
@@ -553,13 +558,13 @@ def test_refused_resend_of_a_command_that_was_taken_is_a_success(tmp_path, climb
     """A resend refused because the first attempt (ACK lost) was taken: the takeoff shows as a climb
     within a few seconds, so the command succeeded (event ``command_resend_refused``). Without the
     climb the refusal stands."""
-    r = Rig(tmp_path, command_timeout_s=0.2, command_retries=3)
-    r.c.ap_link = vehicle = TakeoffOnALossyLink(r.t_ms, climbs=climbs)
-    z0 = -r.c.v.pos[2]
+    vehicle = TakeoffOnALossyLink(10_000, climbs=climbs)  # the Rig's vehicle time at the start
+    r = Rig(tmp_path, ap_link=vehicle, command_timeout_s=0.2, command_retries=3)
+    z0 = -r.c.pilot.v.pos[2]
 
     def fly():
-        return r.c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"), 12.0,
-                           what="takeoff", done=lambda: -r.c.v.pos[2] > z0 + 0.5)
+        return r.c.pilot.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"), 12.0,
+                           what="takeoff", done=lambda: -r.c.pilot.v.pos[2] > z0 + 0.5)
     if climbs:
         assert fly() == mavlink.MAV_RESULT_ACCEPTED
         ev = next(e for e in r.log.events if e["event"] == "command_resend_refused")
@@ -574,11 +579,11 @@ def test_refused_resend_of_a_command_that_was_taken_is_a_success(tmp_path, climb
 def test_refused_mode_change_is_reported_not_looped(tmp_path):
     r = Rig(tmp_path)
     r.ap.clear()
-    p = r.c.start_command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    p = r.c.pilot.start_command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
     r.feed(wire(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_DENIED)))
     assert p.done and p.result == mavlink.MAV_RESULT_DENIED
     with pytest.raises(ap.CommandRefused, match="DENIED"):
-        r.c.check_result(p, "mode change to OFFBOARD")
+        r.c.pilot.check_result(p, "mode change to OFFBOARD")
     r.advance(5.0)
     assert [m.get_type() for m in r.ap.sent].count("COMMAND_LONG") == 1
 
@@ -586,12 +591,72 @@ def test_refused_mode_change_is_reported_not_looped(tmp_path):
 def test_param_set_is_resent_like_a_command_until_param_value(tmp_path):
     r = Rig(tmp_path, command_timeout_s=0.02, command_retries=2)
     r.ap.clear()
-    p = r.c.start_param_set("MIS_TAKEOFF_ALT", 11.0)
+    p = r.c.pilot.start_param_set("MIS_TAKEOFF_ALT", 11.0)
     r.advance(0.05)  # 50 ms of wall time: the first resend is due
     r.feed(wire(mavlink.MAVLink_param_value_message(b"MIS_TAKEOFF_ALT", 11.0, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0)))
     sets = [m for m in r.ap.sent if m.get_type() == "PARAM_SET"]
     assert p.done and not p.timed_out and len(sets) == 2 and sets[0].param_value == 11.0
-    q = r.c.start_param_set("MPC_XY_VEL_MAX", 12.0)  # never answered
+    q = r.c.pilot.start_param_set("MPC_XY_VEL_MAX", 12.0)  # never answered
     r.advance(3.0)
     assert q.done and q.timed_out and q.attempts == 3
     assert [m.param_id for m in r.ap.sent if m.get_type() == "PARAM_SET"].count("MPC_XY_VEL_MAX") == 3
+
+
+def statustext(text, severity=mavlink.MAV_SEVERITY_CRITICAL):
+    return wire(mavlink.MAVLink_statustext_message(severity, text.encode()))
+
+
+def test_pilot_switch_to_the_fallback_mode_during_a_stream_pause_leaves_the_companion_passive(tmp_path):
+    """Our stream paused (this process was not scheduled) and the backlog shows POSCTL, but PX4
+    reported no failsafe (HEARTBEAT system_status ACTIVE, no "Failsafe activated"): a pilot chose
+    Position during the pause. The companion goes passive and never re-enters OFFBOARD."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(1.0)
+    _stall_then_backlog(r, (r.mode, r.mode, posctl))
+    assert "pilot_override" in r.events() and "failsafe_mode_lost" not in r.events()
+    assert r.state is State.PASSIVE and r.c.pilot.control.taken_over
+    ev = next(e for e in r.log.events if e["event"] == "pilot_override")
+    assert "no failsafe reported" in ev["reason"]
+    r.ap.clear()
+    r.advance(5.0, mode=posctl)
+    assert set(r.ap.types()) <= {"HEARTBEAT"}  # no setpoint, no DO_SET_MODE
+
+
+def test_failsafe_statustext_alone_is_enough_to_read_the_fallback(tmp_path):
+    """PX4's "Failsafe activated" STATUSTEXT, sent when it fell back during our pause, tells the
+    fallback apart even where the HEARTBEAT's status is not CRITICAL (yet)."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(1.0)
+    t0 = r.t_ms
+    r.wall += 3 / SPEEDUP
+    r.t_ms = t0 + 3000
+    backlog = queued(t0, (r.mode, r.mode, posctl))
+    r.feed(*backlog[:4], statustext("Failsafe activated"), *backlog[4:])
+    assert "failsafe_mode_lost" in r.events() and "pilot_override" not in r.events()
+    assert r.state is State.RESUMING
+
+
+def test_failsafe_text_from_before_the_pause_does_not_count(tmp_path):
+    """A failsafe report older than the pause says nothing about this mode change."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.feed(statustext("Failsafe activated"))
+    r.advance(2.0)
+    _stall_then_backlog(r, (r.mode, r.mode, posctl))
+    assert "pilot_override" in r.events() and r.state is State.PASSIVE
+
+
+def test_link_back_in_the_fallback_mode_without_a_failsafe_report_is_a_pilot(tmp_path):
+    """A link glitch is exactly when a pilot takes over: back from a link loss in POSCTL with PX4
+    reporting no failsafe, the companion stays passive rather than re-enter OFFBOARD over them."""
+    r = Rig(tmp_path)
+    posctl = ap.px4_mode("POSCTL")
+    r.advance(3.0, hb=False, pos=False)
+    assert r.state is State.LINK_LOST
+    r.ap.clear()
+    r.feed(heartbeat(posctl), position(r.t_ms))
+    r.advance(5.0, mode=posctl)
+    assert r.state is State.PASSIVE and r.c.pilot.control.taken_over and "failsafe_resume_wait" not in r.events()
+    assert set(r.ap.types()) <= {"HEARTBEAT"}

@@ -14,29 +14,23 @@ from companion.mavlink import mavlink
 
 
 class FakeAutopilot:
-    """A Companion's param plumbing over a scripted autopilot: PARAM_SET stores (through
-    ``transform``), PARAM_REQUEST_READ answers, the answer arrives during wait_for."""
+    """A pilot's parameter plumbing (companion.pilot: ``write_param``, ``read_params``) over a
+    scripted autopilot: PARAM_SET stores (through ``transform``) what it knows, unknown names get no
+    answer at all."""
 
     def __init__(self, flavour, values, transform=lambda name, v: v):
         self.m = load_mission("mission_configs/scenario-1.yaml")
-        self.v = SimpleNamespace(sysid=1, compid=1, flavour=flavour, params={}, param_types={})
-        self.values, self.transform, self.events, self._due = dict(values), transform, [], []
+        self.v = SimpleNamespace(sysid=1, compid=1, flavour=flavour)
+        self.values, self.transform, self.events = dict(values), transform, []
 
-    def _send_ap(self, msg):
-        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-        name = name.rstrip("\0")
-        if msg.get_type() == "PARAM_SET" and name in self.values:  # unknown names: no answer at all
-            self.values[name] = self.transform(name, msg.param_value)
-        if name in self.values:
-            self._due.append(name)
+    def write_param(self, name, value, ptype=mavlink.MAV_PARAM_TYPE_REAL32):
+        if name not in self.values:
+            return None
+        self.values[name] = self.transform(name, value)
+        return self.values[name]
 
-    def wait_for(self, pred, what, vehicle_s=None, reply_s=None):
-        for name in self._due:
-            self.v.params[name] = self.values[name]
-            self.v.param_types[name] = mavlink.MAV_PARAM_TYPE_REAL32
-        self._due = []
-        if not pred():
-            raise ap.FlightError(f"timed out waiting for {what}")
+    def read_params(self, names, timeout_s=None):
+        return {n: self.values.get(n) for n in names}
 
     def event(self, kind, **kw):
         self.events.append((kind, kw))

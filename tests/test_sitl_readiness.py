@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from companion import autopilot as ap
+from companion.controller import Controller, Options
 from companion.core.errors import UserError
 from companion.core.mission import load_mission
 from companion.core.policy_file import Policy
@@ -15,7 +16,6 @@ from companion.flight_log import FlightLog
 from companion.link import open_link
 from companion.mavlink import mavlink
 from companion.readiness import wait_until_ready
-from companion.runner import Companion, Options
 from sim.standins.sitl import Sitl
 from tests.sitl_support import require_sitl
 
@@ -26,8 +26,9 @@ def test_companion_waits_for_arducopter_readiness_then_arms(tmp_path):
     m = load_mission("mission_configs/scenario-1.yaml")
     with Sitl("ardupilot", speedup=10.0, wait_ready=False) as s:
         link = s.in_namespace(lambda: _open_retrying(s.companion_url))
-        comp = Companion(m, Policy(np.zeros((m.n_states, 9)), {}, "zero.npz"), link, None,
+        ctl = Controller(m, Policy(np.zeros((m.n_states, 9)), {}, "zero.npz"), link, None,
                          FlightLog(tmp_path / "log"), Options())
+        comp = ctl.pilot
         try:
             comp.wait_for(lambda: comp.v.sysid is not None, "HEARTBEAT")  # at most 10 s of silence
             comp.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1e6,

@@ -42,7 +42,9 @@ class TelemetryMixin:
 
     def heartbeat(self, now_s: float = 0.0):
         base, custom = self.fl.encode(self.mode, self.armed)
-        status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        # as PX4's HEARTBEAT stream (mavlink/streams/HEARTBEAT.hpp): CRITICAL while armed in a failsafe
+        status = (mavlink.MAV_STATE_STANDBY if not self.armed
+                  else mavlink.MAV_STATE_CRITICAL if self.failsafe_active else mavlink.MAV_STATE_ACTIVE)
         return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, self.fl.autopilot, base, custom,
                                                  status, 3)
 

@@ -114,6 +114,11 @@ class MockVehicle(TelemetryMixin):
         # Altitude modes cannot run without it: in the air PX4 descends instead. The override fault
         # is a pilot on the sticks, so it brings manual control.
         self.manual_control = False
+        # PX4's failsafe framework: set while a failsafe action it took (here: the offboard-loss
+        # fallback) is active, cleared by a mode change or a disarm; the HEARTBEAT reports it as
+        # MAV_STATE_CRITICAL (companion.failsafe_table)
+        self.failsafe_active = False
+        self.outbox: list = []  # messages the vehicle says on its own (STATUSTEXT), sent after the step
         self._descend_reported = False
         self.counters: dict[str, int] = {"commands": 0, "unsupported_commands": 0, "setpoints": 0,
                                          "setpoints_ignored": 0, "naks_withheld": 0}
@@ -172,6 +177,7 @@ class MockVehicle(TelemetryMixin):
             return
         old = self.mode
         self.mode = mode
+        self.failsafe_active = False  # a mode change ends PX4's failsafe action (set again by the fallback)
         self.hold_pos = list(self.kin.pos)  # position-holding modes hold where the mode began
         if mode != self.fl.takeoff_mode and not (mode == self.fl.external_mode and not self.fl.is_px4):
             self.takeoff_target = None
@@ -188,6 +194,7 @@ class MockVehicle(TelemetryMixin):
 
     def _disarm(self, now_s: float, reason: str) -> None:
         self.armed = False
+        self.failsafe_active = False
         self.takeoff_target = None
         self.events("disarmed", now_s, reason=reason)
 
@@ -340,6 +347,9 @@ class MockVehicle(TelemetryMixin):
         if not self.offboard_signal_ok(now_s):
             self.events("offboard_lost", now_s, last_setpoint_s=None if last is None else round(last, 3))
             self._set_mode(self._offboard_loss_mode(), now_s, reason="offboard setpoints lost")
+            self.failsafe_active = True
+            # PX4's commander (failsafe/framework.cpp, notifyUser): mavlink_log_critical
+            self.outbox.append(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated"))
 
     def _offboard_loss_mode(self) -> str:
         """PX4's COM_OBL_RC_ACT: 0 Position (the flavour's fallback), 1 Altitude, 2 Manual, 3 Return,
