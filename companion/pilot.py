@@ -207,7 +207,10 @@ class Pilot:
         v.custom_mode = hb.custom_mode
         v.system_status = hb.system_status
         if not self.clock.valid:
-            return  # no vehicle time yet: loss detection starts with the first timestamp
+            # no vehicle time yet: stamped with the first timestamp, from which loss detection runs
+            # (a link lost before the second HEARTBEAT is seen as fast as any other)
+            v.hb_unstamped = True
+            return
         now = self.clock.now()
         silent_s = self.autopilot_silent_s()
         prev_v, v.hb_v, v.hb_unstamped = v.hb_v, now, True
@@ -233,7 +236,7 @@ class Pilot:
             self._saw_in_control(self.clock.last_vehicle_s)
 
     def _stamp_heartbeat(self) -> None:
-        if self.v.hb_unstamped and self.clock.now() > self.v.hb_v:
+        if self.v.hb_unstamped and (self.v.hb_v is None or self.clock.now() > self.v.hb_v):
             self.v.hb_v, self.v.hb_unstamped = self.clock.now(), False
 
     def autopilot_silent_s(self) -> float:
@@ -805,8 +808,8 @@ class Pilot:
             self.wait_for(lambda: not self.v.armed or self.v.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
                           "the vehicle to land", vehicle_s=limit_v)
             self.event("landed")
-        except ap.LinkLost:
-            raise
+        except ap.LinkLost as e:
+            self.event("landing_unconfirmed", detail=str(e))  # the vehicle lands by itself; we stop waiting
         except ap.FlightError:
             self.event("landing_unconfirmed", detail=f"not on the ground after {limit_v:.0f} vehicle s")
 

@@ -3,6 +3,8 @@ existing flight log left intact."""
 
 from __future__ import annotations
 
+import json
+
 import os
 import shutil
 import subprocess
@@ -136,6 +138,10 @@ def test_no_autopilot_is_a_clear_error_and_nothing_but_heartbeats_was_sent(tmp_p
     finally:
         s.close()
     assert r.returncode == 2 and "no PX4/ArduPilot HEARTBEAT" in r.stderr
+    # the refusal is said once, in its clear line; the raw event goes only into the flight log
+    assert r.stderr.count("no PX4/ArduPilot HEARTBEAT") == 1 and "user_error" not in r.stderr
+    events = [json.loads(line) for line in (tmp_path / "new-log" / "flight_log.jsonl").read_text().splitlines()]
+    assert any(e.get("event") == "user_error" for e in events)
     from companion.mavlink import mavlink
     mav = mavlink.MAVLink(None)
     kinds = {m.get_type() for d in got for m in (mav.parse_buffer(d) or [])}

@@ -178,6 +178,9 @@ class DemoOptions:
     # e.g. {"COM_OBL_RC_ACT": 5}, what the companion's pre-flight check asks for on PX4.
     sitl_params: dict[str, float] | None = None
     batteries_wh: list[float] | None = None  # initial batteries instead of the seed's draw (short episodes)
+    # The mock's home over this cell (index) instead of the start cell: the companion then flies to
+    # the start cell after its takeoff (with the mission's deployment.start_cell set).
+    mock_home_cell: int | None = None
 
 
 # A SITL's own speed-up when none is given: modest, the machine's other work shares its cores.
@@ -460,7 +463,8 @@ def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, 
                 "--speedup", f"{speedup:g}", "--seed", str(opt.seed), "--events", str(plan.proxy_events),
                 "--max-wall-s", f"{plan.timeout_s + ORPHAN_GRACE_S:g}")), plan.log_dir)
         return companion, emulator, None
-    home_n, home_e, _ = grid.cell_setpoint_ned(plan.mission, plan.start_cell)
+    home_cell = plan.start_cell if opt.mock_home_cell is None else opt.mock_home_cell
+    home_n, home_e, _ = grid.cell_setpoint_ned(plan.mission, home_cell)
     mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}",
                  "--link", f"udpout:127.0.0.1:{p_emu}",
                  "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
