@@ -4,7 +4,6 @@ existing flight log left intact."""
 from __future__ import annotations
 
 import json
-
 import os
 import shutil
 import subprocess

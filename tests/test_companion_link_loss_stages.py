@@ -55,7 +55,7 @@ def _first(events, name):
 def test_link_lost_before_the_flight_is_seen_at_once_and_ends_the_wait(tmp_path, stage, start_s):
     """Pre-flight (the parameter reads after PREPARE at 0.1 s) and takeoff (4.2-9 s): the loss
     within the heartbeat timeout, then the wait gives up after the command window, not after 10 s."""
-    companion, mock, out = _fly(tmp_path, f"{start_s}:60")
+    companion, mock, _out = _fly(tmp_path, f"{start_s}:60")
     lost = _lost_at(companion)
     assert start_s < lost <= start_s + HEARTBEAT_TIMEOUT_S + 2 * TICK_S
     failure = _first(companion, "flight_failure")
@@ -71,9 +71,10 @@ def test_link_lost_on_the_way_to_the_start_cell_is_seen_at_once_and_the_flight_g
     reported fallback (the mock's Position, with its failsafe report) is resumed and the mission
     completes. The mock's home is over cell 0, the start cell is [2, 2]: two diagonal hops from
     in_control at 10 s."""
-    companion, mock, out = _fly(tmp_path, "11.0:3", start_cell=[2, 2], home_cell=0)
+    companion, _mock, out = _fly(tmp_path, "11.0:3", start_cell=[2, 2], home_cell=0)
     in_control = _first(companion, "in_control")
-    assert in_control is not None and in_control["t_vehicle_s"] < 11.0 < _first(companion, "episode_start")["t_vehicle_s"]
+    episode_start = _first(companion, "episode_start")
+    assert in_control is not None and in_control["t_vehicle_s"] < 11.0 < episode_start["t_vehicle_s"]
     lost = _lost_at(companion)
     assert 11.0 < lost <= 11.0 + HEARTBEAT_TIMEOUT_S + 2 * TICK_S
     assert _first(companion, "failsafe_cleared") is not None
@@ -87,7 +88,7 @@ def test_link_lost_during_the_landing_is_seen_at_once_and_the_wait_ends(tmp_path
     landing = _first(clean, "landing")
     assert landing is not None
     start_s = round(landing["t_vehicle_s"] + 1.0, 1)
-    companion, mock, out = _fly(tmp_path / "lost", f"{start_s}:60")
+    companion, _mock, out = _fly(tmp_path / "lost", f"{start_s}:60")
     lost = _lost_at(companion)
     assert start_s < lost <= start_s + HEARTBEAT_TIMEOUT_S + 2 * TICK_S
     unconfirmed = _first(companion, "landing_unconfirmed")
