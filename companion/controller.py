@@ -375,8 +375,7 @@ class Controller:
         self.k = 0
         self.event("episode_start", t0_ms=self.t0_ms, start_cell=self.start_cell,
                    batteries_wh=[round(r.battery_wh, 3) for r in self.ruavs.ruavs])
-        for r in self.ruavs.ruavs:
-            r.initial_wh = r.battery_wh
+        self.ruavs.start_episode()
         self.next_ep_start_v = 0.0
         self._send_ep_start(self.clock.now())
 
@@ -386,10 +385,7 @@ class Controller:
         rec = self.episodes
         self.t0_ms, self.t0_v = t0_ms, t0_ms / 1000.0
         now = self.clock.now()
-        for r in self.ruavs.ruavs:
-            r.initial_wh = rec.b0_wh[r.sysid]
-            if r.left_s is not None and not r.gone:
-                r.gone, r.gone_v = True, self.t0_v + r.left_s  # left before we came back
+        self.ruavs.adopt_episode(self.t0_v, rec.b0_wh)
         self.k = episode_resume.next_decision(self.t0_v, now, self.m.step_s)
         self.next_ep_start_v = 0.0
         self.event("episode_resumed", t0_ms=t0_ms, next_decision=self.k, start_cell=self.start_cell,

@@ -89,6 +89,19 @@ class RuavTracker:
                 out.append(r)
         return out
 
+    def start_episode(self) -> None:
+        """The batteries now are the episode's initial ones."""
+        for r in self.ruavs:
+            r.initial_wh = r.battery_wh
+
+    def adopt_episode(self, t0_v: float, b0_wh: dict[int, float]) -> None:
+        """A running episode taken up (companion.episode_resume): each rUAV's battery at t0, and
+        those that left before we came back are gone since t0 + their leaving time."""
+        for r in self.ruavs:
+            r.initial_wh = b0_wh[r.sysid]
+            if r.left_s is not None and not r.gone:
+                r.gone, r.gone_v = True, t0_v + r.left_s
+
     def live(self, r: RuavState) -> bool:
         return not r.gone and not r.stale and r.battery_wh is not None and r.battery_wh >= self.reserve_wh
 
