@@ -27,6 +27,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "companion": ("companion.cli", "fly a trained policy through a MAVLink autopilot"),
     "hover-error": ("sim.commands.hover_error", "measure the charger's hover error from companion flight logs "
                                                 "(a mission's hover_error block)"),
+    "plot-flight": ("sim.commands.plot_flight", "draw one flight from its flight log and .tlog: the charger's "
+                    "track, the rUAVs' batteries and the harvest beside tuav simulate's"),
     "demo": ("sim.commands.demo", "end-to-end demo: mock vehicle + rUAV emulator + companion on loopback"),
 }
 
