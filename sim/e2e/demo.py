@@ -321,7 +321,23 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
     for c in children.children:
         if c.thread is not None:
             c.thread.join(2.0)
-    return collect(plan, children, status, time.monotonic() - wall0)
+    out = collect(plan, children, status, time.monotonic() - wall0)
+    out["run"]["picture"] = write_picture(plan.log_dir, opt.mission_path, plan.policy, say)
+    return out
+
+
+def write_picture(log_dir: Path, mission_path: Path, policy: Path, say) -> str | None:
+    """The flight's picture (sim/e2e/flight_picture.py) beside its logs; its path, or None (and why)
+    when the flight left too little to draw."""
+    from sim.e2e.flight_picture import plot_flight
+
+    try:
+        path = plot_flight(log_dir, mission_path=mission_path, policy_path=policy)
+    except UserError as e:
+        say(f"no flight picture: {e}")
+        return None
+    say(f"flight picture: {path}")
+    return str(path)
 
 
 def prepare(opt: DemoOptions, say) -> DemoPlan:

@@ -370,8 +370,9 @@ def draw(pic: FlightPicture, out_png) -> Path:
     ax_b.set_title("rUAV batteries (flight, model dashed)")
     ax_b.legend(fontsize=7)
 
-    ax_h.plot(pic.harvest.t_min, pic.harvest.values, color="tab:blue", lw=2.0, alpha=0.8,
-              label="flight (the rUAVs' reports)")
+    # markers: each point is one decision's reports, which carry a battery to 1/36 Wh
+    ax_h.plot(pic.harvest.t_min, pic.harvest.values, color="tab:blue", lw=1.2, alpha=0.8, marker="o",
+              ms=2.5 if len(pic.harvest.t_min) < 100 else 1.0, label="flight (the rUAVs' reports, to 1/36 Wh)")
     if pic.model_harvest is not None:
         ax_h.plot(pic.model_harvest.t_min, pic.model_harvest.values, color="k", lw=0.8, ls="--",
                   label=pic.model_label)

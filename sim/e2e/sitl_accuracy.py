@@ -10,7 +10,8 @@ harvest within 10 % of the autopilot's model; a scenario passes on an autopilot 
 pass and their total harvest is within 10 % (ArduCopter) or 5 % (PX4) of the model's total. (Single
 PX4 SIH flights scatter: one diagonal hop between cells costs 3.6 s of harvest on average with an sd
 of 1.7 s, from hop to hop; so a single flight is judged at 10 %, and the model by the five.) The table goes to
-results/sitl_accuracy.md; each flight's ``tuav demo --json`` object is kept beside its logs, and
+results/sitl_accuracy.md; each flight's ``tuav demo --json`` object is kept beside its logs (with
+the flight's picture, ``demo/flight.png``, that ``tuav demo`` draws against the autopilot's model), and
 ``--recompare DIR`` rebuilds the table from them against the current models (no flying).
 
     python -m sim.e2e.sitl_accuracy [--autopilot px4|ardupilot] [--scenario N] [--sets K] [--out FILE]
