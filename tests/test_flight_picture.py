@@ -15,7 +15,6 @@ import pytest
 
 from companion.core.errors import UserError
 from companion.core.mission import load_mission
-from companion.flight_log import tlog_messages
 from sim import cli
 from sim.e2e import flight_picture as fp
 
@@ -34,6 +33,24 @@ def flight(tmp_path_factory):
                        cwd=ROOT, capture_output=True, text=True, timeout=240, check=False)
     assert r.returncode == 0, r.stderr[-2000:]
     return log_dir, json.loads(r.stdout.strip().splitlines()[-1]), r.stderr
+
+
+def local_positions_in(tlog: Path) -> list[tuple[float, float]]:
+    """(x, y) of every LOCAL_POSITION_NED (id 32) the autopilot sent, by walking the .tlog's frames:
+    not the reader under test."""
+    from companion.mavlink import mavlink
+
+    parser = mavlink.MAVLink(None)
+    data, i, out = tlog.read_bytes(), 0, []
+    while i + 8 < len(data):
+        i += 8
+        assert data[i] == 0xFD  # the companion writes MAVLink 2
+        size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        if data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16) == 32 and data[i + 5] == AUTOPILOT_SYSID:
+            (m,) = parser.parse_buffer(data[i:i + size])
+            out.append((m.x, m.y))
+        i += size
+    return out
 
 
 def png_size(path: Path) -> tuple[int, int]:
@@ -64,11 +81,10 @@ def test_series_come_from_the_flight_log_and_tlog(flight):
     log_dir, out, _ = flight
     pic = fp.flight_data(log_dir)
     comp = log_dir / "companion"
-    positions = [m for m in tlog_messages(comp / "flight.tlog", "LOCAL_POSITION_NED")
-                 if m.get_srcSystem() == AUTOPILOT_SYSID]
+    positions = local_positions_in(comp / "flight.tlog")
     (track,) = pic.chargers
     assert len(track.t_min) == len(positions) > 100
-    assert track.north_m[-1] == pytest.approx(positions[-1].x) and track.east_m[-1] == pytest.approx(positions[-1].y)
+    np.testing.assert_array_equal(np.column_stack([track.north_m, track.east_m]), np.array(positions))
 
     recs = [json.loads(line) for line in (comp / "flight_log.jsonl").read_text().splitlines()]
     decisions = [r for r in recs if r["type"] == "decision"]

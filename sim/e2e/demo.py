@@ -336,6 +336,9 @@ def write_picture(log_dir: Path, mission_path: Path, policy: Path, say) -> str |
     except UserError as e:
         say(f"no flight picture: {e}")
         return None
+    except Exception as e:  # noqa: BLE001 - a by-product: it must not cost the run its result
+        say(f"no flight picture: {type(e).__name__}: {e}")
+        return None
     say(f"flight picture: {path}")
     return str(path)
 

@@ -27,12 +27,11 @@ import numpy as np
 from companion.core import grid
 from companion.core.errors import UserError
 from companion.core.mission import load_mission
-from companion.flight_log import LOG_NAME, TLOG_NAME
+from companion.flight_log import LOG_NAME, TLOG_NAME, tlog_messages
 
 ROOT = Path(__file__).resolve().parents[2]
 PICTURE_NAME = "flight.png"
 EMULATOR_SUMMARY = "ruavs-summary.json"  # tuav demo's, beside the companion's directory
-LOCAL_POSITION_NED_ID = 32
 
 
 @dataclass
@@ -99,37 +98,13 @@ def read_flight_log(path: Path) -> list[dict]:
 
 
 def tlog_local_positions(path: Path, sysid: int | None = None) -> np.ndarray:
-    """float64 [n, 4]: (time_boot_ms / 1000, x, y, z) of every LOCAL_POSITION_NED in a .tlog (each
-    frame after its 8-byte time), from ``sysid`` (any if None). Only those frames are decoded."""
-    from companion.mavlink import mavlink
-
+    """float64 [n, 4]: (time_boot_ms / 1000, x, y, z) of every LOCAL_POSITION_NED in a .tlog from
+    ``sysid`` (any if None)."""
     try:
-        data = Path(path).read_bytes()
-    except OSError as e:
+        rows = [(m.time_boot_ms / 1000.0, m.x, m.y, m.z) for m in tlog_messages(path, "LOCAL_POSITION_NED")
+                if sysid is None or m.get_srcSystem() == sysid]
+    except OSError as e:  # pyserial's SerialException, from pymavlink's opening of the file, is one
         raise UserError(f"{path}: cannot read: {e}") from None
-    parser = mavlink.MAVLink(None)
-    parser.robust_parsing = True
-    rows: list[tuple[float, float, float, float]] = []
-    i, n = 0, len(data)
-    while i + 8 < n:
-        j = i + 8
-        stx = data[j]
-        if stx == 0xFD and j + 10 <= n:
-            size = 12 + data[j + 1] + (13 if data[j + 2] & 0x01 else 0)
-            msgid = data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16)
-        elif stx == 0xFE and j + 6 <= n:
-            size, msgid = 8 + data[j + 1], data[j + 5]
-        elif stx in (0xFD, 0xFE):
-            break  # a frame cut short by the end of the file (a flight stopped mid-write)
-        else:
-            raise UserError(f"{path}: byte {j}: not a MAVLink frame (a corrupt .tlog)")
-        if j + size > n:
-            break
-        if msgid == LOCAL_POSITION_NED_ID:
-            for m in parser.parse_buffer(data[j:j + size]) or []:
-                if m.get_type() == "LOCAL_POSITION_NED" and (sysid is None or m.get_srcSystem() == sysid):
-                    rows.append((m.time_boot_ms / 1000.0, m.x, m.y, m.z))
-        i = j + size
     return np.array(rows, dtype=np.float64).reshape(-1, 4)
 
 
@@ -191,7 +166,8 @@ def flight_data(log_dir, mission_path=None, policy_path=None) -> FlightPicture:
 
     pos = tlog_local_positions(tlog_path, autopilot if isinstance(autopilot, int) else None)
     if len(pos) == 0:
-        raise UserError(f"{tlog_path}: no LOCAL_POSITION_NED from the autopilot: no track to draw")
+        raise UserError(f"{tlog_path}: no LOCAL_POSITION_NED from the autopilot in it (not a .tlog, or a corrupt one): "
+                        "no track to draw")
     track = Track("charger", (pos[:, 0] - t0) / 60.0, pos[:, 1], pos[:, 2])
 
     left_s: dict[int, float] = {}
