@@ -7,9 +7,10 @@ Two halves, so a fleet (several chargers, moving rUAVs) draws with the same code
   :class:`FlightPicture`: the track from the .tlog's LOCAL_POSITION_NED (the autopilot's estimate),
   the batteries from the decisions' rUAV reports in the flight log, the harvest from those reports
   by the energy balance (B(t) = B0 + H(t) - Pc t, as the companion's summary computes it; a report
-  carries the battery to 1/36 Wh, so each point is within 0.014 Wh per rUAV, and the last, at the
-  last rUAV's crossing of the reserve, is exact), and the
-  model's batteries and harvest from ``simulate_episode`` (the reference model's step).
+  carries the battery to 1/36 Wh, so each point is within 0.014 Wh per rUAV; the last, at the last
+  rUAV's crossing of the reserve, is the emulator's total when ``tuav demo``'s emulator summary,
+  with the exact initial batteries, is beside the log), and the model's batteries and harvest from
+  ``simulate_episode`` (the reference model's step) from the same batteries, start cell and policy.
 * :func:`draw` draws any :class:`FlightPicture`: chargers is a list of tracks, and each rUAV is a
   cell or a track.
 
@@ -170,6 +171,25 @@ def flight_data(log_dir, mission_path=None, policy_path=None) -> FlightPicture:
                         "no track to draw")
     track = Track("charger", (pos[:, 0] - t0) / 60.0, pos[:, 1], pos[:, 2])
 
+    batteries, harvest = reported_series(recs, mission, b0, labels, log_path)
+    sim = simulate_episode(mission, str(policy), b0, start_cell)
+    model_batteries, model_harvest = model_series(sim, labels, mission)
+    flavour = next((r.get("flavour") for r in recs if r.get("event") == "autopilot_found"), None) or "?"
+    total = f"{harvest.values[-1]:.3f}" if len(harvest.values) else "-"
+    title = (f"{mission.name} ({flavour}), batteries {', '.join(f'{b:.1f}' for b in b0)} Wh: "
+             f"harvest {total} Wh, model {sim['harvested_wh_total']:.3f} Wh")
+    ruavs = {labels[i]: int(c) for i, c in enumerate(mission.ruav_cell_indices)}
+    return FlightPicture(title=title, mission=mission, chargers=[track], ruavs=ruavs, batteries=batteries,
+                         harvest=harvest, model_batteries=model_batteries, model_harvest=model_harvest,
+                         model_label=f"tuav simulate ({mission_path.name})")
+
+
+def reported_series(recs: list[dict], mission, b0: list[float], labels: list[str], log_path: Path
+                    ) -> tuple[dict[str, Series], Series]:
+    """The batteries (per label) and the total harvest the rUAVs reported: each decision's reports
+    (those for t0 + k T), then each rUAV's crossing of the reserve at its LEFT_S flying time."""
+    sysids = list(mission.deployment.ruav_system_ids)
+    n = len(sysids)
     left_s: dict[int, float] = {}
     for r in recs:
         if r.get("type") == "ruav_left_time" and isinstance(r.get("left_s"), (int, float)):
@@ -213,23 +233,12 @@ def flight_data(log_dir, mission_path=None, policy_path=None) -> FlightPicture:
         h_t.append(max(left_s.values()))
         h_v.append(sum(left_harvest(i) for i in range(n)))
     batteries = {labels[i]: Series(np.array(bat_t[i]) / 60.0, np.array(bat_v[i])) for i in range(n)}
-    harvest = Series(np.array(h_t) / 60.0, np.array(h_v))
-
-    sim = simulate_episode(mission, str(policy), b0, start_cell)
-    model_batteries, model_harvest = model_series(sim, labels, reserve, step_s)
-    flavour = next((r.get("flavour") for r in recs if r.get("event") == "autopilot_found"), None) or "?"
-    total = f"{h_v[-1]:.3f}" if h_v else "-"
-    title = (f"{mission.name} ({flavour}), batteries {', '.join(f'{b:.1f}' for b in b0)} Wh: "
-             f"harvest {total} Wh, model {sim['harvested_wh_total']:.3f} Wh")
-    ruavs = {labels[i]: int(c) for i, c in enumerate(mission.ruav_cell_indices)}
-    return FlightPicture(title=title, mission=mission, chargers=[track], ruavs=ruavs, batteries=batteries,
-                         harvest=harvest, model_batteries=model_batteries, model_harvest=model_harvest,
-                         model_label=f"tuav simulate ({mission_path.name})")
+    return batteries, Series(np.array(h_t) / 60.0, np.array(h_v))
 
 
-def model_series(sim: dict, labels: list[str], reserve_wh: float, step_s: float
-                 ) -> tuple[dict[str, Series], Series]:
+def model_series(sim: dict, labels: list[str], mission) -> tuple[dict[str, Series], Series]:
     """Batteries (per label) and the total harvest over time from a ``simulate_episode`` result."""
+    reserve_wh, step_s = mission.battery.reserve_wh, mission.step_s
     ft_s = [60.0 * x for x in sim["flying_time_min"]]
     bt = [[0.0] for _ in labels]
     bv = [[float(b)] for b in sim["battery_wh"]]
