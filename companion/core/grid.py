@@ -6,6 +6,9 @@ they build; nothing else re-derives them. See docs/model.md, "World", "Observati
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
 N_ACTIONS = 9
@@ -116,6 +119,7 @@ def greedy_action(q_row: np.ndarray, mask: np.ndarray) -> int:
 def cell_setpoint_ned(mission, cell: int) -> tuple[float, float, float]:
     """Local-NED position setpoint over ``cell``: x = n0 + north, y = e0 + east, z = -(alt + h)."""
     g, d = mission.grid, mission.deployment
+    _need_local(mission)
     north, east = cell_centre_ne(cell, g.cols, g.cell_size_m)
     return (d.origin_ned_m[0] + north, d.origin_ned_m[1] + east,
             -(d.ruav_altitude_m + mission.radio.separation_m))
@@ -124,6 +128,147 @@ def cell_setpoint_ned(mission, cell: int) -> tuple[float, float, float]:
 def nearest_cell(mission, x_m: float, y_m: float) -> int:
     """The grid cell whose centre is nearest to local-NED (x, y), clamped onto the grid."""
     g, d = mission.grid, mission.deployment
+    _need_local(mission)
     r = int(np.clip(np.floor((x_m - d.origin_ned_m[0]) / g.cell_size_m), 0, g.rows - 1))
     c = int(np.clip(np.floor((y_m - d.origin_ned_m[1]) / g.cell_size_m), 0, g.cols - 1))
     return cell_index(r, c, g.cols)
+
+
+def _need_local(mission) -> None:
+    if mission.deployment.origin_ned_m is None:
+        raise ValueError(f"{mission.source}: a geographic mission has no local NED corner until the EKF origin "
+                         "places it (companion.core.grid.localise)")
+
+
+# ---------------------------------------------------------------- the grid on the map
+#
+# The autopilots' local NED frame is a tangent plane at the EKF origin (GPS_GLOBAL_ORIGIN), and
+# each autopilot maps latitude/longitude into it its own way:
+# * PX4 (src/lib/geo/geo.cpp, MapProjection::project / reproject): the azimuthal equidistant
+#   projection on a sphere of CONSTANTS_RADIUS_OF_EARTH = 6371000 m;
+# * ArduPilot (AP_Common/Location.cpp, Location::get_distance_NE / offset): equirectangular, degE7
+#   differences times LOCATION_SCALING_FACTOR (a sphere of 6378100 m), longitude scaled by the
+#   cosine of the mean latitude.
+# Over a grid tens of metres across the two agree to a few centimetres (the radii differ by 0.11 %).
+# A mission's cells are placed on the map with PX4's projection about the grid's south-west corner
+# (``cell_geodetic``); they are turned into an autopilot's local frame with that autopilot's own
+# projection about its EKF origin (``cell_ned_from_origin``), so the vehicle flies to the latitude
+# and longitude the mission means.
+
+PROJECTIONS = ("px4", "ardupilot")
+PX4_EARTH_RADIUS_M = 6371000.0        # PX4 CONSTANTS_RADIUS_OF_EARTH
+ARDUPILOT_EARTH_RADIUS_M = 6378100.0  # ArduPilot RADIUS_OF_EARTH (LOCATION_SCALING_FACTOR's sphere)
+
+
+@dataclass(frozen=True)
+class GlobalOrigin:
+    """An EKF origin as GPS_GLOBAL_ORIGIN gives it (degrees, metres AMSL)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+    @classmethod
+    def from_message(cls, msg) -> GlobalOrigin:
+        return cls(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
+
+
+def _ardupilot_lon_scale(lat_deg: float) -> float:
+    return max(0.01, math.cos(math.radians(lat_deg)))  # ArduPilot's longitude_scale floor
+
+
+def project_ne(ref_lat: float, ref_lon: float, lat: float, lon: float, projection: str = "px4") -> tuple[float, float]:
+    """(north, east) metres of (lat, lon) from the reference point, as ``projection``'s autopilot computes them."""
+    if projection == "px4":
+        rl, rlon, la, lo = map(math.radians, (ref_lat, ref_lon, lat, lon))
+        cos_dlon = math.cos(lo - rlon)
+        arg = min(1.0, max(-1.0, math.sin(rl) * math.sin(la) + math.cos(rl) * math.cos(la) * cos_dlon))
+        c = math.acos(arg)
+        k = c / math.sin(c) if c > 0 else 1.0
+        return (k * (math.cos(rl) * math.sin(la) - math.sin(rl) * math.cos(la) * cos_dlon) * PX4_EARTH_RADIUS_M,
+                k * math.cos(la) * math.sin(lo - rlon) * PX4_EARTH_RADIUS_M)
+    if projection == "ardupilot":
+        m_per_deg = math.radians(1.0) * ARDUPILOT_EARTH_RADIUS_M
+        dlon = (lon - ref_lon + 180.0) % 360.0 - 180.0
+        return (lat - ref_lat) * m_per_deg, dlon * m_per_deg * _ardupilot_lon_scale((lat + ref_lat) / 2)
+    raise ValueError(f"unknown projection {projection!r} (expected one of {', '.join(PROJECTIONS)})")
+
+
+def reproject_ne(ref_lat: float, ref_lon: float, north_m: float, east_m: float,
+                 projection: str = "px4") -> tuple[float, float]:
+    """(lat, lon) of the point ``north_m``, ``east_m`` from the reference: the inverse of ``project_ne``."""
+    if projection == "px4":
+        rl, rlon = math.radians(ref_lat), math.radians(ref_lon)
+        x, y = north_m / PX4_EARTH_RADIUS_M, east_m / PX4_EARTH_RADIUS_M
+        c = math.hypot(x, y)
+        if c == 0:
+            return ref_lat, ref_lon
+        sin_c, cos_c = math.sin(c), math.cos(c)
+        lat = math.asin(min(1.0, max(-1.0, cos_c * math.sin(rl) + x * sin_c * math.cos(rl) / c)))
+        lon = rlon + math.atan2(y * sin_c, c * math.cos(rl) * cos_c - x * math.sin(rl) * sin_c)
+        return math.degrees(lat), (math.degrees(lon) + 180.0) % 360.0 - 180.0
+    if projection == "ardupilot":
+        m_per_deg = math.radians(1.0) * ARDUPILOT_EARTH_RADIUS_M
+        dlat = north_m / m_per_deg
+        # ArduPilot's Location::offset scales by the cosine at the mid latitude, as get_distance_NE does
+        dlon = east_m / (m_per_deg * _ardupilot_lon_scale(ref_lat + dlat / 2))
+        return ref_lat + dlat, (ref_lon + dlon + 180.0) % 360.0 - 180.0
+    raise ValueError(f"unknown projection {projection!r} (expected one of {', '.join(PROJECTIONS)})")
+
+
+def grid_offset_ne(mission, along_rows_m: float, along_cols_m: float) -> tuple[float, float]:
+    """(north, east) metres from the grid's south-west corner of the point ``along_rows_m`` in the
+    direction rows grow and ``along_cols_m`` in the direction columns grow (rotated by the heading)."""
+    o = mission.deployment.origin
+    h = math.radians(o.heading_deg) if o is not None else 0.0
+    return (along_rows_m * math.cos(h) - along_cols_m * math.sin(h),
+            along_rows_m * math.sin(h) + along_cols_m * math.cos(h))
+
+
+def grid_outline(mission, margin_m: float = 0.0) -> list[tuple[float, float]]:
+    """The grid's rectangle grown by ``margin_m``, as (north, east) offsets from its south-west
+    corner: south-west, south-east, north-east, north-west (clockwise seen from above)."""
+    g = mission.grid
+    n, e = g.rows * g.cell_size_m + margin_m, g.cols * g.cell_size_m + margin_m
+    return [grid_offset_ne(mission, r, c) for r, c in ((-margin_m, -margin_m), (-margin_m, e), (n, e), (n, -margin_m))]
+
+
+def charging_altitude_m(mission) -> float:
+    """The charger's altitude above home over a cell: the rUAVs' altitude plus the separation."""
+    return mission.deployment.ruav_altitude_m + mission.radio.separation_m
+
+
+def cell_geodetic(mission, cell: int) -> tuple[float, float, float]:
+    """(lat, lon, altitude above home) of the charger over ``cell`` of a geographic mission."""
+    o = mission.deployment.origin
+    if o is None:
+        raise ValueError(f"{mission.source}: a local mission (origin_ned_m) has no place on the map without a home")
+    north, east = grid_offset_ne(mission, *cell_centre_ne(cell, mission.grid.cols, mission.grid.cell_size_m))
+    lat, lon = reproject_ne(o.lat, o.lon, north, east, "px4")
+    return lat, lon, charging_altitude_m(mission)
+
+
+def cell_ned_from_origin(mission, cell: int, origin: GlobalOrigin, projection: str,
+                         home_down_m: float = 0.0) -> tuple[float, float, float]:
+    """Local-NED setpoint over ``cell`` of a geographic mission on an autopilot whose EKF origin is
+    ``origin`` and which projects with ``projection`` ("px4" or "ardupilot"). ``home_down_m`` is
+    home's z in that frame (HOME_POSITION.z; 0 where home is the EKF origin), since the altitude is
+    above home."""
+    lat, lon, alt = cell_geodetic(mission, cell)
+    north, east = project_ne(origin.lat_deg, origin.lon_deg, lat, lon, projection)
+    return north, east, home_down_m - alt
+
+
+def localise(mission, origin: GlobalOrigin, projection: str):
+    """The geographic mission as a local one for this EKF origin: ``origin_ned_m`` is where the
+    grid's south-west corner lies in the autopilot's frame, so that every local-NED user
+    (setpoints, nearest cell, the setpoint clamp) works unchanged. Only for a grid whose rows run
+    north (heading 0): the local form has no rotation. A local mission comes back as it is."""
+    o = mission.deployment.origin
+    if o is None:
+        return mission
+    if abs((o.heading_deg + 180.0) % 360.0 - 180.0) > 1e-9:
+        raise ValueError(f"{mission.source}: deployment.origin.heading_deg {o.heading_deg:g}: the local NED form "
+                         "has no rotation; a rotated grid is flown through cell_ned_from_origin")
+    n0, e0 = project_ne(origin.lat_deg, origin.lon_deg, o.lat, o.lon, projection)
+    return mission.replace(section="deployment", origin_ned_m=(n0, e0))

@@ -69,15 +69,41 @@ class QLearning:
     gamma: float
 
 
+ALT_REFS = ("home",)
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """The grid placed on the map (``deployment.origin``): its south-west corner, the heading its
+    rows grow along (degrees clockwise from true north; columns grow 90 degrees clockwise of it) and
+    the rUAVs' altitude ``alt_m``.
+
+    ``alt_ref`` is ``home``: ``alt_m`` is metres above the take-off point, never AMSL. The rUAVs and
+    the charger each hold altitude on their own barometer relative to where they took off, the
+    mission's altitude band and both autopilots' fence ceilings (ArduPilot FENCE_ALT_MAX, PX4
+    GF_MAX_VER_DIST) are relative to home, and the local NED z the companion flies is relative to the
+    EKF origin on the ground. An AMSL figure would have to be turned into that frame through a GPS
+    altitude, metres off, against a charger-to-rUAV separation of about one metre."""
+
+    lat: float
+    lon: float
+    heading_deg: float = 0.0
+    alt_m: float = 10.0
+    alt_ref: str = "home"
+
+
 @dataclass(frozen=True)
 class Deployment:
     ruav_system_ids: tuple[int, ...]
-    origin_ned_m: tuple[float, float]  # grid's south-west corner in the autopilot's local NED
+    # grid's south-west corner in the autopilot's local NED; None for a geographic mission until the
+    # EKF origin places it (companion.core.grid.localise)
+    origin_ned_m: tuple[float, float] | None
     ruav_altitude_m: float
     max_speed_m_s: float
     max_accel_m_s2: float
     start_cell: tuple[int, int] | None  # None: the cell nearest the charger after takeoff
     on_end: str  # "land" | "hold"
+    origin: GeoOrigin | None = None  # the geographic form of the grid's placement
 
 
 @dataclass(frozen=True)
@@ -240,6 +266,12 @@ class Mission:
         d = dataclasses.asdict(self)
         d.pop("source")
         d.pop("ruav_mobility")
+        dep = d["deployment"]
+        if dep["origin"] is None:  # a local mission keeps its config as it was
+            dep.pop("origin")
+        else:  # the geographic form: its own altitude, no local corner
+            dep.pop("origin_ned_m")
+            dep.pop("ruav_altitude_m")
         for key in ABSENT_IS_NONE:  # a mission without them keeps its config as it was
             if d[key] is None:
                 d.pop(key)
@@ -316,6 +348,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "max_accel_m_s2": Field("float", positive=True, default=4.0),
         "start_cell": Field("pair_int", nullable=True, default=None),
         "on_end": Field("choice", choices=("land", "hold"), default="land"),
+        "origin": Field("geo_origin", nullable=True, default=None),
     },
     "failsafe": {
         "heartbeat_timeout_s": Field("float", positive=True, default=1.5),
@@ -412,6 +445,8 @@ def _check_value(src: str, key: str, f: Field, v):
                                               for x in v):
             raise _err(src, key, f"expected a list of step numbers >= 0 or null (never), got {v!r}")
         return tuple(v)
+    elif f.kind == "geo_origin":
+        return _geo_origin(src, key, v)
     elif f.kind == "int_list":
         if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
             raise _err(src, key, f"expected a list of integers, got {v!r}")
@@ -423,6 +458,27 @@ def _check_value(src: str, key: str, f: Field, v):
     if f.hi is not None and v > f.hi:
         raise _err(src, key, f"expected a value <= {f.hi}, got {v!r}")
     return v
+
+
+GEO_ORIGIN_SCHEMA: dict[str, Field] = {
+    "lat": Field("float", lo=-90.0, hi=90.0),
+    "lon": Field("float", lo=-180.0, hi=180.0),
+    "heading_deg": Field("float", default=0.0),
+    "alt_m": Field("float", positive=True),
+    "alt_ref": Field("choice", choices=ALT_REFS, default="home"),
+}
+
+
+def _geo_origin(src: str, key: str, v) -> GeoOrigin:
+    if not isinstance(v, dict):
+        raise _err(src, key, f"expected a mapping of {', '.join(GEO_ORIGIN_SCHEMA)}, got {v!r}")
+    _check_keys(src, f"{key}.", v, list(GEO_ORIGIN_SCHEMA),
+                [k for k, f in GEO_ORIGIN_SCHEMA.items() if f.default is _REQUIRED])
+    if v.get("alt_ref", "home") == "amsl":
+        raise _err(src, f"{key}.alt_ref", "amsl is not taken: give alt_m above the take-off point (home), "
+                                          "the frame the rUAVs, the fence and the local setpoints use")
+    return GeoOrigin(**{k: _check_value(src, f"{key}.{k}", f, v.get(k, f.default))
+                        for k, f in GEO_ORIGIN_SCHEMA.items()})
 
 
 def _check_keys(src: str, where: str, data: dict, allowed, required):
@@ -472,7 +528,17 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
         mobility.append(_mobility(src, key, item))
 
     dep = s["deployment"]
-    if "ruav_system_ids" not in (data.get("deployment") or {}):
+    raw_dep = data.get("deployment") or {}
+    if dep["origin"] is not None:
+        for other in ("origin_ned_m", "ruav_altitude_m"):
+            if other in raw_dep:
+                what = ("the grid's corner once: deployment.origin (on the map) or deployment.origin_ned_m "
+                        "(local NED), not both" if other == "origin_ned_m"
+                        else "the rUAVs' altitude once: deployment.origin.alt_m")
+                raise _err(src, f"deployment.{other}", f"give {what}")
+        dep["origin_ned_m"] = None
+        dep["ruav_altitude_m"] = dep["origin"].alt_m
+    if "ruav_system_ids" not in raw_dep:
         dep["ruav_system_ids"] = tuple(11 + i for i in range(len(cells)))  # default: 11, 12, ...
     mission = Mission(
         name=data["name"],
