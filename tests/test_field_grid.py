@@ -209,3 +209,21 @@ def test_silent_autopilot_ends_on_the_wall_bound():
     ticks = iter(range(1000))
     why = ekf_origin.wait_for_origin(Silent(), 1, timeout_vehicle_s=3.0, wall=lambda: float(next(ticks)))
     assert "no message with a vehicle timestamp" in why
+
+
+# ---------------------------------------------------------------- the shipped geographic mission
+
+SITL_HOME = grid.GlobalOrigin(47.397742, 8.545594, 489.4)  # PX4 SIH's default home (../shared/sitl)
+
+
+@pytest.mark.parametrize("projection", grid.PROJECTIONS)
+def test_scenario_1_field_cells_are_scenario_1s(projection):
+    field = load_mission(ROOT / "mission_configs" / "scenario-1-field.yaml")
+    local = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")
+    assert field.fingerprint() == local.fingerprint()  # the shipped scenario-1 policy flies it
+    for cell in range(local.grid.n_cells):
+        got = grid.cell_ned_from_origin(field, cell, SITL_HOME, projection)
+        assert math.dist(got, grid.cell_setpoint_ned(local, cell)) < 0.05, (cell, got)
+    localised = grid.localise(field, SITL_HOME, projection)
+    for cell in range(local.grid.n_cells):
+        assert math.dist(grid.cell_setpoint_ned(localised, cell), grid.cell_setpoint_ned(local, cell)) < 0.05
