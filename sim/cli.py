@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "companion": ("companion.cli", "fly a trained policy through a MAVLink autopilot"),
     "hover-error": ("sim.commands.hover_error", "measure the charger's hover error from companion flight logs "
                                                 "(a mission's hover_error block)"),
+    "plan": ("sim.commands.plan", "write a mission's grid, fence and rally point as a QGroundControl .plan"),
     "demo": ("sim.commands.demo", "end-to-end demo: mock vehicle + rUAV emulator + companion on loopback"),
 }
 

@@ -238,14 +238,22 @@ def charging_altitude_m(mission) -> float:
     return mission.deployment.ruav_altitude_m + mission.radio.separation_m
 
 
-def cell_geodetic(mission, cell: int) -> tuple[float, float, float]:
-    """(lat, lon, altitude above home) of the charger over ``cell`` of a geographic mission."""
+def offset_geodetic(mission, north_m: float, east_m: float, home: GlobalOrigin | None = None) -> tuple[float, float]:
+    """(lat, lon) of the point ``north_m``, ``east_m`` from the grid's south-west corner. A local
+    mission (origin_ned_m) is placed with ``home`` taken as its EKF origin."""
     o = mission.deployment.origin
-    if o is None:
+    if o is not None:
+        return reproject_ne(o.lat, o.lon, north_m, east_m, "px4")
+    if home is None:
         raise ValueError(f"{mission.source}: a local mission (origin_ned_m) has no place on the map without a home")
+    n0, e0 = mission.deployment.origin_ned_m
+    return reproject_ne(home.lat_deg, home.lon_deg, n0 + north_m, e0 + east_m, "px4")
+
+
+def cell_geodetic(mission, cell: int, home: GlobalOrigin | None = None) -> tuple[float, float, float]:
+    """(lat, lon, altitude above home) of the charger over ``cell`` (``home``: as in offset_geodetic)."""
     north, east = grid_offset_ne(mission, *cell_centre_ne(cell, mission.grid.cols, mission.grid.cell_size_m))
-    lat, lon = reproject_ne(o.lat, o.lon, north, east, "px4")
-    return lat, lon, charging_altitude_m(mission)
+    return (*offset_geodetic(mission, north, east, home), charging_altitude_m(mission))
 
 
 def cell_ned_from_origin(mission, cell: int, origin: GlobalOrigin, projection: str,
@@ -272,3 +280,10 @@ def localise(mission, origin: GlobalOrigin, projection: str):
                          "has no rotation; a rotated grid is flown through cell_ned_from_origin")
     n0, e0 = project_ne(origin.lat_deg, origin.lon_deg, o.lat, o.lon, projection)
     return mission.replace(section="deployment", origin_ned_m=(n0, e0))
+
+
+def fence_polygon(mission, home: GlobalOrigin | None = None) -> list[tuple[float, float]]:
+    """The autopilot fence's inclusion polygon: the grid grown by ``failsafe.geofence_margin_m``
+    (the companion's own setpoint clamp, companion.geofence), as (lat, lon) vertices clockwise from
+    the south-west corner."""
+    return [offset_geodetic(mission, n, e, home) for n, e in grid_outline(mission, mission.failsafe.geofence_margin_m)]
