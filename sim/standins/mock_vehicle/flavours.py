@@ -38,6 +38,12 @@ PX4_PARAMS: dict[str, tuple[float, int]] = {
     "COM_OBC_LOSS_T": (5.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "SYS_AUTOSTART": (4001, mavlink.MAV_PARAM_TYPE_INT32),
     "MAV_SYS_ID": (1, mavlink.MAV_PARAM_TYPE_INT32),
+    # geofence (navigator/geofence_params.c): action 0 none, 1 warning, 2 Hold, 3 Return, 4 terminate, 5 Land
+    "GF_ACTION": (2, mavlink.MAV_PARAM_TYPE_INT32),
+    "GF_MAX_HOR_DIST": (0.0, mavlink.MAV_PARAM_TYPE_REAL32),   # m from home, 0: off
+    "GF_MAX_VER_DIST": (0.0, mavlink.MAV_PARAM_TYPE_REAL32),   # m above home, 0: off
+    "GF_SOURCE": (0, mavlink.MAV_PARAM_TYPE_INT32),            # informative only
+    "GF_PREDICT": (0, mavlink.MAV_PARAM_TYPE_INT32),           # informative only
 }
 
 ARDUPILOT_PARAMS: dict[str, tuple[float, int]] = {
@@ -53,6 +59,14 @@ ARDUPILOT_PARAMS: dict[str, tuple[float, int]] = {
     "GUID_TIMEOUT": (3.0, mavlink.MAV_PARAM_TYPE_REAL32),      # informative only
     "SYSID_THISMAV": (1, mavlink.MAV_PARAM_TYPE_INT16),
     "FRAME_CLASS": (1, mavlink.MAV_PARAM_TYPE_INT8),           # quad
+    # geofence (AC_Fence): copter defaults
+    "FENCE_ENABLE": (0, mavlink.MAV_PARAM_TYPE_INT8),
+    "FENCE_TYPE": (7, mavlink.MAV_PARAM_TYPE_INT8),            # bits: 1 max alt, 2 circle, 4 polygon, 8 min alt
+    "FENCE_ACTION": (1, mavlink.MAV_PARAM_TYPE_INT8),          # 0 report, 1 RTL or land, 2 land, 3/5 SmartRTL, 4 brake
+    "FENCE_ALT_MAX": (100.0, mavlink.MAV_PARAM_TYPE_REAL32),   # m above home
+    "FENCE_ALT_MIN": (-10.0, mavlink.MAV_PARAM_TYPE_REAL32),   # informative only
+    "FENCE_RADIUS": (300.0, mavlink.MAV_PARAM_TYPE_REAL32),    # m, the circle about home
+    "FENCE_MARGIN": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),      # informative only
 }
 
 

@@ -317,6 +317,8 @@ class MockVehicleServer:
                 self.vehicle.pilot_set_mode(self.vehicle.fl.override_mode, t)
             self.vehicle.step(dt, t)
             self.sim_t = t
+            for msg in self.vehicle.take_outbox():  # e.g. a fence breach's STATUSTEXT
+                self.send(msg, t)
             if self.faults is not None:
                 self.faults.update(t)
             self._emit_due(t)

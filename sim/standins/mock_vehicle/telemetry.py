@@ -40,6 +40,12 @@ class TelemetryMixin:
         lon = REF_LON_DEG + math.degrees(y / (EARTH_RADIUS_M * math.cos(math.radians(REF_LAT_DEG))))
         return round(lat * 1e7), round(lon * 1e7), round((REF_ALT_AMSL_M - z) * 1000)
 
+    def local_of(self, lat_e7: int, lon_e7: int) -> tuple[float, float]:
+        """(x, y) local NED of a latitude/longitude: the inverse of ``global_of``."""
+        x = math.radians(lat_e7 / 1e7 - REF_LAT_DEG) * EARTH_RADIUS_M
+        y = math.radians(lon_e7 / 1e7 - REF_LON_DEG) * EARTH_RADIUS_M * math.cos(math.radians(REF_LAT_DEG))
+        return x, y
+
     def heartbeat(self, now_s: float = 0.0):
         base, custom = self.fl.encode(self.mode, self.armed)
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
@@ -48,7 +54,11 @@ class TelemetryMixin:
 
     def _sys_status(self, now_s):
         mv = int(14800 + 2000 * self.battery_pct / 100.0)
-        return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 200, mv,
+        fence = mavlink.MAV_SYS_STATUS_GEOFENCE
+        present, enabled, healthy = self.geofence_status_bits()
+        return mavlink.MAVLink_sys_status_message(SENSORS | (fence if present else 0),
+                                                  SENSORS | (fence if enabled else 0),
+                                                  SENSORS | (fence if healthy else 0), 200, mv,
                                                   1500 if self.armed else 50, int(self.battery_pct),
                                                   0, 0, 0, 0, 0, 0)
 
@@ -107,6 +117,11 @@ class TelemetryMixin:
         return mavlink.MAVLink_autopilot_version_message(
             caps, sw, sw, 0, 1, [0] * 8, [0] * 8, [0] * 8, 0x7475, 0x0001, uid, [0] * 18)
 
+    def _gps_global_origin(self, now_s):
+        """The EKF origin: the reference point, local NED (0, 0, 0)."""
+        lat, lon, alt = self.global_of(0.0, 0.0, 0.0)
+        return mavlink.MAVLink_gps_global_origin_message(lat, lon, alt, int(now_s * 1e6))
+
     def _message_heartbeat(self, now_s):
         return self.heartbeat(now_s)
 
@@ -122,4 +137,5 @@ class TelemetryMixin:
         mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw_int,
         mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
         mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
+        mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _gps_global_origin,
     }

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from companion.mavlink import command_name, mavlink, result_name, text_field
+from sim.standins.mock_vehicle.fence import FenceMixin
 from sim.standins.mock_vehicle.flavours import Flavour
 from sim.standins.mock_vehicle.kinematics import Kinematics, Limits
 from sim.standins.mock_vehicle.params import ParamTable
@@ -80,7 +81,7 @@ class VehicleConfig:
     loss_wall_floor_s: float = 0.0
 
 
-class MockVehicle(TelemetryMixin):
+class MockVehicle(TelemetryMixin, FenceMixin):
     def __init__(self, cfg: VehicleConfig, events: EventSink | None = None):
         self.cfg = cfg
         self.fl = cfg.flavour
@@ -120,6 +121,7 @@ class MockVehicle(TelemetryMixin):
         self.boot_unix_s: float = 0.0  # set by the server: SYSTEM_TIME = boot_unix_s + now_s
         self.wall_clock: Callable[[], float] | None = None  # set by the server (time.monotonic)
         self.last_setpoint_wall_s: float | None = None
+        self._fence_init()
 
     # ----------------------------------------------------------------- parameters -> limits
     def _apply_mission_limits(self, speed: float | None, accel: float | None) -> None:
@@ -241,6 +243,7 @@ class MockVehicle(TelemetryMixin):
             if self.flown_since_arm:
                 self.events("landed", now_s)
         self._takeoff_progress(now_s)
+        self._check_fence(now_s)
         self._auto_disarm(now_s)
 
     def _control_target(self, now_s: float) -> tuple[list[float] | None, list[float] | None, float]:
@@ -626,12 +629,6 @@ class MockVehicle(TelemetryMixin):
             return []
         return [mavlink.MAVLink_timesync_message(int(now_s * 1e9), msg.ts1)]
 
-    def _on_mission_request_list(self, msg, now_s):
-        if not self.for_me(msg.target_system):
-            return []
-        return [mavlink.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                      getattr(msg, "mission_type", 0))]
-
     _handlers: ClassVar[dict[str, Callable]] = {
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
@@ -641,7 +638,7 @@ class MockVehicle(TelemetryMixin):
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
         "TIMESYNC": _on_timesync,
-        "MISSION_REQUEST_LIST": _on_mission_request_list,
+        **FenceMixin._fence_handlers,  # the mission protocol (the fence; other mission types are empty)
     }
 
 
