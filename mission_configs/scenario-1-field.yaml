@@ -61,3 +61,6 @@ failsafe:
   altitude_max_m: 50.0
   command_retries: 3              # COMMAND_LONG resends without an ACK, then fail
   command_timeout_s: 1.0
+fence:                            # the autopilot's own fence: the grid + geofence_margin_m, altitude_max_m
+  action: rtl                     # on a breach: rtl | land | report
+  after_flight: restore           # restore the autopilot's fence as it was | remove the polygon | keep

@@ -238,16 +238,18 @@ def charging_altitude_m(mission) -> float:
     return mission.deployment.ruav_altitude_m + mission.radio.separation_m
 
 
-def offset_geodetic(mission, north_m: float, east_m: float, home: GlobalOrigin | None = None) -> tuple[float, float]:
+def offset_geodetic(mission, north_m: float, east_m: float, home: GlobalOrigin | None = None,
+                    projection: str = "px4") -> tuple[float, float]:
     """(lat, lon) of the point ``north_m``, ``east_m`` from the grid's south-west corner. A local
-    mission (origin_ned_m) is placed with ``home`` taken as its EKF origin."""
+    mission (origin_ned_m) is placed with ``home`` taken as its EKF origin, with that autopilot's
+    ``projection``."""
     o = mission.deployment.origin
     if o is not None:
         return reproject_ne(o.lat, o.lon, north_m, east_m, "px4")
     if home is None:
         raise ValueError(f"{mission.source}: a local mission (origin_ned_m) has no place on the map without a home")
     n0, e0 = mission.deployment.origin_ned_m
-    return reproject_ne(home.lat_deg, home.lon_deg, n0 + north_m, e0 + east_m, "px4")
+    return reproject_ne(home.lat_deg, home.lon_deg, n0 + north_m, e0 + east_m, projection)
 
 
 def cell_geodetic(mission, cell: int, home: GlobalOrigin | None = None) -> tuple[float, float, float]:
@@ -282,8 +284,9 @@ def localise(mission, origin: GlobalOrigin, projection: str):
     return mission.replace(section="deployment", origin_ned_m=(n0, e0))
 
 
-def fence_polygon(mission, home: GlobalOrigin | None = None) -> list[tuple[float, float]]:
+def fence_polygon(mission, home: GlobalOrigin | None = None, projection: str = "px4") -> list[tuple[float, float]]:
     """The autopilot fence's inclusion polygon: the grid grown by ``failsafe.geofence_margin_m``
     (the companion's own setpoint clamp, companion.geofence), as (lat, lon) vertices clockwise from
-    the south-west corner."""
-    return [offset_geodetic(mission, n, e, home) for n, e in grid_outline(mission, mission.failsafe.geofence_margin_m)]
+    the south-west corner (``home``, ``projection``: as in offset_geodetic)."""
+    return [offset_geodetic(mission, n, e, home, projection)
+            for n, e in grid_outline(mission, mission.failsafe.geofence_margin_m)]

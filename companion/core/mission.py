@@ -150,6 +150,22 @@ class Transit:
     measured_on: str = ""
 
 
+FENCE_ACTIONS = ("rtl", "land", "report")
+FENCE_AFTER_FLIGHT = ("restore", "remove", "keep")
+
+
+@dataclass(frozen=True)
+class Fence:
+    """The autopilot's own geofence, uploaded before arming (companion.fence_upload): the grid plus
+    ``failsafe.geofence_margin_m`` as an inclusion polygon, ``failsafe.altitude_max_m`` above home as
+    its ceiling. ``action`` on a breach: rtl, land or report (a warning only). ``after_flight``:
+    restore the autopilot's fence as it was, remove the polygon (parameters as they were), or keep
+    the mission's fence."""
+
+    action: str = "rtl"
+    after_flight: str = "restore"
+
+
 MOBILITY_KINDS = ("static", "path", "random_walk")
 
 
@@ -196,6 +212,7 @@ class Mission:
     ruav_mobility: tuple[Mobility, ...] = ()  # one per rUAV; empty: all static
     hover_error: HoverError | None = None  # None: the charger hovers exactly at its setpoint
     transit: Transit | None = None  # None: the charger moves between cells at once
+    fence: Fence | None = None  # None: no autopilot fence (the companion's setpoint clamp only)
 
     @property
     def n_ruavs(self) -> int:
@@ -382,10 +399,14 @@ SCHEMA["transit"] = {
     "diagonal_kept_s": Field("float", lo=0.0),
     "measured_on": Field("str", default=""),
 }
+SCHEMA["fence"] = {
+    "action": Field("choice", choices=FENCE_ACTIONS, default="rtl"),
+    "after_flight": Field("choice", choices=FENCE_AFTER_FLIGHT, default="restore"),
+}
 TOP_LEVEL = ("name", "grid", "ruavs", "radio", "battery", "step_s", "reward", "qlearning", "deployment", "failsafe",
-             "chargers", "hover_error", "transit")
+             "chargers", "hover_error", "transit", "fence")
 OPTIONAL_SECTIONS = ("deployment", "failsafe", "chargers")  # every key in them has a default
-ABSENT_IS_NONE = ("hover_error", "transit")  # optional sections whose absence means "none", not the defaults
+ABSENT_IS_NONE = ("hover_error", "transit", "fence")  # optional sections whose absence means "none", not the defaults
 RUAV_KEYS = ("cell", "mobility", "path", "every", "p")
 
 
@@ -556,6 +577,7 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
         ruav_mobility=tuple(mobility) if any(m.kind != "static" for m in mobility) else (),
         hover_error=HoverError(**s["hover_error"]) if "hover_error" in s else None,
         transit=Transit(**s["transit"]) if "transit" in s else None,
+        fence=Fence(**s["fence"]) if "fence" in s else None,
     )
     check_model(mission, src)
     return mission
