@@ -14,8 +14,9 @@ Any failure is a ``FenceResult`` with ``ok`` False and the reason: the companion
 After landing (``after_flight``): ``restore`` puts back the fence items and parameters read before,
 ``remove`` clears the polygon and puts back the parameters, ``keep`` leaves the mission's fence.
 
-Everything goes through an exchange with ``send(msg)`` and ``receive(types, timeout_s, pred)``
-(``LinkExchange`` over the companion's Link; the pilot may pass its own loop's). Each round trip
+Everything goes through an exchange with ``target`` (system, component), ``send(msg)`` and
+``receive(types, timeout_s, pred)`` (``LinkExchange`` over the companion's Link; the pilot may pass
+its own loop's). Each round trip
 waits ``failsafe.command_timeout_s`` and is resent ``failsafe.command_retries`` times, like a command.
 """
 
@@ -192,6 +193,19 @@ def _talk(ex, mission) -> _Talk:
     return _Talk(ex, ex.target, f.command_timeout_s, f.command_retries)
 
 
+def inside_fence(items: list[Vertex], lat: float, lon: float) -> bool:
+    """Whether (lat, lon) is inside the inclusion polygon ``items`` (even-odd rule, in a plane about
+    its first vertex)."""
+    ref = items[0].lat_e7 / 1e7, items[0].lon_e7 / 1e7
+    ring = [grid.project_ne(*ref, v.lat_e7 / 1e7, v.lon_e7 / 1e7) for v in items]
+    x, y = grid.project_ne(*ref, lat, lon)
+    inside = False
+    for (x1, y1), (x2, y2) in zip(ring, ring[1:] + ring[:1], strict=True):
+        if (x1 > x) != (x2 > x) and y < y1 + (x - x1) * (y2 - y1) / (x2 - x1):
+            inside = not inside
+    return inside
+
+
 def _compare(sent: list[Vertex], got: list[Vertex]) -> str | None:
     if len(got) != len(sent):
         return f"the autopilot holds {len(got)} fence items, {len(sent)} were uploaded"
@@ -201,8 +215,11 @@ def _compare(sent: list[Vertex], got: list[Vertex]) -> str | None:
     return None
 
 
-def install(ex, mission, flavour: str, ekf_origin: grid.GlobalOrigin | None = None) -> FenceResult:
-    """Upload, verify and enable the mission's fence; ``ok`` False with the reason on any failure."""
+def install(ex, mission, flavour: str, ekf_origin: grid.GlobalOrigin | None = None,
+            vehicle_latlon: tuple[float, float] | None = None) -> FenceResult:
+    """Upload, verify and enable the mission's fence; ``ok`` False with the reason on any failure.
+    With ``vehicle_latlon`` (where it stands), a vehicle outside the fence fails before any upload:
+    ArduPilot would refuse to arm, PX4 would act on the breach at take-off."""
     if mission.fence is None:
         return FenceResult(True, "the mission has no fence section: no autopilot fence")
     if mission.deployment.origin is None and ekf_origin is None:
@@ -210,6 +227,9 @@ def install(ex, mission, flavour: str, ekf_origin: grid.GlobalOrigin | None = No
     talk = _talk(ex, mission)
     wanted = fence_params(mission, flavour)
     items = polygon_items(mission, flavour, ekf_origin)
+    if vehicle_latlon is not None and not inside_fence(items, *vehicle_latlon):
+        return FenceResult(False, f"the vehicle at {vehicle_latlon[0]:.7f}, {vehicle_latlon[1]:.7f} is outside the "
+                                  "fence (the grid + geofence_margin_m): take off inside it")
     saved = Saved()
     try:
         saved.items = talk.download()

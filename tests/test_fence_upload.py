@@ -183,3 +183,15 @@ def test_px4_integer_parameters_travel_bytewise():
     # the value PX4 puts in the float for GF_ACTION 3 is not 3.0; decode gives 3 back
     wire = autopilot_params.encode("px4", 3, mavlink.MAV_PARAM_TYPE_INT32)
     assert wire != 3.0 and autopilot_params.decode("px4", wire, mavlink.MAV_PARAM_TYPE_INT32) == 3
+
+
+def test_vehicle_outside_the_fence_fails_before_upload():
+    v = _vehicle("ardupilot")
+    inside = v.global_of(1.0, 1.0, 0.0)
+    outside = v.global_of(-5.0, 10.0, 0.0)
+    ok = fence_upload.install(_exchange(v), FIELD, "ardupilot", vehicle_latlon=(inside[0] / 1e7, inside[1] / 1e7))
+    assert ok.ok, ok.reason
+    v2 = _vehicle("ardupilot")
+    res = fence_upload.install(_exchange(v2), FIELD, "ardupilot",
+                               vehicle_latlon=(outside[0] / 1e7, outside[1] / 1e7))
+    assert not res.ok and "outside the fence" in res.reason and v2.fence_items == []
