@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.core import grid
+
 
 @dataclass(frozen=True)
 class Geofence:
@@ -23,6 +25,7 @@ class Geofence:
     @classmethod
     def for_mission(cls, mission) -> Geofence:
         g, d, f = mission.grid, mission.deployment, mission.failsafe
+        grid.require_local(mission)
         n0, e0 = d.origin_ned_m
         m = f.geofence_margin_m
         return cls(n0 - m, n0 + g.rows * g.cell_size_m + m, e0 - m, e0 + g.cols * g.cell_size_m + m,

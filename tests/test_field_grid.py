@@ -130,7 +130,7 @@ def test_localise_places_the_corner_and_refuses_a_rotated_grid():
     # (a millimetre: the projection about another point is not a pure translation)
     assert local.deployment.origin_ned_m == pytest.approx((100.0, 50.0), abs=2e-3)
     assert grid.cell_setpoint_ned(local, 4) == pytest.approx((115.0, 65.0, -11.0), abs=2e-3)
-    with pytest.raises(ValueError, match="EKF origin"):
+    with pytest.raises(UserError, match="EKF origin"):
         grid.cell_setpoint_ned(m, 4)
     with pytest.raises(ValueError, match="rotation"):
         grid.localise(mission_from_dict(_geo(heading_deg=15.0)), grid.GlobalOrigin(lat, lon, 480.0), "px4")
@@ -227,3 +227,14 @@ def test_scenario_1_field_cells_are_scenario_1s(projection):
     localised = grid.localise(field, SITL_HOME, projection)
     for cell in range(local.grid.n_cells):
         assert math.dist(grid.cell_setpoint_ned(localised, cell), grid.cell_setpoint_ned(local, cell)) < 0.05
+
+
+def test_local_only_users_refuse_a_geographic_mission_with_one_line():
+    from companion.geofence import Geofence
+
+    field = load_mission(ROOT / "mission_configs" / "scenario-1-field.yaml")
+    with pytest.raises(UserError, match=r"deployment\.origin"):
+        Geofence.for_mission(field)
+    local = grid.localise(field, SITL_HOME, "px4")
+    assert Geofence.for_mission(local).north_max_m == pytest.approx(32.0, abs=1e-6)
+    assert mission_from_dict(field.to_dict(), field.source) == field  # the fence section round-trips too

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core.errors import UserError
+
 N_ACTIONS = 9
 HOVER = 4
 
@@ -119,7 +121,7 @@ def greedy_action(q_row: np.ndarray, mask: np.ndarray) -> int:
 def cell_setpoint_ned(mission, cell: int) -> tuple[float, float, float]:
     """Local-NED position setpoint over ``cell``: x = n0 + north, y = e0 + east, z = -(alt + h)."""
     g, d = mission.grid, mission.deployment
-    _need_local(mission)
+    require_local(mission)
     north, east = cell_centre_ne(cell, g.cols, g.cell_size_m)
     return (d.origin_ned_m[0] + north, d.origin_ned_m[1] + east,
             -(d.ruav_altitude_m + mission.radio.separation_m))
@@ -128,16 +130,17 @@ def cell_setpoint_ned(mission, cell: int) -> tuple[float, float, float]:
 def nearest_cell(mission, x_m: float, y_m: float) -> int:
     """The grid cell whose centre is nearest to local-NED (x, y), clamped onto the grid."""
     g, d = mission.grid, mission.deployment
-    _need_local(mission)
+    require_local(mission)
     r = int(np.clip(np.floor((x_m - d.origin_ned_m[0]) / g.cell_size_m), 0, g.rows - 1))
     c = int(np.clip(np.floor((y_m - d.origin_ned_m[1]) / g.cell_size_m), 0, g.cols - 1))
     return cell_index(r, c, g.cols)
 
 
-def _need_local(mission) -> None:
+def require_local(mission) -> None:
     if mission.deployment.origin_ned_m is None:
-        raise ValueError(f"{mission.source}: a geographic mission has no local NED corner until the EKF origin "
-                         "places it (companion.core.grid.localise)")
+        raise UserError(f"{mission.source}: deployment.origin: a grid on the map has no place in local NED until the "
+                        "autopilot's EKF origin places it (companion.core.grid.localise); this command takes "
+                        "deployment.origin_ned_m")
 
 
 # ---------------------------------------------------------------- the grid on the map
