@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
                                                 "(a mission's hover_error block)"),
     "plot-flight": ("sim.commands.plot_flight", "draw one flight from its flight log and .tlog: the charger's "
                     "track, the rUAVs' batteries and the harvest beside tuav simulate's"),
+    "plan": ("sim.commands.plan", "write a mission's grid, fence and rally point as a QGroundControl .plan"),
     "demo": ("sim.commands.demo", "end-to-end demo: mock vehicle + rUAV emulator + companion on loopback"),
 }
 

@@ -319,6 +319,8 @@ class MockVehicleServer:
             while self.vehicle.outbox:
                 self.send(self.vehicle.outbox.pop(0), t)
             self.sim_t = t
+            for msg in self.vehicle.take_outbox():  # e.g. a fence breach's STATUSTEXT
+                self.send(msg, t)
             if self.faults is not None:
                 self.faults.update(t)
             self._emit_due(t)
