@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 
 from companion import autopilot as ap
-from companion import episode_resume, lockstep
+from companion import episode_resume, lockstep, preflight
 from companion.clock import VehicleClock, WallClock
 from companion.control_state import State
 from companion.core import grid
@@ -85,8 +85,10 @@ class Controller:
         self.ruav_link = ruav_link
         self.log = log
         self.say = say or (lambda s: None)
-        fence = Geofence.for_mission(mission)
-        self.table = DecisionTable(mission, policy.q, fence)
+        self.q = policy.q
+        # A geographic mission's grid has a place in local NED once the EKF origin is known (prepare)
+        fence = None if mission.deployment.origin is not None else Geofence.for_mission(mission)
+        self.table = None if fence is None else DecisionTable(mission, policy.q, fence)
         self.clock = VehicleClock(wall=self.wall.now)
         # What our own HEARTBEAT and the answers' round trips (command ACKs, PARAM_VALUEs) are timed
         # by: wall time, which also runs when the link is dead; in lockstep vehicle time, so that a
@@ -337,6 +339,8 @@ class Controller:
         """The pilot's pre-flight steps and takeoff, the start cell, OFFBOARD/GUIDED: the vehicle ours."""
         p = self.pilot
         airborne = p.prepare()
+        if self.table is None:
+            self._place_grid(p.pre_arm.origin)
         episode_resume.listen(self.episodes, p)  # the rUAVs' running episode, if any
         episode_resume.refuse_if_landed_mid_episode(self.episodes, airborne, self.event)
         p.take_off(self.m.deployment.ruav_altitude_m + self.m.radio.separation_m, airborne)
@@ -347,6 +351,17 @@ class Controller:
         else:  # no start cell, or resuming a running episode: the cell the vehicle is over
             self.begin_at(grid.nearest_cell(self.m, x, y))
         p.take_control(self.start_cell)
+
+    def _place_grid(self, origin) -> None:
+        """The geographic mission's grid in this autopilot's frame, from its EKF origin."""
+        try:
+            self.m = grid.localise(self.m, origin, self.pilot.v.flavour)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        fence = Geofence.for_mission(self.m)
+        self.table = DecisionTable(self.m, self.q, fence)
+        self.pilot.use_fence(fence)
+        self.event("grid_placed", origin_ned_m=[round(x, 3) for x in self.m.deployment.origin_ned_m])
 
     def begin_at(self, start_cell: int) -> None:
         """The flight starts over ``start_cell``: the pilot streams its setpoint from now on."""
@@ -407,8 +422,11 @@ class Controller:
         self.event("mission_over", completed=self.completed)
 
     def end(self) -> None:
-        self.pilot.end()
-        self.pilot.done()
+        p = self.pilot
+        if p.end() and p.pre_arm is not None:
+            check = preflight.after_flight(p, p.pre_arm)
+            self.event("fence_after_flight", status=check.status, why=check.why)
+        p.done()
 
     # ------------------------------------------------------------------ decisions
 

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from companion import autopilot as ap
-from companion import autopilot_params, failsafe_params, landing, lockstep, speed_limits
+from companion import autopilot_params, landing, lockstep, preflight
 from companion.clock import VehicleClock
 from companion.commands import CommandQueue, Pending
 from companion.control_state import BACK_TO_STAGE, ControlState, Resume, State
@@ -28,7 +28,7 @@ from companion.failsafe_table import FAILSAFE_TABLE, Condition, Reaction
 from companion.geofence import Geofence
 from companion.link import Link
 from companion.mavlink import command_name, mavlink, result_name
-from companion.readiness import Readiness, wait_until_ready
+from companion.readiness import Readiness
 
 POSITION_ONLY_MASK = (
     mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
@@ -120,6 +120,10 @@ class Pilot:
         self.fallback_watch: dict | None = None  # a mode change may still be PX4's fallback
         self.quiet_since_v: float | None = None  # start of the latest pause of our stream or gap of the link
         self.lost_at: float | None = None  # the companion's timer when the HEARTBEAT was last lost
+        self.pre_arm: preflight.PreArm | None = None  # what the checks before arming found
+        # the autopilot's messages of a loop pass, for an exchange that waits on them (companion.preflight)
+        self._collecting = False
+        self._inbox: list = []
         # lockstep: the vehicle's TIMESYNC request not answered yet, the tick handled (answered at
         # the next spin, after our reaction), and the last one answered
         self.tick_request = None
@@ -149,6 +153,8 @@ class Pilot:
                     self._seen_second_ap.add(src)
                     self.event("second_autopilot_ignored", sysid=src, autopilot=int(msg.autopilot))
             return
+        if self._collecting:
+            self._inbox.append(msg)
         if mtype == "HEARTBEAT":
             if msg.get_srcComponent() != self.v.compid or ap.flavour_of(msg) != self.v.flavour:
                 return  # e.g. a camera/gimbal of the same system
@@ -434,6 +440,21 @@ class Pilot:
     def send(self, msg) -> None:
         self.link.send(msg)
 
+    def collect_during_spin(self) -> list:
+        """One pass of the companion's loop; the autopilot's messages it received (an exchange's
+        answers: GPS_GLOBAL_ORIGIN, the mission protocol's, PARAM_VALUE)."""
+        self._collecting = True
+        try:
+            self.spin()
+        finally:
+            self._collecting = False
+        got, self._inbox = self._inbox, []
+        return got
+
+    def use_fence(self, fence: Geofence) -> None:
+        """The setpoint clamp of a geographic mission, once the EKF origin has placed its grid."""
+        self.fence = fence
+
     def send_setpoint(self, sp, now_v: float) -> None:
         if not self.fence.contains(*sp):
             safe, _ = self.fence.clamp(*sp)
@@ -680,9 +701,13 @@ class Pilot:
                                 f"{self.opts.connect_timeout_s:g} s (check the URL: udpin:0.0.0.0:14540 for "
                                 f"PX4 SITL, tcp:127.0.0.1:5760 for ArduPilot SITL)")
 
+    def _report_check(self, check: preflight.Check) -> None:
+        self.event("preflight_check", check=check.name, status=check.status, why=check.why)
+
     def prepare(self) -> bool:
-        """Before arming: the telemetry we need, readiness, the mission's limits, the failsafe
-        settings, a local position. Whether the vehicle is already airborne (and armed)."""
+        """Before arming: the telemetry we need, the pre-arm checks (companion.preflight: readiness,
+        the EKF origin, the mission's limits, the failsafe settings, the fence), a local position.
+        Whether the vehicle is already airborne (and armed)."""
         self.control.go(State.PREPARE)
         for msg_id, rate in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.opts.position_rate_hz),
                              (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
@@ -694,10 +719,8 @@ class Pilot:
                 raise
             except ap.FlightError as e:
                 self.event("message_interval_failed", message_id=msg_id, detail=str(e))
-        if not self.v.armed:
-            wait_until_ready(self, self.opts.ready_timeout_s)  # SYS_STATUS pre-arm, a position
-        speed_limits.apply(self)  # the mission's speed/accel limits on the autopilot, read back
-        failsafe_params.check(self)  # the autopilot's failsafes against the mission's: reported
+        # readiness, the EKF origin, the limits, the failsafe settings, the fence (companion.preflight)
+        self.pre_arm = preflight.run_pre_arm(self, self._report_check, stop_on_fail=True)
         self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", vehicle_s=10.0)
         airborne = self.v.armed and -self.v.pos[2] > 1.0
         if airborne:
@@ -782,21 +805,22 @@ class Pilot:
     def start_mission(self) -> None:
         self.control.go(State.MISSION)
 
-    def end(self) -> None:
-        """Land or hold (``deployment.on_end``), if the vehicle is still ours."""
+    def end(self) -> bool:
+        """Land or hold (``deployment.on_end``), if the vehicle is still ours; whether it was seen
+        on the ground."""
         in_control = self.control.in_control and self.may_command
         self.control.go(State.ENDING)  # our own mode change below is no pilot override
         self.stream_sp = None
         if not in_control:
             self.event("end_without_control", detail="not commanding the vehicle (passive, link lost or resuming)")
-            return
+            return False
         fl = self.v.flavour
         if self.m.deployment.on_end == "hold":
             if fl == ap.PX4:
                 self.set_mode(ap.hold_mode(fl))
             self.event("holding",
                        detail="ArduCopter GUIDED holds the last setpoint" if fl == ap.ARDUPILOT else "AUTO.LOITER")
-            return
+            return False
         if fl == ap.PX4:
             self.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan"),
                          what="land")
@@ -808,10 +832,12 @@ class Pilot:
             self.wait_for(lambda: not self.v.armed or self.v.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
                           "the vehicle to land", vehicle_s=limit_v)
             self.event("landed")
+            return True
         except ap.LinkLost as e:
             self.event("landing_unconfirmed", detail=str(e))  # the vehicle lands by itself; we stop waiting
         except ap.FlightError:
             self.event("landing_unconfirmed", detail=f"not on the ground after {limit_v:.0f} vehicle s")
+        return False
 
     def _land_limit_vehicle_s(self) -> float:
         name = landing.DESCENT_PARAM[self.v.flavour][0]

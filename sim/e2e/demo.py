@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from companion.core import grid
 from companion.core.errors import UserError
@@ -278,6 +279,7 @@ class DemoPlan:
     log_dir: Path
     ports: tuple[int, int, int]  # companion's autopilot link, emulator's vehicle link, companion's rUAV link
     tap: LinkTap | None = None
+    standin_mission: Path | None = None  # the mission file the stand-ins read (a geographic one's local form)
 
     @property
     def comp_log(self) -> Path:
@@ -325,7 +327,7 @@ def run_demo(opt: DemoOptions, say=None) -> dict[str, Any]:
         if c.thread is not None:
             c.thread.join(2.0)
     out = collect(plan, children, status, time.monotonic() - wall0)
-    out["run"]["picture"] = write_picture(plan.log_dir, opt.mission_path, plan.policy, say)
+    out["run"]["picture"] = write_picture(plan.log_dir, plan.standin_mission or opt.mission_path, plan.policy, say)
     return out
 
 
@@ -354,6 +356,12 @@ def prepare(opt: DemoOptions, say) -> DemoPlan:
     from sim.standins.ruav_emulator import initial_batteries_from_seed
 
     mission = load_mission(opt.mission_path)
+    geographic = mission.deployment.origin is not None
+    if geographic:
+        if opt.autopilot_sitl is not None:
+            raise UserError(f"{opt.mission_path}: a geographic mission (deployment.origin) flies on the mock only in "
+                            "tuav demo; on a SITL use its local form (deployment.origin_ned_m)")
+        mission = mock_local_form(mission, opt.flavour)  # the stand-ins' and the simulation's
     if opt.autopilot_sitl is not None:
         if opt.injector:
             raise UserError("--autopilot-sitl: --intruder acts on the mock vehicle's link; not with a SITL")
@@ -403,6 +411,10 @@ def prepare(opt: DemoOptions, say) -> DemoPlan:
         _warn_if_blackout_hidden(opt, mission, speedup, say)
     log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
     log_dir.mkdir(parents=True, exist_ok=True)
+    standin_mission = Path(opt.mission_path)
+    if geographic:  # the mock and the emulator take the grid in local NED; the companion places it itself
+        standin_mission = log_dir / "mission-local.yaml"
+        standin_mission.write_text(yaml.safe_dump(mission.to_dict(), sort_keys=False))
     ports = tuple(free_udp_ports(3))
     tap = LinkTap(ports[0], opt.attack_from_s, opt.flavour) if opt.injector == "unsigned" else None
     target = f"{opt.flavour} SITL" if opt.autopilot_sitl else opt.flavour
@@ -411,7 +423,17 @@ def prepare(opt: DemoOptions, say) -> DemoPlan:
         f"start cell {list(grid.cell_rowcol(start_cell, mission.grid.cols))}, "
         + (f"lockstep ({opt.lockstep_step_s:g} s ticks)" if opt.lockstep else f"speedup {speedup:g}")
         + f", logs in {log_dir}")
-    return DemoPlan(opt, mission, policy, batteries, start_cell, sim, speedup, timeout_s, log_dir, ports, tap)
+    return DemoPlan(opt, mission, policy, batteries, start_cell, sim, speedup, timeout_s, log_dir, ports, tap,
+                    standin_mission)
+
+
+def mock_local_form(mission, flavour: str):
+    """A geographic mission as the mock vehicle places it: in local NED about the mock's EKF origin
+    (its reference point), with the flavour's projection, as the companion will from GPS_GLOBAL_ORIGIN."""
+    from sim.standins.mock_vehicle.telemetry import REF_ALT_AMSL_M, REF_LAT_DEG, REF_LON_DEG
+
+    origin = grid.GlobalOrigin(REF_LAT_DEG, REF_LON_DEG, REF_ALT_AMSL_M)
+    return grid.localise(mission, origin, flavour).replace(section="deployment", origin=None)
 
 
 def _progress_printer(verbose: bool):
@@ -470,7 +492,7 @@ def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, 
         "--log", str(plan.comp_log), *sign, *lockstep)),
         plan.log_dir)
     emulator = children.start("ruavs", wrap(_tuav(
-        "ruavs", "--mission", str(opt.mission_path), "--vehicle", emu_vehicle_url,
+        "ruavs", "--mission", str(plan.standin_mission or opt.mission_path), "--vehicle", emu_vehicle_url,
         "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in plan.batteries),
         "--speedup", f"{speedup:g}", "--summary-json", str(plan.emu_summary),
         "--max-wall-s", f"{plan.timeout_s + ORPHAN_GRACE_S:g}", *sign, *lockstep)), plan.log_dir)
@@ -487,7 +509,7 @@ def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, 
     mock_args = ["mock-vehicle", "--link", f"udpout:127.0.0.1:{p_mock_to_comp}",
                  "--link", f"udpout:127.0.0.1:{p_emu}",
                  "--flavour", opt.flavour, "--speedup", f"{speedup:g}", "--home-ned", f"{home_n},{home_e}",
-                 "--mission", str(opt.mission_path), "--events", str(plan.mock_events),
+                 "--mission", str(plan.standin_mission or opt.mission_path), "--events", str(plan.mock_events),
                  "--max-vehicle-s", f"{(plan.timeout_s + ORPHAN_GRACE_S) * speedup:g}", *sign]
     if opt.faults:
         mock_args += ["--faults", opt.faults]
