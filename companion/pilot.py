@@ -704,10 +704,8 @@ class Pilot:
     def _report_check(self, check: preflight.Check) -> None:
         self.event("preflight_check", check=check.name, status=check.status, why=check.why)
 
-    def prepare(self) -> bool:
-        """Before arming: the telemetry we need, the pre-arm checks (companion.preflight: readiness,
-        the EKF origin, the mission's limits, the failsafe settings, the fence), a local position.
-        Whether the vehicle is already airborne (and armed)."""
+    def _begin_prepare(self) -> None:
+        """PREPARE: the telemetry the flight needs, at its rates."""
         self.control.go(State.PREPARE)
         for msg_id, rate in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.opts.position_rate_hz),
                              (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
@@ -719,6 +717,18 @@ class Pilot:
                 raise
             except ap.FlightError as e:
                 self.event("message_interval_failed", message_id=msg_id, detail=str(e))
+
+    def check_before_arming(self, report) -> preflight.PreArm:
+        """The pre-arm checks without a flight (tuav preflight): every check reported, none stops."""
+        self._begin_prepare()
+        self.pre_arm = preflight.run_pre_arm(self, report, stop_on_fail=False)
+        return self.pre_arm
+
+    def prepare(self) -> bool:
+        """Before arming: the telemetry we need, the pre-arm checks (companion.preflight: readiness,
+        the EKF origin, the mission's limits, the failsafe settings, the fence), a local position.
+        Whether the vehicle is already airborne (and armed)."""
+        self._begin_prepare()
         # readiness, the EKF origin, the limits, the failsafe settings, the fence (companion.preflight)
         self.pre_arm = preflight.run_pre_arm(self, self._report_check, stop_on_fail=True)
         self.wait_for(lambda: self.v.pos is not None, "LOCAL_POSITION_NED from the autopilot", vehicle_s=10.0)

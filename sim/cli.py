@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                     "and an autopilot"),
     "ruavs": ("sim.commands.ruavs", "emulate the mission's rUAVs' MAVLink battery telemetry"),
     "companion": ("companion.cli", "fly a trained policy through a MAVLink autopilot"),
+    "preflight": ("companion.preflight_cli", "every check the companion runs before it arms, without arming: "
+                  "one PASS/WARN/FAIL line each"),
     "hover-error": ("sim.commands.hover_error", "measure the charger's hover error from companion flight logs "
                                                 "(a mission's hover_error block)"),
     "plot-flight": ("sim.commands.plot_flight", "draw one flight from its flight log and .tlog: the charger's "

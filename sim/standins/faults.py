@@ -18,6 +18,7 @@ may be repeated, or take several values joined with ``+``):
                    ``land``, ``mode``, ``rtl``, a MAV_CMD name (``MAV_CMD_NAV_TAKEOFF`` or
                    ``nav_takeoff``) or number
 - ``refuse_mode=M`` every request for mode M is refused (COMMAND_ACK DENIED), e.g. ``offboard``, ``guided``
+- ``refuse_fence=1`` every fence upload is refused (MISSION_ACK MAV_MISSION_DENIED)
 
 An empty SPEC (or ``none``) means no faults. Times are vehicle seconds.
 """
@@ -47,7 +48,7 @@ COMMAND_ALIASES = {
 
 _PROBABILITIES = ("loss", "dup", "reorder", "garbage")
 _REPEATABLE = ("blackout", "override", "nak", "refuse_mode")
-KEYS = (*_PROBABILITIES, "latency_ms", *_REPEATABLE)
+KEYS = (*_PROBABILITIES, "latency_ms", "refuse_fence", *_REPEATABLE)
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,7 @@ class FaultSpec:
     overrides: tuple[float, ...] = ()                  # vehicle times of pilot overrides
     nak_commands: tuple[int, ...] = ()                 # MAV_CMD ids
     refuse_modes: tuple[str, ...] = ()                 # upper-case mode names
+    refuse_fence: bool = False                         # every fence upload refused
 
     @property
     def any(self) -> bool:
@@ -134,6 +136,10 @@ def parse_faults(spec: str | None) -> FaultSpec:
             values[key] = _number(item, value, "a probability in [0, 1]", 0.0, 1.0)
         elif key == "latency_ms":
             values[key] = _number(item, value, "a latency in ms, >= 0 and <= 10000", 0.0, 10000.0)
+        elif key == "refuse_fence":
+            if value not in ("0", "1"):
+                raise _bad(item, "refuse_fence=1 (or 0)")
+            values[key] = value == "1"
         else:
             for part in value.split("+"):
                 if key == "blackout":
@@ -153,4 +159,4 @@ def parse_faults(spec: str | None) -> FaultSpec:
     return FaultSpec(loss=values["loss"], latency_ms=values["latency_ms"], dup=values["dup"],
                      reorder=values["reorder"], garbage=values["garbage"], blackouts=tuple(blackouts),
                      overrides=tuple(sorted(overrides)), nak_commands=tuple(dict.fromkeys(naks)),
-                     refuse_modes=tuple(dict.fromkeys(refuse)))
+                     refuse_modes=tuple(dict.fromkeys(refuse)), refuse_fence=bool(values.get("refuse_fence", False)))

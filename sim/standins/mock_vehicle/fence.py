@@ -198,6 +198,9 @@ class FenceMixin:
             return [self._mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED)]
         if msg.count > MAX_FENCE_ITEMS:
             return [self._mission_ack(msg, mavlink.MAV_MISSION_NO_SPACE)]
+        if self.cfg.faults.refuse_fence:
+            self.events("fault_refuse_fence", now_s, count=msg.count)
+            return [self._mission_ack(msg, mavlink.MAV_MISSION_DENIED)]
         self._upload = {"count": msg.count, "items": [], "peer": (msg.get_srcSystem(), msg.get_srcComponent())}
         return [self._request(0)]
 

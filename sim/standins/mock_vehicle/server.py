@@ -72,7 +72,8 @@ class MockVehicleServer:
         self.events = events if events is not None else EventLog()
         spec = cfg.faults
         vcfg = cfg.vehicle
-        vcfg.faults = Faults(nak_commands=frozenset(spec.nak_commands), refuse_modes=frozenset(spec.refuse_modes))
+        vcfg.faults = Faults(nak_commands=frozenset(spec.nak_commands), refuse_modes=frozenset(spec.refuse_modes),
+                             refuse_fence=spec.refuse_fence)
         self.vehicle = MockVehicle(vcfg, self.events)
         self.vehicle.boot_unix_s = time.time()
         self.vehicle.wall_clock = None if cfg.lockstep is not None else time.monotonic  # lockstep: vehicle time only

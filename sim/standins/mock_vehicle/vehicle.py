@@ -65,6 +65,7 @@ class Faults:
 
     nak_commands: frozenset[int] = frozenset()   # MAV_CMD ids that never get a COMMAND_ACK
     refuse_modes: frozenset[str] = frozenset()   # mode names always refused
+    refuse_fence: bool = False                   # every fence upload refused (MISSION_ACK DENIED)
 
 
 @dataclass
