@@ -1,6 +1,6 @@
 """Fleet engine speed (sim/engine/kernels.py): env steps/s on one core of the compiled fleet engine, random policy
 (the joint-move rule included: rejection of unavailable joint moves) and most-battery-first, per fleet
-mission; joint-table training speed; compile excluded (numba's on-disk cache). Goals (issue 12):
+mission; joint-table training speed; compile excluded (numba's on-disk cache). Goals:
 10 M steps/s for fleet-2x6 and 1 M for city-10x10, random policy."""
 
 from __future__ import annotations

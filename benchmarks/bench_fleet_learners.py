@@ -1,4 +1,4 @@
-"""Fleet learner training time and memory (issue 12: per mission on 2 cores, city-10x10 under 15 min).
+"""Fleet learner training time and memory (the goal: per mission on 2 cores, city-10x10 under 15 min).
 
 Per network mission, the residual learner (``sim.learn.residual``, its default episodes) trains the 5
 seeds ``tuav fleet-reproduce`` trains, on a pool of 2 worker processes (one BLAS thread each: with

@@ -47,3 +47,8 @@ def test_docs_page_is_short(page):
 @pytest.mark.parametrize("page", [README, *DOCS], ids=lambda p: p.name)
 def test_no_change_history_in_user_docs(page):
     assert history_lines(page) == []
+
+
+def test_no_change_history_in_product_code():
+    code = sorted(p for d in ("companion", "sim", "benchmarks", "tools") for p in (ROOT / d).rglob("*.py"))
+    assert code and [line for p in code for line in history_lines(p)] == []

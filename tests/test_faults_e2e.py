@@ -1,4 +1,4 @@
-"""Issue 4's fault runs through ``tuav demo`` (mock vehicle + emulator + companion), short episodes.
+"""The fault runs through ``tuav demo`` (mock vehicle + emulator + companion), short episodes.
 
 The mission is scenario-1 with initial batteries in [22, 27] Wh (episodes of 2-8 min, same policy
 fingerprint), at speed-up 40 (the blackout run: [22, 24] Wh at speed-up 10; the override run:

@@ -37,8 +37,8 @@ FORMAT_VERSION = 1
 # fleet-v1: docs/model.md, "Fleets": per charger (row, col, live), per rUAV (battery, live, row, col).
 # fleet-v2 (D): fleet-v1, then per rUAV the (row, col) it will be on during the coming step: a path
 # rUAV's next path cell (the mission and the step count give it), every other rUAV's current cell.
-# MODEL.md's observation shows where moving rUAVs are, not where they will be; issue 12 asks for a
-# learner that sees it.
+# MODEL.md's observation shows where moving rUAVs are, not where they will be; a learner that sees
+# where they go can meet them there.
 OBSERVATIONS = ("fleet-v1", "fleet-v2")
 OBSERVATION = "fleet-v2"  # what ``observation()`` builds (fleet-v1 is its prefix)
 ACTIVATION = "relu"

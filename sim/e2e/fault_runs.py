@@ -1,4 +1,4 @@
-"""Issue 4's fault runs, end to end through ``tuav demo``, and the table of outcomes (results/faults.md).
+"""The fault runs, end to end through ``tuav demo``, and the table of outcomes (results/faults.md).
 
 For one mission and seed: a clean run, then
 
