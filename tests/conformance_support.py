@@ -164,6 +164,7 @@ class VClient:
         self.sent_setpoints = 0
         self.heartbeats = True
         self.also: list[VClient] = []  # other clients kept current while this one waits
+        self.inbox: list | None = None  # when a list: every message received, for an exchange (ClientLink)
 
     # ---------------------------------------------------------------- time
     def now_v(self) -> float:
@@ -215,6 +216,8 @@ class VClient:
         m = self.conn.recv_match(blocking=wall_s > 0, timeout=wall_s if wall_s > 0 else None)
         while m is not None:
             self._handle(m)
+            if self.inbox is not None:
+                self.inbox.append(m)
             m = self.conn.recv_match(blocking=False)
 
     def send_setpoint(self, x: float, y: float, z: float) -> None:
@@ -330,3 +333,21 @@ class VClient:
         return (f"mode {self.mode_name()}, armed {self.armed}, v {self.now_v():.1f} s, pos "
                 f"{None if self.pos is None else (round(self.pos.x, 2), round(self.pos.y, 2), round(self.pos.z, 2))}, "
                 f"landed_state {self.landed_state}, texts {self.texts[-8:]}")
+
+
+class ClientLink:
+    """A VClient as the companion's stand-alone exchanges (companion.ekf_origin, fence_upload) see a
+    link: ``poll()`` is one spin (the client's HEARTBEAT and setpoint stream go on) and returns what
+    it received; ``send()`` sends."""
+
+    def __init__(self, client: VClient):
+        self.client = client
+        client.inbox = []
+
+    def poll(self) -> list:
+        self.client.spin(0.01)
+        got, self.client.inbox = self.client.inbox, []
+        return got
+
+    def send(self, msg) -> None:
+        self.client.conn.mav.send(msg)

@@ -19,7 +19,7 @@ import math
 import time
 
 import pytest
-from conformance_support import TARGETS, Target, VClient, make_target
+from conformance_support import TARGETS, ClientLink, Target, VClient, make_target
 
 from companion.mavlink import mavlink
 from tests.sitl_support import require_sitl
@@ -471,3 +471,67 @@ def test_land_and_disarm(target):
     assert c.horizontal_error(HOP) < 1.5, c.diagnostics()  # (z: PX4 SIH's drifts ~1 m on the ground)
     # from 8 m: PX4 at MPC_LAND_SPEED 0.7 m/s, ArduCopter at 1.5 then 0.5 m/s; then the auto-disarm
     assert 8.0 <= took <= 45.0, f"landed and disarmed {took:.1f} s after LANDING"
+
+
+# ---------------------------------------------------------------- the autopilot's fence
+
+FENCE_OUT = (60.0, 0.0, -ALT_M)  # 28 m north of scenario-1's grid + margin (0..30 m, 2 m)
+VELOCITY_ONLY_MASK = 0b110111000111  # SET_POSITION_TARGET_LOCAL_NED: velocity only, no yaw
+
+
+def _fly_north_by_velocity(c: VClient, speed_m_s: float, vehicle_s: float, until) -> bool:
+    """Velocity targets north at 10 Hz (vehicle time) until ``until()``, or ``vehicle_s``."""
+    v0, next_v = c.now_v(), c.now_v()
+    while c.now_v() - v0 < vehicle_s:
+        if until():
+            return True
+        if c.now_v() >= next_v:
+            next_v += 0.1
+            c.conn.mav.set_position_target_local_ned_send(int(c.now_v() * 1000) & 0xFFFFFFFF, *c.target,
+                                                          mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK,
+                                                          0, 0, 0, speed_m_s, 0, 0, 0, 0, 0, 0, 0)
+        c.spin()
+    return bool(until())
+
+
+def test_fence_uploaded_verified_and_enforced(target):
+    """The mission's fence (scenario-1's grid + margin, the altitude ceiling, action RTL) goes up
+    with the mission protocol, reads back the same, and the autopilot acts on a breach by a
+    client's setpoint outside it: RTL (ArduCopter, said in a STATUSTEXT) or Return (PX4, its
+    HEARTBEAT reporting the failsafe)."""
+    from companion import ekf_origin, fence_upload
+    from companion.core.grid import GlobalOrigin
+    from companion.core.mission import Fence, load_mission
+
+    mission = load_mission("mission_configs/scenario-1.yaml")
+    mission = mission.replace(fence=Fence(action="rtl", after_flight="remove"))
+    c = connect(target)
+    link = ClientLink(c)
+    origin = ekf_origin.wait_for_origin(link, c.target[0], 1)
+    assert isinstance(origin, GlobalOrigin), origin
+    result = fence_upload.install(fence_upload.LinkExchange(link, c.target[0], 1), mission, c.flavour,
+                                  ekf_origin=origin)
+    assert result.ok, result.reason
+    c.inbox = None
+    airborne(c)
+    fly_to_hop(c)  # inside the fence: nothing happens
+    assert c.mode_is(guided(c))
+    texts_before = len(c.texts)
+    rtl = "AUTO.RTL" if px4(c) else "RTL"
+    c.stream(FENCE_OUT)
+    if px4(c):  # PX4 takes the target outside and acts on the breach on the way
+        assert c.wait(lambda: c.mode_is(rtl), 30.0), c.diagnostics()
+        c.run_for(2.0)  # its texts follow the mode change
+    else:  # ArduCopter's GUIDED refuses a destination outside the fence: it stays; velocity crosses it
+        c.run_for(3.0)
+        assert c.horizontal_error(HOP) < 1.0 and c.mode_is("GUIDED"), c.diagnostics()
+        c.stream(None)
+        assert _fly_north_by_velocity(c, 5.0, 30.0, lambda: c.mode_is(rtl)), c.diagnostics()
+    if px4(c):
+        # PX4 SIH v1.16 reports it as a failsafe in its HEARTBEAT (system_status CRITICAL); its
+        # geofence notice is an event, and no STATUSTEXT reached the client's link (observed)
+        assert c.hb.system_status == mavlink.MAV_STATE_CRITICAL, c.diagnostics()
+    else:
+        said = " | ".join(c.texts[texts_before:]).lower()
+        assert "fence" in said, c.texts[texts_before:]
+

@@ -105,6 +105,19 @@ class FenceMixin:
                 return True
         return False
 
+    def rejects_destination(self, x: float, y: float) -> bool:
+        """ArduCopter's GUIDED refuses a position target outside an enabled polygon fence
+        (ModeGuided::set_destination: check_destination_within_fence); PX4 takes it and acts on the
+        breach when the vehicle gets there."""
+        p = self.params
+        if self.fl.is_px4 or int(p.get("FENCE_ENABLE")) != 1 or not int(p.get("FENCE_TYPE")) & AP_POLYGON:
+            return False
+        for command, ring in self.fence_polygons():
+            inside = inside_polygon(x, y, ring)
+            if (command == INCLUSION and not inside) or (command == EXCLUSION and inside):
+                return True
+        return False
+
     def _alt_above_home(self) -> float:
         return self.home[2] - self.kin.pos[2]
 
@@ -182,6 +195,7 @@ class FenceMixin:
             self._disarm(now_s, reason="fence breach: flight termination")
         elif mode is not None and self.in_air:
             self._set_mode(mode, now_s, reason="fence breach")
+            self.failsafe_active = True  # PX4's failsafe framework took it: HEARTBEAT CRITICAL
 
     # ----------------------------------------------------------------- the mission protocol
     def _mission_ack(self, msg, result: int, mission_type: int = FENCE):

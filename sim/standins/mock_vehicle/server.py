@@ -317,8 +317,6 @@ class MockVehicleServer:
                 self.events("fault_override", t, mode=self.vehicle.fl.override_mode, previous=self.vehicle.mode)
                 self.vehicle.pilot_set_mode(self.vehicle.fl.override_mode, t)
             self.vehicle.step(dt, t)
-            while self.vehicle.outbox:
-                self.send(self.vehicle.outbox.pop(0), t)
             self.sim_t = t
             for msg in self.vehicle.take_outbox():  # e.g. a fence breach's STATUSTEXT
                 self.send(msg, t)

@@ -120,7 +120,6 @@ class MockVehicle(TelemetryMixin, FenceMixin):
         # fallback) is active, cleared by a mode change or a disarm; the HEARTBEAT reports it as
         # MAV_STATE_CRITICAL (companion.failsafe_table)
         self.failsafe_active = False
-        self.outbox: list = []  # messages the vehicle says on its own (STATUSTEXT), sent after the step
         self._descend_reported = False
         self.counters: dict[str, int] = {"commands": 0, "unsupported_commands": 0, "setpoints": 0,
                                          "setpoints_ignored": 0, "naks_withheld": 0}
@@ -593,6 +592,9 @@ class MockVehicle(TelemetryMixin, FenceMixin):
             self.counters["setpoints_ignored"] += 1
             return []
         yaw = None if mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE or not math.isfinite(msg.yaw) else msg.yaw
+        if pos is not None and self.mode == self.fl.external_mode and self.rejects_destination(pos[0], pos[1]):
+            self.counters["setpoints_ignored"] += 1
+            return []
         self.counters["setpoints"] += 1
         # the offboard signal (for the PX4 rule) counts every valid setpoint, in any mode
         self.last_setpoint_s = now_s
