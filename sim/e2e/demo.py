@@ -357,11 +357,9 @@ def prepare(opt: DemoOptions, say) -> DemoPlan:
 
     mission = load_mission(opt.mission_path)
     geographic = mission.deployment.origin is not None
-    if geographic:
-        if opt.autopilot_sitl is not None:
-            raise UserError(f"{opt.mission_path}: a geographic mission (deployment.origin) flies on the mock only in "
-                            "tuav demo; on a SITL use its local form (deployment.origin_ned_m)")
-        mission = mock_local_form(mission, opt.flavour)  # the stand-ins' and the simulation's
+    if geographic:  # the stand-ins' and the simulation's local form
+        mission = (sitl_local_form(mission, opt.autopilot_sitl) if opt.autopilot_sitl is not None
+                   else mock_local_form(mission, opt.flavour))
     if opt.autopilot_sitl is not None:
         if opt.injector:
             raise UserError("--autopilot-sitl: --intruder acts on the mock vehicle's link; not with a SITL")
@@ -427,6 +425,22 @@ def prepare(opt: DemoOptions, say) -> DemoPlan:
                     standin_mission)
 
 
+SITL_HOME_ALT_AMSL_M = 489.4  # PX4 SIH's default home altitude; any will do (the mission flies above home)
+
+
+def sitl_home(mission) -> tuple[float, float, float] | None:
+    """A geographic mission's SITL starts with its home at the grid's corner (None: a local one)."""
+    o = mission.deployment.origin
+    return None if o is None else (o.lat, o.lon, SITL_HOME_ALT_AMSL_M)
+
+
+def sitl_local_form(mission, autopilot: str):
+    """A geographic mission on a SITL whose home (and so its EKF origin) is the grid's corner."""
+    lat, lon, alt = sitl_home(mission)
+    return grid.localise(mission, grid.GlobalOrigin(lat, lon, alt), autopilot).replace(section="deployment",
+                                                                                        origin=None)
+
+
 def mock_local_form(mission, flavour: str):
     """A geographic mission as the mock vehicle places it: in local NED about the mock's EKF origin
     (its reference point), with the flavour's projection, as the companion will from GPS_GLOBAL_ORIGIN."""
@@ -457,7 +471,8 @@ def start_sitl(plan: DemoPlan, say):
     from sim.standins.sitl import Sitl
 
     say(f"starting {opt.autopilot_sitl} SITL at {plan.speedup:g}x and waiting until it is ready to arm ...")
-    sitl = Sitl(opt.autopilot_sitl, speedup=plan.speedup).start()
+    sitl = Sitl(opt.autopilot_sitl, speedup=plan.speedup,
+                home=sitl_home(load_mission(opt.mission_path))).start()
     say(f"{opt.autopilot_sitl} SITL: {sitl.ready_line}")
     if opt.sitl_params:
         try:

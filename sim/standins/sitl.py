@@ -142,6 +142,10 @@ class Sitl:
     ready_timeout_s: float | None = None  # wall; None: from READY_VEHICLE_S and the speed-up
     keep_dir: bool = False
     wait_ready: bool = True  # False: start() returns once the simulator runs (a client checks readiness)
+    # (lat, lon, alt AMSL m): the simulated vehicle's home instead of the simulator's default (ArduCopter
+    # --home, PX4 PX4_HOME_LAT/LON/ALT); a geographic mission's corner, so that the EKF origin places
+    # its grid where the local-NED stand-ins expect it
+    home: tuple[float, float, float] | None = None
     pid: int | None = None
     run_dir: Path | None = None
     instance: int = 0
@@ -198,12 +202,16 @@ class Sitl:
         self.run_dir = Path(tempfile.mkdtemp(prefix=f"tuav-sitl-{self.autopilot}-"))
         env = dict(os.environ)
         if self.autopilot == "ardupilot":
+            home = ARDUPILOT_HOME if self.home is None else ",".join(f"{x:.7f}" for x in self.home) + ",0"
             sim_argv = [str(b.binary), "--model", "+", "--speedup", f"{self.speedup:g}", "--defaults", str(b.data),
-                        "-I0", "--home", ARDUPILOT_HOME, "--wipe", "--serial0", "tcp:0"]
+                        "-I0", "--home", home, "--wipe", "--serial0", "tcp:0"]
         else:
             self.instance = _free_px4_instance()
             sim_argv = [str(b.binary), "-d", "-i", str(self.instance), str(b.data)]
             env.update(PX4_SIM_MODEL="sihsim_quadx", PX4_SIMULATOR="sihsim")
+            if self.home is not None:
+                env.update(PX4_HOME_LAT=f"{self.home[0]:.7f}", PX4_HOME_LON=f"{self.home[1]:.7f}",
+                           PX4_HOME_ALT=f"{self.home[2]:.2f}")
             if self.speedup != 1:  # set to 1 it changes COM_RC_LOSS_T (the SITL folder's README)
                 env["PX4_SIM_SPEED_FACTOR"] = f"{self.speedup:g}"
             else:
