@@ -43,6 +43,7 @@ LOCKSTEP_TICK_WALL_S = 5.0  # ... or, once a tick has begun, only after this lon
 # (D) The mission ends on silence only after 3 telemetry timeouts of vehicle time; a stale rUAV
 # counts as level 0 (docs/model.md) from the first timeout, but a silent fleet may come back.
 END_SILENCE_FACTOR = 3.0
+RUAV_MISMATCH_CELLS = 0.5  # (D) an rUAV this many cell sizes from its cell's centre is reported
 # Events the console does not repeat (the flight log has them): hostile input, and the full
 # failsafe-parameter list (each difference is said on its own).
 # failsafe-parameter list (each difference is said on its own); a user error, which the CLI says in
@@ -118,6 +119,7 @@ class Controller:
         # input ignored on the rUAV side (the pilot counts its own)
         self.ruav_ignored = {"unknown_system": 0, "invalid_battery": 0}
         self._seen_unknown: set[int] = set()
+        self._mismatch_said: set[int] = set()
         self.last_bad_frames = 0  # malformed frames so far (companion/input_counters; unknown ids apart)
         self.input_counts = InputCounters()
 
@@ -188,11 +190,32 @@ class Controller:
                 self.event(ev, sysid=src)
             if self.pilot.control.stage is State.MISSION and ev is None:
                 self._decision_tick(now, wall)  # this may be the report a due decision waits for
+        elif mtype == "GLOBAL_POSITION_INT":
+            self._check_ruav_position(src, msg)
         elif mtype == "NAMED_VALUE_FLOAT" and msg.name == "LEFT_S":
             r = self.ruavs.left_time(src, msg.value)
             if r is not None and r.left_s is not None and self.event_counts.get(f"left_s_{src}") is None:
                 self.event_counts[f"left_s_{src}"] = 1
                 self.log.record("ruav_left_time", sysid=src, left_s=r.left_s)
+
+    def _check_ruav_position(self, sysid: int, msg) -> None:
+        """An rUAV that reports where it is, compared with its cell, through the autopilot's EKF
+        origin (known once the pre-arm checks asked for it): a mismatch of more than
+        RUAV_MISMATCH_CELLS cells is reported once per rUAV (the grid or the rUAV is not where the
+        mission says)."""
+        pre = self.pilot.pre_arm
+        if pre is None or pre.origin is None or self.table is None or sysid in self._mismatch_said:
+            return
+        i = self.m.deployment.ruav_system_ids.index(sysid)
+        cell = grid.cell_index(*self.m.ruav_cells[i], self.m.grid.cols)
+        north, east = grid.project_ne(pre.origin.lat_deg, pre.origin.lon_deg, msg.lat / 1e7, msg.lon / 1e7,
+                                      self.pilot.v.flavour)
+        sp = self.table.setpoints[cell]
+        off = math.hypot(north - sp[0], east - sp[1])
+        if off > RUAV_MISMATCH_CELLS * self.m.grid.cell_size_m:
+            self._mismatch_said.add(sysid)
+            self.event("ruav_position_mismatch", sysid=sysid, cell=cell, off_m=round(off, 2),
+                       detail=f"rUAV {sysid} reports {off:.1f} m from the centre of its cell {cell}")
 
     # ------------------------------------------------------------------ send
 

@@ -660,3 +660,30 @@ def test_link_back_in_the_fallback_mode_without_a_failsafe_report_is_a_pilot(tmp
     r.advance(5.0, mode=posctl)
     assert r.state is State.PASSIVE and r.c.pilot.control.taken_over and "failsafe_resume_wait" not in r.events()
     assert set(r.ap.types()) <= {"HEARTBEAT"}
+
+
+def test_ruav_position_far_from_its_cell_is_reported_once(tmp_path):
+    """An rUAV's GLOBAL_POSITION_INT, through the autopilot's EKF origin, against its cell: at its
+    cell's centre nothing is said; 10 m off, ruav_position_mismatch, once."""
+    import math
+
+    from companion.core import grid
+    from companion.preflight import PreArm
+
+    r = Rig(tmp_path)
+    origin = grid.GlobalOrigin(47.397742, 8.545594, 488.0)
+    r.c.pilot.pre_arm = PreArm(origin=origin)
+    sysid = r.m.deployment.ruav_system_ids[0]
+    cell = grid.cell_index(*r.m.ruav_cells[0], r.m.grid.cols)
+    n, e, _ = r.c.table.setpoints[cell]
+
+    def at(north, east):
+        lat = origin.lat_deg + math.degrees(north / grid.PX4_EARTH_RADIUS_M)
+        lon = origin.lon_deg + math.degrees(east / (grid.PX4_EARTH_RADIUS_M * math.cos(math.radians(origin.lat_deg))))
+        return wire(mavlink.MAVLink_global_position_int_message(r.t_ms, round(lat * 1e7), round(lon * 1e7),
+                                                                 498000, 10000, 0, 0, 0, 0), sysid)
+    r.feed_ruav(at(n, e))
+    assert "ruav_position_mismatch" not in r.events()
+    r.feed_ruav(at(n + 10.0, e), at(n + 12.0, e))
+    ev = [x for x in r.log.events if x["event"] == "ruav_position_mismatch"]
+    assert len(ev) == 1 and ev[0]["sysid"] == sysid and ev[0]["off_m"] == pytest.approx(10.0, abs=0.05)
