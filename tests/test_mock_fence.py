@@ -122,6 +122,25 @@ def test_gps_global_origin_on_request():
 # ---------------------------------------------------------------- a breach on the wire
 
 
+VELOCITY_ONLY_MASK = 0b110111000111  # SET_POSITION_TARGET_LOCAL_NED: velocity only, no yaw
+
+
+def test_ardupilot_guided_refuses_a_destination_outside_the_fence():
+    """As ArduCopter's GUIDED (ModeGuided::set_destination: check_destination_within_fence): a
+    position target outside an enabled polygon fence is refused; the PX4 flavour takes it."""
+    with mock_in_thread("ardupilot", speedup=5.0) as (server, url):
+        c = Client(url)
+        try:
+            assert c.wait_heartbeat() is not None
+            v = server.vehicle
+            ring = [v.global_of(x, y, 0.0)[:2] for x, y in SQUARE_NED]
+            assert _upload_over(c, ring) == mavlink.MAV_MISSION_ACCEPTED
+            _param(c, "FENCE_ENABLE", 1, mavlink.MAV_PARAM_TYPE_INT8)
+            assert v.rejects_destination(30.0, 5.0) and not v.rejects_destination(5.0, 5.0)
+        finally:
+            c.close()
+
+
 def _wait_text(c: Client, words: str, timeout_s: float):
     return c.wait("STATUSTEXT", timeout_s, lambda m: words in m.text)
 
@@ -170,11 +189,18 @@ def test_breach_by_a_setpoint_outside_makes_the_vehicle_return(flavour):
                 c.stream_setpoints((5.0, 5.0, -5.0), 6.0, until=lambda m: abs(m.z + 5.0) < 0.3)
                 words, rtl = "Geofence: approaching or outside geofence", "RTL"
             assert v.params.get("GF_ACTION" if flavour == "px4" else "FENCE_ENABLE") in (3, 1)
-            # the test client's setpoint outside the fence (30 m north; the fence ends at 12 m)
+            # the test client's setpoint outside the fence (30 m north; the fence ends at 12 m). The
+            # ArduPilot flavour refuses that destination in GUIDED, as ArduCopter does
+            # (ModeGuided::set_destination): a velocity north crosses the fence instead
             text = None
             deadline = time.monotonic() + 10.0
             while text is None and time.monotonic() < deadline:
-                c.setpoint(30.0, 5.0, -5.0)
+                if flavour == "ardupilot":
+                    c.conn.mav.set_position_target_local_ned_send(0, *c.target, mavlink.MAV_FRAME_LOCAL_NED,
+                                                                  VELOCITY_ONLY_MASK, 0, 0, 0, 5.0, 0, 0, 0, 0, 0,
+                                                                  0, 0)
+                else:
+                    c.setpoint(30.0, 5.0, -5.0)
                 text = c.wait("STATUSTEXT", 0.05, lambda m: words in m.text)
             assert text is not None, f"no {words!r}"
             hb = c.wait("HEARTBEAT", 3.0, lambda m: mavutil.mode_string_v10(m) == rtl)
