@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from polling import wait_until
+
 from companion.mavlink import mavlink, mavutil
 from sim.standins.netutil import free_udp_ports
 
@@ -131,16 +133,13 @@ class VClient:
     stream at ``sp_rate_hz`` of vehicle time."""
 
     def __init__(self, url: str, speedup: float, target_sysid: int, sysid: int, compid: int):
-        self.conn = None
-        t0 = time.monotonic()
-        while self.conn is None:  # a TCP port may still be opening
+        def try_open():
             try:
-                self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
-                                                       retries=0)
+                return mavutil.mavlink_connection(url, source_system=sysid, source_component=compid, retries=0)
             except OSError:
-                if time.monotonic() - t0 > 10:
-                    raise
-                time.sleep(0.2)
+                return None
+
+        self.conn = wait_until(try_open, 10.0, f"{url} to take a connection", 0.2)  # a TCP port may still be opening
         self.speedup = speedup
         self.target = (target_sysid, 1)
         self.flavour = ""

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from polling import wait_until
 
 from companion.mavlink import mavlink, mavutil
 
@@ -182,7 +183,7 @@ def _inject_hostile(port: int, key_ok: bool):
     try:
         for i in range(0, len(junk), 1000):
             s.sendto(junk[i:i + 1000], ("127.0.0.1", port))
-            time.sleep(0.001)
+            time.sleep(0.001)  # paces the sender: loopback UDP drops datagrams when the receiver's buffer is full
         mav = mavlink.MAVLink(None, srcSystem=42, srcComponent=1)
         hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
                                                mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 3 << 16, 4, 3)
@@ -190,20 +191,21 @@ def _inject_hostile(port: int, key_ok: bool):
         for _ in range(5):
             s.sendto(hb.pack(mav), ("127.0.0.1", port))
             s.sendto(sp.pack(mav), ("127.0.0.1", port))
-            time.sleep(0.005)  # loopback UDP may drop datagrams when the receiver's buffer is full
+            time.sleep(0.005)  # paces the sender: loopback UDP drops datagrams when the receiver's buffer is full
     finally:
         s.close()
 
 
-def _wait_for_event(f: Flight, kind: str, timeout_s=60.0):
-    t_end = time.monotonic() + timeout_s
+def _wait_for_log(f: Flight, text: str, what: str, timeout_s=60.0):
+    """Until the companion's flight log holds ``text``, or the companion has ended (f.wait() then
+    says how)."""
     path = f.log / "flight_log.jsonl"
-    while time.monotonic() < t_end:
-        if path.exists() and f'"event":"{kind}"' in path.read_text():
-            return
-        if f.comp.poll() is not None:
-            return
-        time.sleep(0.05)
+    wait_until(lambda: (path.exists() and text in path.read_text()) or f.comp.poll() is not None, timeout_s,
+               f"the companion to log {what}", 0.05)
+
+
+def _wait_for_event(f: Flight, kind: str, timeout_s=60.0):
+    _wait_for_log(f, f'"event":"{kind}"', f"its {kind} event", timeout_s)
 
 
 def test_px4_signed_flight_with_hostile_input(tmp_path):
@@ -321,7 +323,7 @@ def test_signing_mismatch_is_refused_at_connect(tmp_path):
 def test_signal_stops_streaming_and_exits_cleanly(tmp_path, sig, code):
     with Flight(tmp_path, "px4") as f:
         _wait_for_event(f, "episode_start")
-        time.sleep(0.5)
+        _wait_for_log(f, '"type":"decision"', "a decision")  # mid-episode, streaming setpoints
         f.comp.send_signal(sig)
         f.wait(timeout=15)
     assert f.rc == code, f.stderr[-2000:]

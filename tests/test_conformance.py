@@ -16,10 +16,10 @@ SITL targets are marked ``sitl`` and skip (never pass) where ../shared/sitl is m
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
 from conformance_support import TARGETS, Target, VClient, make_target
+from polling import wait_until
 
 from companion.mavlink import mavlink
 from tests.sitl_support import require_sitl
@@ -328,14 +328,6 @@ def test_mavsdk_one_setpoint_then_start(px4_target):
     from mavsdk.plugins.offboard import Offboard, PositionNedYaw
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
-    def until(pred, wall_s):
-        deadline = time.monotonic() + wall_s
-        while time.monotonic() < deadline:
-            if pred():
-                return True
-            time.sleep(0.05)
-        return bool(pred())
-
     def flow() -> str:
         m = mavsdk.Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
         try:
@@ -343,20 +335,22 @@ def test_mavsdk_one_setpoint_then_start(px4_target):
             system = m.first_autopilot(10.0)
             assert system is not None, "MAVSDK saw no autopilot"
             action, telemetry, offboard = Action(system), Telemetry(system), Offboard(system)
-            assert until(telemetry.health_all_ok, 20.0)
+            wait_until(telemetry.health_all_ok, 20.0, "MAVSDK to report all health checks ok", 0.05)
             action.set_takeoff_altitude(ALT_M)
             action.arm()
             action.takeoff()
-            assert until(lambda: telemetry.position_velocity_ned().position.down_m < -(ALT_M - 0.5), 30.0)
-            assert until(lambda: telemetry.flight_mode() == FlightMode.HOLD, 10.0)
+            wait_until(lambda: telemetry.position_velocity_ned().position.down_m < -(ALT_M - 0.5), 30.0,
+                       "the takeoff to reach its altitude", 0.05)
+            wait_until(lambda: telemetry.flight_mode() == FlightMode.HOLD, 10.0, "HOLD after the takeoff", 0.05)
             offboard.set_position_ned(PositionNedYaw(HOP[0], HOP[1], HOP[2], 0.0))
             offboard.start()  # at once: no stream before it
-            assert until(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 5.0)
+            wait_until(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 5.0, "OFFBOARD after offboard.start()",
+                       0.05)
 
             def reached():
                 p = telemetry.position_velocity_ned().position
                 return math.hypot(p.north_m - HOP[0], p.east_m - HOP[1]) < 1.0 and abs(p.down_m - HOP[2]) < 1.0
-            assert until(reached, 30.0), f"not reached: {telemetry.position_velocity_ned().position}"
+            wait_until(reached, 30.0, f"the vehicle to reach {HOP}", 0.05)
             return telemetry.flight_mode() == FlightMode.OFFBOARD
         finally:
             m.destroy()

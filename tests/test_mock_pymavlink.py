@@ -6,6 +6,7 @@ import itertools
 import time
 
 from mock_vehicle_support import Client, mock_in_thread, near
+from polling import wait_until
 
 from companion.mavlink import mavlink
 from sim.standins.netutil import free_tcp_port, free_udp_port
@@ -123,10 +124,19 @@ def test_autopilot_version_params_intervals_and_unknown_commands():
             assert gaps and sorted(gaps)[len(gaps) // 2] == 20  # median 20 ms of vehicle time
             ack = c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, -1)
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-            time.sleep(0.2)
-            while c.conn.recv_match(type="ATTITUDE", blocking=False) is not None:
-                pass
-            assert c.wait("ATTITUDE", 0.6) is None  # disabled
+            # Disabled: after its ACK (what came before was skipped while waiting for it) not one
+            # ATTITUDE over 0.5 s of vehicle time, as LOCAL_POSITION_NED's time_boot_ms tells (at 50 Hz, 25).
+            after = []
+
+            def half_a_vehicle_second_on():
+                m = c.conn.recv_match(blocking=True, timeout=0.1)
+                if m is not None:
+                    after.append(m)
+                stamps = [x.time_boot_ms for x in after if x.get_type() == "LOCAL_POSITION_NED"]
+                return len(stamps) >= 2 and stamps[-1] - stamps[0] >= 500
+
+            wait_until(half_a_vehicle_second_on, 5.0, "0.5 s of vehicle time after the ACK", poll_s=0)
+            assert "ATTITUDE" not in {m.get_type() for m in after}
         finally:
             c.close()
 
@@ -146,7 +156,7 @@ def test_several_links_and_tcpin():
             assert a.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
             # the TCP client leaves and a new one connects: served again
             b.close()
-            time.sleep(0.2)
+            wait_until(lambda: srv.links[1].conn.port is None, 5.0, "the mock to see the TCP client leave")
             b = Client(f"tcp:127.0.0.1:{tcp_port}", sysid=247)
             assert b.wait("HEARTBEAT", 5, lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
         finally:

@@ -75,7 +75,7 @@ class FakeRun:
         while not self.interval_requests and time.monotonic() < ready_by and proc.poll() is None:
             self.vehicle.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0,
                                             mavlink.MAV_STATE_ACTIVE)
-            time.sleep(0.05)
+            time.sleep(0.05)  # paces the sender: a HEARTBEAT every 50 ms until the emulator asks (bounded above)
             while (m := self.vehicle.recv_msg()) is not None:
                 self._on_vehicle(m, 0.0)
         wall0 = time.monotonic()
@@ -108,7 +108,7 @@ class FakeRun:
             for conn, sink in ((self.vehicle, self._on_vehicle), (self.comp, self._on_comp)):
                 while (m := conn.recv_msg()) is not None:
                     sink(m, tv)
-            time.sleep(0.001)
+            time.sleep(0.001)  # paces the sender: this fake vehicle's telemetry goes out on the wall clock
 
     def _on_vehicle(self, m, tv):
         if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:

@@ -1,0 +1,126 @@
+"""No module reaches into another module's private names: no ``from m import _name`` and no
+``m._name`` on an imported module ``m``, in sim/, companion/ and tests/ (dunder names and a
+module's use of its own names are fine). A leading underscore is the only way a module says
+"not my interface"; this keeps the saying true."""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCANNED = ("sim", "companion", "tests")
+
+# Files whose private-name use is left as it is, for now, because they are being rewritten:
+# TODO: sim/learn/dqn.py, dqfd.py and residual.py share dqn's private helpers (dqfd and residual
+# import them); the DQN family's one shared training loop replaces them.
+# TODO: the companion is being reshaped into a pilot and a controller: runner.py and its mixins
+# (commands, flight_stages, flight_summary, link_failsafe), and the tests that drive their insides
+# (test_companion_failsafe, test_companion_readiness, test_companion_speed_limits;
+# benchmarks/bench_companion.py too, which this scan does not cover).
+BEING_REWRITTEN = {
+    "sim/learn/dqn.py", "sim/learn/dqfd.py", "sim/learn/residual.py",
+    "companion/runner.py", "companion/commands.py", "companion/flight_stages.py", "companion/flight_summary.py",
+    "companion/link_failsafe.py",
+    "tests/test_companion_failsafe.py", "tests/test_companion_readiness.py", "tests/test_companion_speed_limits.py",
+}
+# Private by name only: documented parts of the standard library's interface.
+STDLIB_INTERFACE = {"os._exit", "sys._getframe"}
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def _module_name(rel: str) -> str:
+    parts = list(Path(rel).with_suffix("").parts)
+    if parts[0] == "tests":  # the tests import each other's support modules by their bare names
+        parts = parts[1:]
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _is_module(dotted: str) -> bool:
+    parts = dotted.split(".")
+    for base in (ROOT, ROOT / "tests"):
+        p = base.joinpath(*parts)
+        if p.with_suffix(".py").is_file() or (p / "__init__.py").is_file():
+            return True
+    try:
+        return importlib.util.find_spec(dotted) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _absolute(node: ast.ImportFrom, here: str, is_package: bool) -> str:
+    if not node.level:
+        return node.module or ""
+    base = here.split(".")
+    base = base if is_package else base[:-1]
+    base = base[:len(base) - (node.level - 1)]
+    return ".".join([*base, *([node.module] if node.module else [])])
+
+
+def _dotted(node: ast.expr) -> str | None:
+    if isinstance(node, ast.Name):
+        return node.id
+    if isinstance(node, ast.Attribute):
+        inner = _dotted(node.value)
+        return None if inner is None else f"{inner}.{node.attr}"
+    return None
+
+
+def violations(text: str, rel: str) -> list[str]:
+    """Each use of another module's private name in the module at ``rel`` (from the repository root)."""
+    here = _module_name(rel)
+    tree = ast.parse(text, rel)
+    out: list[str] = []
+    modules: dict[str, str] = {}  # a name bound to an imported module -> that module
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.asname:
+                    modules[a.asname] = a.name
+                else:
+                    modules[a.name.split(".")[0]] = a.name.split(".")[0]
+        elif isinstance(node, ast.ImportFrom):
+            source = _absolute(node, here, rel.endswith("__init__.py"))
+            for a in node.names:
+                if _private(a.name) and source != here:
+                    out.append(f"{rel}:{node.lineno}: from {source} import {a.name}")
+                elif a.name != "*" and _is_module(f"{source}.{a.name}"):
+                    modules[a.asname or a.name] = f"{source}.{a.name}"
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and _private(node.attr):
+            dotted = _dotted(node.value)
+            if dotted is None or dotted.split(".")[0] not in modules:
+                continue
+            head, _, rest = dotted.partition(".")
+            target = ".".join(filter(None, [modules[head], rest]))
+            if target != here and _is_module(target) and f"{target}.{node.attr}" not in STDLIB_INTERFACE:
+                out.append(f"{rel}:{node.lineno}: {dotted}.{node.attr}")
+    return sorted(out, key=lambda v: int(v.split(":")[1]))
+
+
+def _scanned_files() -> list[Path]:
+    return sorted(p for d in SCANNED for p in (ROOT / d).rglob("*.py")
+                  if p.relative_to(ROOT).as_posix() not in BEING_REWRITTEN)
+
+
+def test_no_module_uses_another_modules_private_names():
+    found = [v for p in _scanned_files()
+             for v in violations(p.read_text(encoding="utf-8"), p.relative_to(ROOT).as_posix())]
+    assert not found, "private names used across modules:\n" + "\n".join(found)
+
+
+def test_the_scan_sees_both_kinds():
+    """The scan flags an import of a private name and an attribute on an imported module, and
+    leaves dunders, own names and attributes of objects alone."""
+    probe = ("import json\nimport sim.cli as cli\nfrom companion.core.mission import _x\n"
+                     "from private_names_probe_other import __doc__\n"
+                     "a = json._default_decoder\nb = cli.__name__\nc = object()._y\nd = cli._z\n")
+    found = violations(probe, "tests/probe.py")
+    assert [f.split(": ", 1)[1] for f in found] == ["from companion.core.mission import _x",
+                                                    "json._default_decoder", "cli._z"]
