@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from polling import wait_until
 
 from companion import autopilot as ap
 from companion.clock import VehicleClock
@@ -83,10 +84,12 @@ def test_signed_link_drops_unsigned_and_wrongly_signed():
         for c in (good, plain, wrong):
             c.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
         got = []
-        t_end = time.monotonic() + 2.0
-        while time.monotonic() < t_end and rx.counters.bad_frames + len(got) < 3:
-            got += [m.get_srcSystem() for m in rx.poll()]
-            time.sleep(0.01)
+
+        def all_three_handled() -> bool:
+            got.extend(m.get_srcSystem() for m in rx.poll())
+            return rx.counters.bad_frames + len(got) >= 3
+
+        wait_until(all_three_handled, 2.0, "the three HEARTBEATs to be taken or refused")
         assert got == [2]
         counts = signing_counts(rx.conn)
         assert counts["rejected"] == 2 and counts["unsigned_rejected"] == 1 and counts["bad_signature"] == 1
@@ -312,10 +315,9 @@ def test_unused_telemetry_is_not_decoded_but_logged(tmp_path):
         hb = _frame(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
         for f in (att, hb, att + hb):  # the last: two frames in one datagram (a lockstep tick's)
             s.sendto(f, ("127.0.0.1", port))
-        got, t_end = [], time.monotonic() + 2
-        while time.monotonic() < t_end and len(got) < 2:
-            got += [m.get_type() for m in rx.poll()]
-            time.sleep(0.01)
+        got = []
+        wait_until(lambda: got.extend(m.get_type() for m in rx.poll()) or len(got) >= 2, 2.0,
+                   "both HEARTBEATs to be decoded")
     finally:
         s.close()
         rx.close()

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from polling import wait_until
 
 from companion import autopilot as ap
 from companion.core.errors import UserError
@@ -46,13 +47,10 @@ def test_companion_waits_for_arducopter_readiness_then_arms(tmp_path):
 
 
 def _open_retrying(url: str):
-    import time
-
-    t0 = time.monotonic()
-    while True:
+    def try_open():
         try:
             return open_link(url, "autopilot", 191, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
         except UserError:
-            if time.monotonic() - t0 > 10.0:
-                raise
-            time.sleep(0.2)
+            return None  # its TCP port not open yet
+
+    return wait_until(try_open, 10.0, f"{url} to take a connection", 0.2)

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 
 import pytest
+from polling import wait_until
 
+from companion.mavlink import mavlink
 from sim.e2e.demo import _read_jsonl
 from sim.e2e.sitl_fault_runs import SitlFlight
 from sim.standins.sitl import Sitl
@@ -58,6 +59,22 @@ def test_restart_within_failsafe_delay_resumes_the_episode(tmp_path, autopilot):
                                                                                  emu["harvested_wh"])
 
 
+def _wait_disarmed(sitl: Sitl, wall_s: float) -> None:
+    """Until the autopilot's HEARTBEAT on the companion's link (free while no companion runs) says
+    it is disarmed."""
+    conn = sitl.mavlink_connection(sitl.companion_url, source_system=250, source_component=190)
+
+    def disarmed() -> bool:
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        return (hb is not None and hb.get_srcSystem() == sitl.sysid and hb.get_srcComponent() == 1
+                and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    try:
+        wait_until(disarmed, wall_s, f"{sitl.autopilot} to land and disarm with no companion", poll_s=0)
+    finally:
+        conn.close()
+
+
 @pytest.mark.sitl
 def test_restart_after_px4_landed_refuses_to_rearm(tmp_path):
     require_sitl("px4")
@@ -67,7 +84,8 @@ def test_restart_after_px4_landed_refuses_to_rearm(tmp_path):
             first = run.companion("c1")
             run.kill_after_decision(first, 1)
             # COM_OBL_RC_ACT 0 and no RC: Position mode cannot run; PX4 descends, lands, disarms
-            time.sleep((5.0 + 11.0 / 0.7 + 15.0) / SPEEDUP["px4"])
+            # (about 5 s + 11 m at 0.7 m/s + 15 s of vehicle time)
+            _wait_disarmed(sitl, 3.0 * (5.0 + 11.0 / 0.7 + 15.0) / SPEEDUP["px4"] + 10.0)
             second = run.companion("c2")
             second.proc.wait(120)
             text = "\n".join(second.lines)
