@@ -10,13 +10,15 @@ the test checks the tables.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
+
+from polling import WaitTimeout, wait_until
 
 KILL_WITHIN_S = 120
 
@@ -51,14 +53,16 @@ def main(spec: str, out: str, kill_spec: str, kill_out: str, report_path: str) -
         points = expand(load_spec(kill_spec))
         killed: list[int] = []
 
+        def kill_a_worker() -> bool:
+            if list((Path(kill_out) / "points").glob("*.npz")):
+                for pid in ray_task_pids()[:1]:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+            return bool(killed)
+
         def killer():
-            deadline = time.monotonic() + KILL_WITHIN_S
-            while time.monotonic() < deadline and not killed:
-                if list((Path(kill_out) / "points").glob("*.npz")):
-                    for pid in ray_task_pids()[:1]:
-                        os.kill(pid, signal.SIGKILL)
-                        killed.append(pid)
-                time.sleep(0.01)
+            with contextlib.suppress(WaitTimeout):  # the report's empty "killed" says it
+                wait_until(kill_a_worker, KILL_WITHIN_S, "a Ray worker running a task after the first point was stored")
 
         t = threading.Thread(target=killer, daemon=True)
         t.start()

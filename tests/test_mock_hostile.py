@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 from mock_vehicle_support import Client, mock_in_thread
+from polling import wait_until
 
 from companion.mavlink import mavlink
 from sim.standins.netutil import free_tcp_port, free_udp_port
@@ -24,6 +25,20 @@ def _frame(msg, seq: int = 0, sysid: int = 66) -> bytes:
 def _arm_frame() -> bytes:
     return _frame(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0,
                                                        0))
+
+
+def _handled_up_to_here(send, srv, sysid: int) -> None:
+    """Until the mock has handled a HEARTBEAT from ``sysid`` (a system nothing else is), sent after
+    the input with ``send``: it reads its link in order, so everything sent before was handled too.
+    Sent again on each look (loopback UDP may drop a datagram)."""
+    hb = _frame(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3),
+                sysid=sysid)
+
+    def seen() -> bool:
+        send(hb)
+        return (sysid, 1) in srv.peers
+
+    wait_until(seen, 5.0, f"the mock to handle a HEARTBEAT from system {sysid} sent after the input", 0.05)
 
 
 def _still_answers(c: Client) -> bool:
@@ -59,10 +74,10 @@ def test_100k_random_bytes_over_udp():
                 attacker.sendto(rng.bytes(n), ("127.0.0.1", port))
                 sent += n
                 if sent % 20 < 2:
-                    time.sleep(0.001)  # let the receive buffer drain a little
+                    time.sleep(0.001)  # paces the sender: the mock's receive buffer drains a little
+            _handled_up_to_here(lambda b: attacker.sendto(b, ("127.0.0.1", port)), srv, 77)
         finally:
             attacker.close()
-        time.sleep(0.3)
         _assert_still_serving(port)
         assert not srv.vehicle.armed  # random bytes never made a command
     bad = srv.bad_frames
@@ -89,8 +104,8 @@ def test_malformed_and_truncated_frames_over_udp():
                 s.sendto(good[:cut], ("127.0.0.1", port))  # truncated
                 s.sendto([crc_broken, bad_flags, long_len, v1, unknown_id][i % 5], ("127.0.0.1", port))
                 if i % 50 == 0:
-                    time.sleep(0.005)
-            time.sleep(0.3)
+                    time.sleep(0.005)  # paces the sender: the mock's receive buffer drains a little
+            _handled_up_to_here(lambda b: s.sendto(b, ("127.0.0.1", port)), srv, 77)
         finally:
             s.close()
         _assert_still_serving(port)
@@ -111,7 +126,11 @@ def test_random_bytes_and_fragments_over_tcp():
             s.sendall(_arm_frame()[:7])  # a fragment, then the connection drops
         finally:
             s.close()
-        time.sleep(0.3)
+        link = srv.links[0]
+        n = 100_000 + 7
+        # every byte read, and the dropped connection seen (the port listens again)
+        wait_until(lambda: link.bytes_in == n and link.conn.port is None, 5.0,
+                   f"the mock to read the {n} bytes and see the client leave")
         c = Client(f"tcp:127.0.0.1:{port}")
         try:
             assert c.wait_heartbeat(5) is not None
@@ -141,7 +160,7 @@ def test_well_formed_frames_with_nonsense_values():
                                                      nan, inf, 1e38, 0, 0, 0, nan, nan)
             m.set_position_target_local_ned_send(0, 1, 1, 99, 0, 1, 2, 3, 0, 0, 0, 0, 0, 0, 0, 0)
             m.timesync_send(0, -5)
-            time.sleep(0.3)
+            _handled_up_to_here(c.conn.write, srv, 77)
             assert _still_answers(c)
             assert srv.vehicle.params.get("COM_OF_LOSS_T") == 1.0  # NaN refused
             assert not srv.vehicle.armed  # arm with param1 NaN/inf/1e38 is refused

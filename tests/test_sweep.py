@@ -3,6 +3,7 @@ instance (2 CPUs, loopback); a Ray worker killed mid-sweep; an interrupted sweep
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -10,10 +11,10 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
+from polling import WaitTimeout, wait_until
 
 from sim.cli import main
 from sim.experiments.sweeps import batching
@@ -185,14 +186,16 @@ def test_local_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path, ca
     out = tmp_path / "lkill"
     killed: list[int] = []
 
+    def kill_a_worker() -> bool:
+        if list((out / "points").glob("*.npz")):
+            for pid in _pool_worker_pids()[:1]:
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+        return bool(killed)
+
     def killer():
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not killed:
-            if list((out / "points").glob("*.npz")):
-                for pid in _pool_worker_pids()[:1]:
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-            time.sleep(0.01)
+        with contextlib.suppress(WaitTimeout):  # the test's assert on `killed` says it
+            wait_until(kill_a_worker, 120.0, "a pool worker alive after the first point was stored")
 
     t = threading.Thread(target=killer, daemon=True)
     t.start()
@@ -225,9 +228,8 @@ def test_interrupted_sweep_resumed_finishes_exactly_the_missing_points(tmp_path)
                              "--batch-size", "1", "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             preexec_fn=_sigint_as_in_a_terminal)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None and not list((out / "points").glob("*.npz")):
-            time.sleep(0.01)
+        wait_until(lambda: proc.poll() is not None or list((out / "points").glob("*.npz")), 120.0,
+                   "the sweep to store a first point")
         assert proc.poll() is None, "the sweep ended before a point was stored and it could be interrupted"
         proc.send_signal(signal.SIGINT)  # Ctrl-C (to the driver alone; its workers finish their task)
         _, err = proc.communicate(timeout=60)
