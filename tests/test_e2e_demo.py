@@ -6,10 +6,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from polling import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,18 +44,22 @@ def test_interrupted_demo_leaves_no_process_behind(tmp_path, sig):
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     kids: list[int] = []
+    comp_log = tmp_path / "companion" / "flight_log.jsonl"
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and len(kids) < 3:
-            kids = children_of(proc.pid)
-            time.sleep(0.2)
+        def three_children() -> list[int]:
+            found = children_of(proc.pid)
+            return found if len(found) >= 3 else []
+
+        kids = wait_until(three_children, 60.0, "the demo's three child processes", 0.2)
         assert len(kids) == 3, "the demo should run three child processes"
-        time.sleep(2.0)  # let them get going (links open, takeoff)
+        # under way: links open, the companion has taken off
+        wait_until(lambda: comp_log.exists() and '"event":"takeoff"' in comp_log.read_text(), 60.0,
+                   "the companion to log its takeoff", 0.05)
         os.kill(proc.pid, sig)  # only the demo: the children are in their own process groups
         proc.wait(20)
         assert proc.returncode != 0
-        time.sleep(0.2)
-        assert [k for k in kids if alive(k)] == []
+        # it stopped its children before it returned: gone, or zombies until init reaps them
+        wait_until(lambda: not [k for k in kids if alive(k)], 5.0, "the demo's children to be gone")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

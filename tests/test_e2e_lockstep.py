@@ -3,7 +3,9 @@ the two demos and two CPU hogs competing for the cores (``tuav demo``, lockstep 
 
 from __future__ import annotations
 
+import contextlib
 import json
+import socket
 import subprocess
 import sys
 import time
@@ -11,6 +13,10 @@ from pathlib import Path
 
 import pytest
 import yaml
+from polling import wait_until
+
+from companion import lockstep
+from companion.mavlink import mavlink
 
 # The demos of this module run beside the e2e accuracy ones' group, one module at a time.
 pytestmark = pytest.mark.xdist_group("e2e-accuracy")
@@ -54,19 +60,31 @@ def test_same_seed_same_flight_log_byte_for_byte_under_load(tmp_path):
 
 
 def test_a_lockstep_vehicle_does_not_move_without_its_peers(tmp_path):
-    """The mock in lockstep with nobody answering: vehicle time stays at 0 (it would be ~2.5 s of
-    vehicle time free-running at 5x over the same 0.5 s)."""
+    """The mock in lockstep with a peer that never answers: vehicle time stays at 0 (it would be
+    ~2.5 s of vehicle time free-running at 5x over the same 0.5 s)."""
     events = tmp_path / "events.jsonl"
-    cmd = [sys.executable, "-m", "sim.cli", "mock-vehicle", "--link", "udpout:127.0.0.1:9", "--lockstep", "0",
-           "--speedup", "5", "--events", str(events)]
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.settimeout(0.2)
+    cmd = [sys.executable, "-m", "sim.cli", "mock-vehicle", "--link", f"udpout:127.0.0.1:{peer.getsockname()[1]}",
+           "--lockstep", "0", "--speedup", "5", "--events", str(events)]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    parser = mavlink.MAVLink(None)
+    asked_at: list[float] = []  # wall times the mock asked its peer for the HELLO (again)
+
+    def asked_over_half_a_second() -> bool:
+        with contextlib.suppress(TimeoutError):
+            for m in parser.parse_buffer(peer.recv(65536)) or []:
+                if lockstep.is_request(m) and m.ts1 == lockstep.HELLO_NS:
+                    asked_at.append(time.monotonic())
+        return len(asked_at) >= 2 and asked_at[-1] - asked_at[0] >= 0.5
+
     try:
-        deadline = time.monotonic() + 30.0
-        while not (events.exists() and '"event":"start"' in events.read_text()) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.5)  # wall time must pass for a free-running vehicle to show the difference
+        # still asking 0.5 s after it first asked: the mock ran all along, waiting for an answer
+        wait_until(asked_over_half_a_second, 30.0, "the mock to ask its peer for 0.5 s", poll_s=0)
     finally:
         p.terminate()
         p.wait(10)
+        peer.close()
     stop = [json.loads(x) for x in events.read_text().splitlines() if '"event":"stop"' in x]
     assert stop and stop[-1]["vehicle_time_s"] == 0.0 and stop[-1]["messages_out"] == 0

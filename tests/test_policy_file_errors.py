@@ -56,10 +56,11 @@ def test_written_file_has_the_umask_mode_not_the_temp_files(good):
     assert good.stat().st_mode & 0o777 == 0o666 & ~umask
 
 
-def test_same_policy_same_bytes(tmp_path):
+def test_same_policy_same_bytes(tmp_path, monkeypatch):
     """The file holds no write time: the same table saved twice is the same file, byte for byte."""
     a = save_policy(tmp_path / "a.npz", _q(SCEN1), SCEN1, TRAINING)
-    time.sleep(2.1)  # zip entries keep time to 2 s: a time stamp would differ now
+    an_hour_on = time.time() + 3600.0
+    monkeypatch.setattr(time, "time", lambda: an_hour_on)  # the clock zipfile stamps entries with, moved on
     b = save_policy(tmp_path / "b.npz", _q(SCEN1), SCEN1, TRAINING)
     assert a.read_bytes() == b.read_bytes()
     with np.load(b, allow_pickle=False) as z:  # and numpy still reads it as an ordinary .npz
