@@ -42,9 +42,9 @@ def test_mavsdk_px4_arm_takeoff_offboard_position(tmp_path):
 
             target = PositionNedYaw(12.0, -6.0, -5.0, 0.0)
             offboard.set_position_ned(target)  # MAVSDK now streams it at 20 Hz
-            # paces the sender: MAVSDK streams the setpoint for over 1.5 vehicle s before the switch, the documented
-            # flow (one setpoint also does: tests/test_conformance)
-            time.sleep(1.5 / SPEEDUP + 0.3)
+            # MAVSDK streams the setpoint for over 1.5 vehicle s before the switch, the documented flow
+            # (one setpoint also does: tests/test_conformance)
+            time.sleep(1.5 / SPEEDUP + 0.3)  # paces the sender: MAVSDK's setpoint stream, before offboard.start()
             offboard.start()
             wait_until(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 5.0, "OFFBOARD", 0.05)
 
