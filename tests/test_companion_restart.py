@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.e2e.demo import Children, _read_jsonl, _tuav
+from sim.e2e.demo import Children, read_jsonl, tuav_argv
 from sim.e2e.sitl_fault_runs import wait_until
 from sim.standins.netutil import free_udp_ports
 
@@ -23,7 +23,7 @@ BATTERIES = "22.5,21.5,23.5"  # a short episode: 1.8-4.2 min
 
 
 def _companion(children, name, log, p_comp, p_ruav, tmp_path):
-    return children.start(name, _tuav("companion", "--policy", str(ROOT / "policies" / "scenario-1.npz"),
+    return children.start(name, tuav_argv("companion", "--policy", str(ROOT / "policies" / "scenario-1.npz"),
                                       "--mission", MISSION, "--autopilot", f"udpin:127.0.0.1:{p_comp}",
                                       "--ruav-link", f"udpin:127.0.0.1:{p_ruav}", "--log", str(log),
                                       "--lockstep"), tmp_path)
@@ -34,23 +34,23 @@ def test_restart_mid_mission_resumes_the_episode(tmp_path):
     emu_summary = tmp_path / "ruavs.json"
     children = Children()
     try:
-        children.start("mock", _tuav("mock-vehicle", "--link", f"udpout:127.0.0.1:{p_comp}", "--link",
+        children.start("mock", tuav_argv("mock-vehicle", "--link", f"udpout:127.0.0.1:{p_comp}", "--link",
                                      f"udpout:127.0.0.1:{p_emu}", "--flavour", "ardupilot", "--lockstep", "1,0",
                                      "--lockstep-step-s", "0.1", "--mission", MISSION, "--max-vehicle-s", "3000"),
                        tmp_path)
-        emu = children.start("ruavs", _tuav("ruavs", "--mission", MISSION, "--vehicle", f"udpin:127.0.0.1:{p_emu}",
+        emu = children.start("ruavs", tuav_argv("ruavs", "--mission", MISSION, "--vehicle", f"udpin:127.0.0.1:{p_emu}",
                                             "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", BATTERIES,
                                             "--lockstep", "--summary-json", str(emu_summary),
                                             "--max-wall-s", "200"), tmp_path)
         first = _companion(children, "companion1", tmp_path / "c1", p_comp, p_ruav, tmp_path)
         log1 = tmp_path / "c1" / "flight_log.jsonl"
         # kill it after decision 3 (60 vehicle s into the episode), while airborne
-        assert wait_until(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= 3 for r in _read_jsonl(log1)),
+        assert wait_until(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= 3 for r in read_jsonl(log1)),
                      90.0), "the first companion never reached decision 3"
         first.proc.send_signal(signal.SIGKILL)
         first.proc.wait(5)
-        start1 = next(r for r in _read_jsonl(log1) if r.get("event") == "episode_start")
-        k_before = max(r["k"] for r in _read_jsonl(log1) if r.get("type") == "decision")
+        start1 = next(r for r in read_jsonl(log1) if r.get("event") == "episode_start")
+        k_before = max(r["k"] for r in read_jsonl(log1) if r.get("type") == "decision")
         second = _companion(children, "companion2", tmp_path / "c2", p_comp, p_ruav, tmp_path)
         second.proc.wait(150)
         assert second.proc.returncode == 0, "\n".join(second.lines[-30:])
@@ -58,7 +58,7 @@ def test_restart_mid_mission_resumes_the_episode(tmp_path):
     finally:
         children.stop_all()
     s2 = json.loads((tmp_path / "c2" / "summary.json").read_text())
-    recs2 = _read_jsonl(tmp_path / "c2" / "flight_log.jsonl")
+    recs2 = read_jsonl(tmp_path / "c2" / "flight_log.jsonl")
     resumed = [r for r in recs2 if r.get("event") == "episode_resumed"]
     assert resumed and not [r for r in recs2 if r.get("event") == "episode_start"]
     assert resumed[0]["t0_ms"] == start1["t0_ms"] and s2["t0_vehicle_s"] == start1["t0_ms"] / 1000.0

@@ -85,7 +85,7 @@ def test_policy_for_another_mission_is_refused_before_anything_starts(tmp_path):
 def test_events_are_merged_sorted_and_routine_mock_lines_dropped(tmp_path):
     import json
 
-    from sim.e2e.demo import _events
+    from sim.e2e.demo import merged_events
 
     comp = tmp_path / "companion"
     comp.mkdir()
@@ -102,7 +102,7 @@ def test_events_are_merged_sorted_and_routine_mock_lines_dropped(tmp_path):
         {"t": 40.0, "event": "bad_input_summary", "counts": {"x": 2}},
     ]) + "\n")
     emu = {"events": [{"event": "ruav_left", "t_vehicle_s": 300.0}, {"event": "position_rate", "t_vehicle_s": 1.0}]}
-    ev = _events(comp, {}, mock, emu)
+    ev = merged_events(comp, {}, mock, emu)
     assert [(e["source"], e["event"]) for e in ev] == [
         ("mock", "bad_input_summary"), ("mock", "fault_blackout_start"), ("companion", "failsafe_heartbeat_lost"),
         ("companion", "failsafe_cleared"), ("ruavs", "ruav_left")]
@@ -161,13 +161,13 @@ def test_a_fault_demo_says_when_its_blackout_is_too_short_for_the_failsafe_at_th
     """Free-running, a blackout has no vehicle clock: the companion sees it after the heartbeat
     timeout (1.5 s) of wall time, so a 3 s one only at speed-ups up to 2."""
     from companion.core.mission import load_mission
-    from sim.e2e.demo import DemoOptions, _warn_if_blackout_hidden
+    from sim.e2e.demo import DemoOptions, warn_if_blackout_hidden
 
     m = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")
     said: list[str] = []
-    _warn_if_blackout_hidden(DemoOptions(faults="blackout=600:3", lockstep=False), m, 10.0, said.append)
+    warn_if_blackout_hidden(DemoOptions(faults="blackout=600:3", lockstep=False), m, 10.0, said.append)
     assert len(said) == 1 and "the 3 s one passes without a failsafe" in said[0] and "15 vehicle s" in said[0]
     for opt, speedup in ((DemoOptions(faults="blackout=600:3", lockstep=False), 1.9),
                          (DemoOptions(faults="loss=0.1", lockstep=False), 100.0)):
-        _warn_if_blackout_hidden(opt, m, speedup, said.append)
+        warn_if_blackout_hidden(opt, m, speedup, said.append)
     assert len(said) == 1  # the failsafe can be seen there: no note

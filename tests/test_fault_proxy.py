@@ -304,7 +304,7 @@ def test_demo_sitl_param_argument():
 
 
 def test_the_proxys_events_join_the_demos_and_its_counters_are_read(tmp_path):
-    from sim.e2e.demo import _events, _stop_record
+    from sim.e2e.demo import merged_events, stop_record
 
     path = tmp_path / "fault-proxy-events.jsonl"
     recs = [{"t_vehicle_s": 0.3, "src": "fault_proxy", "event": "start"},
@@ -312,7 +312,7 @@ def test_the_proxys_events_join_the_demos_and_its_counters_are_read(tmp_path):
             {"t_vehicle_s": 88.0, "src": "fault_proxy", "event": "fault_blackout_end"},
             {"t_vehicle_s": 200.0, "src": "fault_proxy", "event": "stop", "faults": {"blackout_in": 23}}]
     path.write_text("".join(json.dumps(r) + "\n" for r in recs))
-    ev = _events(tmp_path / "none", {}, tmp_path / "no-mock.jsonl", {}, path)
+    ev = merged_events(tmp_path / "none", {}, tmp_path / "no-mock.jsonl", {}, path)
     assert [(e["source"], e["event"]) for e in ev] == [("proxy", "fault_blackout_start"),
                                                        ("proxy", "fault_blackout_end")]
-    assert _stop_record(path)["faults"] == {"blackout_in": 23}
+    assert stop_record(path)["faults"] == {"blackout_in": 23}

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fleet_observation import observed_cells
 
 from companion.core.mission import load_mission
 from companion.core.network_policy import load_network_policy, save_network_policy
@@ -55,7 +56,7 @@ def test_spread_states_move_only_the_live_chargers():
     rest = out[:, 3 * k:]
     src = {tuple(r) for r in obs[:, 3 * k:]}
     assert all(tuple(r) in src for r in rest[:200])
-    cells = dqfd._obs_cells(fa, out, 0, k, 3)
+    cells = observed_cells(fa.rows, fa.cols, out, 0, k, 3)
     assert np.all(cells[:, 0] != cells[:, 1])
     assert len({tuple(c) for c in cells[live.all(axis=1)]}) > 20  # spread over the grid
     np.testing.assert_array_equal(labels, dqfd.most_battery_first_actions(fa, out))

@@ -56,10 +56,10 @@ def test_parallel_env_applies_available_joint_moves_and_shares_reward():
     fa = env.fa
     steps = 0
     while env.agents and steps < 2000:  # bounded: an episode here is < 320 steps
-        before = env._state.charger_cells.copy()
+        before = [infos[a]["cell"] for a in env.possible_agents]
         actions = {a: int(rng.choice(np.flatnonzero(infos[a]["action_mask"]))) for a in env.agents}
         _obs, rewards, _terms, _truncs, infos = env.step(actions)
-        after = env._state.charger_cells
+        after = [infos[a]["cell"] for a in env.possible_agents]
         assert after[0] != after[1]
         assert not (after[0] == before[1] and after[1] == before[0])
         assert len(set(rewards.values())) == 1
@@ -69,7 +69,8 @@ def test_parallel_env_applies_available_joint_moves_and_shares_reward():
     env.reset(seed=1, options={"start_cells": [(0, 0), (0, 2)]})
     east, west = 5, 3
     _, _, _, _, infos = env.step({"charger_0": east, "charger_1": west})
-    assert env._state.charger_cells.tolist() == [1, 2] and infos["charger_1"]["applied_action"] == grid.HOVER
+    assert [infos[a]["cell"] for a in env.possible_agents] == [1, 2]
+    assert infos["charger_1"]["applied_action"] == grid.HOVER
     assert fa.n_chargers == 2
 
 
@@ -80,7 +81,7 @@ def test_gym_fleet_env_matches_model_and_refuses_unavailable():
     with pytest.raises(ValueError, match="unavailable"):
         env.step([8, 0])  # (0,0) NE -> (1,1) and (2,2) SW -> (1,1): shared cell
     fa = model_arrays(env.mission)
-    s = ref.initial_state(fa, [80.0, 70.0, 90.0], [0, 8], env._state.key)
+    s = ref.initial_state(fa, [80.0, 70.0, 90.0], [0, 8], env.model_state.key)
     _, reward, *_ = env.step([grid.HOVER, grid.HOVER])
     r = ref.step(fa, s, ref.joint_action([grid.HOVER, grid.HOVER]))
     assert reward == r.reward

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fleet_observation import observed_cells
 
 from companion.core.errors import UserError
 from companion.core.mission import load_mission
@@ -49,7 +50,7 @@ def test_fleet_v2_shows_where_path_ruavs_will_be():
     for _ in range(40):
         obs = ref.observation(fa, s)
         assert obs.shape == (observation_size(k, n),) == (3 * k + 6 * n,)
-        told = ref.network_policy._obs_cells(fa.rows, fa.cols, obs[None], 3 * k + 4 * n, n, 2)[0]
+        told = observed_cells(fa.rows, fa.cols, obs[None], 3 * k + 4 * n, n, 2)[0]
         now = s.ruav_cells.copy()
         ref.step(fa, s, 4)  # hover
         for i in (0, 1):  # the path rUAVs

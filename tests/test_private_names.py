@@ -6,7 +6,9 @@ module's use of its own names are fine). A leading underscore is the only way a 
 from __future__ import annotations
 
 import ast
+import importlib
 import importlib.util
+import inspect
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,6 +27,10 @@ BEING_REWRITTEN = {
     "companion/link_failsafe.py",
     "tests/test_companion_failsafe.py", "tests/test_companion_readiness.py", "tests/test_companion_speed_limits.py",
 }
+# TODO: tests of dqn's insides, kept until the DQN family's rewrite (above) makes these public or
+# drops them: the gradient against finite differences, and the trainer's own evaluation episodes.
+WAITING_FOR_THE_DQN_REWRITE = {("tests/test_fleet_policies.py", "dqn._grads"),
+                               ("tests/test_fleet_residual.py", "dqn._episodes")}
 # Private by name only: documented parts of the standard library's interface.
 STDLIB_INTERFACE = {"os._exit", "sys._getframe"}
 
@@ -52,6 +58,20 @@ def _is_module(dotted: str) -> bool:
         return importlib.util.find_spec(dotted) is not None
     except (ImportError, ValueError):
         return False
+
+
+def _module_at(module: str, rest: str) -> str | None:
+    """The module that ``module.rest`` names (a submodule, or a module another module imported), if it is one."""
+    dotted = ".".join(filter(None, [module, rest]))
+    if _is_module(dotted):
+        return dotted
+    try:
+        obj = importlib.import_module(module)
+    except ImportError:
+        return None
+    for part in rest.split("."):
+        obj = getattr(obj, part, None)
+    return obj.__name__ if inspect.ismodule(obj) else None
 
 
 def _absolute(node: ast.ImportFrom, here: str, is_package: bool) -> str:
@@ -98,8 +118,9 @@ def violations(text: str, rel: str) -> list[str]:
             if dotted is None or dotted.split(".")[0] not in modules:
                 continue
             head, _, rest = dotted.partition(".")
-            target = ".".join(filter(None, [modules[head], rest]))
-            if target != here and _is_module(target) and f"{target}.{node.attr}" not in STDLIB_INTERFACE:
+            target = _module_at(modules[head], rest)
+            if (target is not None and target != here and f"{target}.{node.attr}" not in STDLIB_INTERFACE
+                    and (rel, f"{dotted}.{node.attr}") not in WAITING_FOR_THE_DQN_REWRITE):
                 out.append(f"{rel}:{node.lineno}: {dotted}.{node.attr}")
     return sorted(out, key=lambda v: int(v.split(":")[1]))
 
@@ -119,8 +140,9 @@ def test_the_scan_sees_both_kinds():
     """The scan flags an import of a private name and an attribute on an imported module, and
     leaves dunders, own names and attributes of objects alone."""
     probe = ("import json\nimport sim.cli as cli\nfrom companion.core.mission import _x\n"
-                     "from private_names_probe_other import __doc__\n"
-                     "a = json._default_decoder\nb = cli.__name__\nc = object()._y\nd = cli._z\n")
+             "from sim.model import fleet_reference as ref\nfrom private_names_probe_other import __doc__\n"
+             "a = json._default_decoder\nb = cli.__name__\nc = object()._y\nd = cli._z\n"
+             "e = ref.network_policy._obs_cells\n")
     found = violations(probe, "tests/probe.py")
-    assert [f.split(": ", 1)[1] for f in found] == ["from companion.core.mission import _x",
-                                                    "json._default_decoder", "cli._z"]
+    assert [f.split(": ", 1)[1] for f in found] == ["from companion.core.mission import _x", "json._default_decoder",
+                                                    "cli._z", "ref.network_policy._obs_cells"]

@@ -42,7 +42,7 @@ def test_reproduce_tiny_end_to_end(tmp_path, capsys):
     # Points train with the parameters the config records (a rerun of an old config is faithful).
     cfg = json.loads((out_a / "config.json").read_text())
     cfg["settings"][0]["protocols"]["paper"]["alpha"] = 0.123
-    pts = [p for p in reproduce._points(cfg) if p.labels.get("learner") == "paper"
+    pts = [p for p in reproduce.sweep_points(cfg) if p.labels.get("learner") == "paper"
            and p.labels["setting"] == cfg["settings"][0]["key"]]
     assert len(pts) == 2 and {p.config["learner"]["alpha"] for p in pts} == {0.123}
 
@@ -54,10 +54,11 @@ def test_reproduce_tiny_end_to_end(tmp_path, capsys):
 
 def _conditions_of(config) -> list[float]:
     from companion.core.mission import mission_from_dict
+    from sim.evaluate.charger import sample_conditions
 
     st = config["settings"][0]
     m = mission_from_dict(st["mission"], "x")
-    return reproduce._conditions(m, 5, config["seed"]).battery_wh.ravel().tolist()
+    return sample_conditions(m, 5, config["seed"]).battery_wh.ravel().tolist()
 
 
 def _check_files(out):
@@ -105,12 +106,12 @@ def test_cli_errors(tmp_path, capsys):
 def test_two_way_se_by_hand():
     # y = [[1, 2], [3, 4]]: seed means 1.5, 3.5 -> var 2, / K=2 -> 1;
     # episode means 2, 3 -> var 0.5, / E=2 -> 0.25; SE = sqrt(1.25)
-    mean, se = reproduce._two_way_se(np.array([[1.0, 2.0], [3.0, 4.0]]))
+    mean, se = reproduce.two_way_se(np.array([[1.0, 2.0], [3.0, 4.0]]))
     assert mean == 2.5 and se == pytest.approx(math.sqrt(1.25))
     # one seed: only the episode term: values 1, 2, 3 -> var 1, / 3 -> SE = sqrt(1/3)
-    assert reproduce._two_way_se(np.array([[1.0, 2.0, 3.0]]))[1] == pytest.approx(math.sqrt(1 / 3))
+    assert reproduce.two_way_se(np.array([[1.0, 2.0, 3.0]]))[1] == pytest.approx(math.sqrt(1 / 3))
     # paired: learned [[2, 4], [4, 6]] minus base [1, 2] -> d = [[1, 2], [3, 4]]
-    p = reproduce._paired(np.array([[2.0, 4.0], [4.0, 6.0]]), np.array([1.0, 2.0]))
+    p = reproduce.paired(np.array([[2.0, 4.0], [4.0, 6.0]]), np.array([1.0, 2.0]))
     assert p["diff_min"] == 2.5 and p["se_min"] == pytest.approx(math.sqrt(1.25))
     assert p["gain_pct"] == pytest.approx(100 * 2.5 / 1.5)
     assert p["z"] == pytest.approx(2.5 / math.sqrt(1.25)) and not p["better_3se"]

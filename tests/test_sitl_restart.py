@@ -17,7 +17,7 @@ import pytest
 from polling import wait_until
 
 from companion.mavlink import mavlink
-from sim.e2e.demo import _read_jsonl
+from sim.e2e.demo import read_jsonl
 from sim.e2e.sitl_fault_runs import SitlFlight
 from sim.standins.sitl import Sitl
 from tests.sitl_support import require_sitl
@@ -48,7 +48,7 @@ def test_restart_within_failsafe_delay_resumes_the_episode(tmp_path, autopilot):
         finally:
             run.stop()
     s2 = json.loads((tmp_path / "c2" / "summary.json").read_text())
-    recs = _read_jsonl(tmp_path / "c2" / "flight_log.jsonl")
+    recs = read_jsonl(tmp_path / "c2" / "flight_log.jsonl")
     resumed = [r for r in recs if r.get("event") == "episode_resumed"]
     assert resumed and resumed[0]["t0_ms"] == start1["t0_ms"], [r.get("event") for r in recs]
     assert s2["completed"] and s2["t0_vehicle_s"] == start1["t0_ms"] / 1000.0
@@ -93,7 +93,7 @@ def test_restart_after_px4_landed_refuses_to_rearm(tmp_path):
             assert "not arming mid-episode" in text, text
             summary = json.loads((tmp_path / "c2" / "summary.json").read_text())
             assert "not arming mid-episode" in summary["failure"]
-            sent = [r for r in _read_jsonl(tmp_path / "c2" / "flight_log.jsonl") if r.get("event") == "armed"]
+            sent = [r for r in read_jsonl(tmp_path / "c2" / "flight_log.jsonl") if r.get("event") == "armed"]
             assert not sent
         finally:
             run.stop()

@@ -306,7 +306,7 @@ def test_tuav_reproduce_is_the_shipped_spec():
     config = reproduce.build_config(5, 0, None, 10_000)
     spec_points = expand(load_spec(REPRODUCE_SPEC))
     assert len(spec_points) == 7 * (2 * 5 + 4)
-    assert sorted(p.key for p in reproduce._points(config)) == sorted(p.key for p in spec_points)
+    assert sorted(p.key for p in reproduce.sweep_points(config)) == sorted(p.key for p in spec_points)
     # and the committed run's config is this config (the committed table came from these points)
     committed = json.loads((ROOT / "results" / "config.json").read_text())
     committed.pop("versions")

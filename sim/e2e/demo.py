@@ -220,7 +220,7 @@ def auto_speedup(episode_s: float) -> float:
     return max(MIN_AUTO_SPEEDUP, 5.0 * math.ceil(need / 5.0))
 
 
-def _warn_if_blackout_hidden(opt: DemoOptions, mission, speedup: float, say) -> None:
+def warn_if_blackout_hidden(opt: DemoOptions, mission, speedup: float, say) -> None:
     """Free-running, the companion sees a blackout (no message at all, so no vehicle time) only
     after the heartbeat timeout in wall time: at a speed-up a shorter one, in vehicle time,
     passes without a failsafe. Say so rather than let a fault demo look as if it had not worked."""
@@ -235,18 +235,18 @@ def _warn_if_blackout_hidden(opt: DemoOptions, mission, speedup: float, say) -> 
             f"Lockstep (without --free-running) times it in vehicle time.")
 
 
-def _tuav(*args: str) -> list[str]:
+def tuav_argv(*args: str) -> list[str]:
     return [sys.executable, "-m", "sim.cli", *args]
 
 
-def _read_json(path: Path) -> dict | None:
+def read_json(path: Path) -> dict | None:
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
         return None
 
 
-def _read_jsonl(path: Path) -> list[dict]:
+def read_jsonl(path: Path) -> list[dict]:
     out = []
     try:
         with open(path, encoding="utf-8") as f:
@@ -378,7 +378,7 @@ def prepare(opt: DemoOptions, say) -> DemoPlan:
         else:  # lockstep runs as fast as the CPUs allow: the timeout only catches a hang
             timeout_s = default_timeout_s(mission, LOCKSTEP_MIN_PACE if opt.lockstep else speedup)
     if opt.faults and not opt.lockstep:
-        _warn_if_blackout_hidden(opt, mission, speedup, say)
+        warn_if_blackout_hidden(opt, mission, speedup, say)
     log_dir = Path(opt.log_dir) if opt.log_dir else Path(tempfile.mkdtemp(prefix="tuav-demo-"))
     log_dir.mkdir(parents=True, exist_ok=True)
     ports = tuple(free_udp_ports(3))
@@ -442,19 +442,19 @@ def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, 
 
     sign = ["--signing-key-file", str(opt.signing_key_file)] if opt.signing_key_file else []
     lockstep = ["--lockstep"] if opt.lockstep else []
-    companion = children.start("companion", wrap(_tuav(
+    companion = children.start("companion", wrap(tuav_argv(
         "companion", "--policy", str(plan.policy), "--mission", str(opt.mission_path),
         "--autopilot", ap_url, "--ruav-link", f"udpin:127.0.0.1:{p_ruav}",
         "--log", str(plan.comp_log), *sign, *lockstep)),
         plan.log_dir)
-    emulator = children.start("ruavs", wrap(_tuav(
+    emulator = children.start("ruavs", wrap(tuav_argv(
         "ruavs", "--mission", str(opt.mission_path), "--vehicle", emu_vehicle_url,
         "--link", f"udpout:127.0.0.1:{p_ruav}", "--batteries", ",".join(repr(float(b)) for b in plan.batteries),
         "--speedup", f"{speedup:g}", "--summary-json", str(plan.emu_summary),
         "--max-wall-s", f"{plan.timeout_s + ORPHAN_GRACE_S:g}", *sign, *lockstep)), plan.log_dir)
     if sitl is not None:
         if opt.faults:  # after the companion, whose port it sends to
-            children.start("fault-proxy", wrap(_tuav(
+            children.start("fault-proxy", wrap(tuav_argv(
                 "fault-proxy", "--autopilot", sitl.companion_url, "--companion",
                 f"udpout:127.0.0.1:{SITL_PROXY_COMPANION_PORT}", "--faults", opt.faults,
                 "--speedup", f"{speedup:g}", "--seed", str(opt.seed), "--events", str(plan.proxy_events),
@@ -470,7 +470,7 @@ def spawn(plan: DemoPlan, children: Children, sitl=None) -> tuple[Child, Child, 
         mock_args += ["--faults", opt.faults]
     if opt.lockstep:  # ask the emulator (link 1) first, then the companion (link 0), which reads the emulator
         mock_args += ["--lockstep", "1,0", "--lockstep-step-s", f"{opt.lockstep_step_s:g}"]
-    mock = children.start("mock", _tuav(*mock_args), plan.log_dir)
+    mock = children.start("mock", tuav_argv(*mock_args), plan.log_dir)
     return companion, emulator, mock
 
 
@@ -506,8 +506,8 @@ def supervise(plan: DemoPlan, procs: tuple[Child, Child, Child | None], status: 
 def collect(plan: DemoPlan, children: Children, status: dict, wall_s: float) -> dict[str, Any]:
     """The three processes' logs and summaries, beside the offline simulation: the --json object."""
     opt, mission, sim = plan.opt, plan.mission, plan.sim
-    comp_summary = _read_json(plan.comp_log / "summary.json") or {}
-    emu = _read_json(plan.emu_summary) or {}
+    comp_summary = read_json(plan.comp_log / "summary.json") or {}
+    emu = read_json(plan.emu_summary) or {}
     if not emu:  # no summary file (killed?): the JSON line it prints on stdout, if any
         try:
             emu = json.loads((plan.log_dir / "ruavs.stdout.log").read_text(encoding="utf-8").strip().splitlines()[-1])
@@ -516,7 +516,7 @@ def collect(plan: DemoPlan, children: Children, status: dict, wall_s: float) -> 
     if plan.tap is not None:
         status["injector"] = plan.tap.result()
     e2e = _e2e_figures(mission, comp_summary, emu, status)
-    e2e["events"] = _events(plan.comp_log, comp_summary, plan.mock_events, emu, plan.proxy_events)
+    e2e["events"] = merged_events(plan.comp_log, comp_summary, plan.mock_events, emu, plan.proxy_events)
     return {
         "e2e": e2e,
         "sim": {"flying_time_min": sim["flying_time_min"], "harvested_wh": sim["harvested_wh_total"],
@@ -530,7 +530,7 @@ def collect(plan: DemoPlan, children: Children, status: dict, wall_s: float) -> 
             "start_cell": list(grid.cell_rowcol(plan.start_cell, mission.grid.cols)),
             "wall_s": round(wall_s, 2), "log_dir": str(plan.log_dir),
             "exit_codes": {c.name: c.proc.returncode for c in children.children},
-            "mock_stats": _stop_record(plan.mock_events), "proxy_stats": _stop_record(plan.proxy_events), **status,
+            "mock_stats": stop_record(plan.mock_events), "proxy_stats": stop_record(plan.proxy_events), **status,
         },
     }
 
@@ -575,11 +575,11 @@ def _e2e_figures(mission, comp: dict, emu: dict, status: dict) -> dict[str, Any]
 _MOCK_ROUTINE = ("message_interval", "peer", "param_set", "start", "stop", "lockstep_peer_left")
 
 
-def _stop_record(events_path: Path) -> dict | None:
+def stop_record(events_path: Path) -> dict | None:
     """The closing statistics the mock (messages, bad frames, signing rejections) or the fault
     proxy (frames, fault counters) wrote in its last "stop" event, if it did."""
     stop = None
-    for rec in _read_jsonl(events_path):
+    for rec in read_jsonl(events_path):
         if rec.get("event") == "stop":
             stop = rec
     return stop
@@ -606,16 +606,17 @@ def setpoint_times_vehicle_s(log_dir: Path) -> list[float]:
     return out
 
 
-def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict, proxy_events: Path | None = None) -> list[dict]:
+def merged_events(comp_log: Path, comp: dict, mock_events: Path, emu: dict,
+                  proxy_events: Path | None = None) -> list[dict]:
     """Failsafe and fault events with vehicle times: the companion's log, the mock's log (or the
     fault proxy's, on a SITL), the emulator's."""
     events: list[dict] = []
-    for rec in _read_jsonl(comp_log / "flight_log.jsonl"):
+    for rec in read_jsonl(comp_log / "flight_log.jsonl"):
         if rec.get("type") == "event":
             events.append({"source": "companion", **{k: v for k, v in rec.items() if k != "type"}})
     if not events and isinstance(comp.get("events"), list):
         events += [{"source": "companion", **e} for e in comp["events"] if isinstance(e, dict)]
-    mock_recs = _read_jsonl(mock_events)
+    mock_recs = read_jsonl(mock_events)
     last_summary = max((i for i, r in enumerate(mock_recs) if r.get("event") == "bad_input_summary"), default=None)
     for i, rec in enumerate(mock_recs):
         if rec.get("event") == "bad_input_summary" and i != last_summary:
@@ -626,7 +627,7 @@ def _events(comp_log: Path, comp: dict, mock_events: Path, emu: dict, proxy_even
         if rec.get("event") in _MOCK_ROUTINE:
             continue
         events.append({"source": "mock", **rec})
-    for rec in _read_jsonl(proxy_events) if proxy_events is not None else []:
+    for rec in read_jsonl(proxy_events) if proxy_events is not None else []:
         if rec.get("event") not in ("start", "stop"):
             events.append({"source": "proxy", **rec})
     for rec in emu.get("events", []):

@@ -38,11 +38,11 @@ from sim.e2e.demo import (
     DEFAULT_MISSION,
     Children,
     DemoOptions,
-    _read_json,
-    _read_jsonl,
-    _tuav,
     default_policy_path,
+    read_json,
+    read_jsonl,
     run_demo,
+    tuav_argv,
 )
 from sim.e2e.fault_runs import FAILSAFE_WITHIN_S as FAILSAFE_WITHIN_WALL_S
 from sim.standins.sitl import READY_VEHICLE_S, Sitl
@@ -94,31 +94,31 @@ class SitlFlight:
         self.policy = default_policy_path(load_mission(mission_path))
         self.children = Children()
         self.emu_summary = self.log_dir / "ruavs.json"
-        self.emu = self.children.start("ruavs", sitl.nsenter_argv(_tuav(
+        self.emu = self.children.start("ruavs", sitl.nsenter_argv(tuav_argv(
             "ruavs", "--mission", str(mission_path), "--vehicle", sitl.second_url,
             "--link", f"udpout:127.0.0.1:{RUAV_PORT}", "--batteries", ",".join(f"{b:g}" for b in batteries_wh),
             "--speedup", f"{self.speedup:g}", "--summary-json", str(self.emu_summary),
             "--max-wall-s", f"{max_wall_s:g}")), self.log_dir)
 
     def companion(self, name: str):
-        return self.children.start(name, self.sitl.nsenter_argv(_tuav(
+        return self.children.start(name, self.sitl.nsenter_argv(tuav_argv(
             "companion", "--policy", str(self.policy), "--mission", str(self.mission_path),
             "--autopilot", self.sitl.companion_url, "--ruav-link", f"udpin:127.0.0.1:{RUAV_PORT}",
             "--log", str(self.log_dir / name))), self.log_dir)
 
     def flight_log(self, name: str) -> list[dict]:
-        return _read_jsonl(self.log_dir / name / "flight_log.jsonl")
+        return read_jsonl(self.log_dir / name / "flight_log.jsonl")
 
     def kill_after_decision(self, child, k: int, wall_s: float = 150.0) -> dict:
         """SIGKILL the companion once it has logged decision k; its episode_start record."""
         log = self.log_dir / child.name / "flight_log.jsonl"
-        if not wait_until(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= k for r in _read_jsonl(log)),
+        if not wait_until(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= k for r in read_jsonl(log)),
                      wall_s):
             raise RuntimeError(f"{child.name}: no decision {k} within {wall_s:g} s wall:\n"
                                + "\n".join(child.lines[-30:]))
         child.proc.send_signal(signal.SIGKILL)
         child.proc.wait(5)
-        return next(r for r in _read_jsonl(log) if r.get("event") == "episode_start")
+        return next(r for r in read_jsonl(log) if r.get("event") == "episode_start")
 
     def stop(self) -> None:
         self.children.stop_all()
@@ -289,8 +289,8 @@ def restart_run(autopilot: str, log_dir: Path, speedup: float = SPEEDUP) -> dict
             flight.emu.proc.wait(30)
         finally:
             flight.stop()
-    s2 = _read_json(log_dir / "c2" / "summary.json") or {}
-    emu = _read_json(flight.emu_summary) or {}
+    s2 = read_json(log_dir / "c2" / "summary.json") or {}
+    emu = read_json(flight.emu_summary) or {}
     recs = flight.flight_log("c2")
     resumed = next((r for r in recs if r.get("event") == "episode_resumed"), None)
     in_control = next((r for r in recs if r.get("event") == "in_control"), None)

@@ -86,10 +86,10 @@ class FleetGymEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
-        self._state: ref.FleetState | None = None
+        self.model_state: ref.FleetState | None = None  # the model's state (sim.model.fleet_reference) it is at
 
     def _info(self) -> dict[str, Any]:
-        s = self._state
+        s = self.model_state
         masks = ref.charger_masks(self.fa, s.charger_cells, ref.dropped(self.fa, s))
         return {"action_mask": tuple(masks), "charger_cells": s.charger_cells.copy(), "ruav_cells": s.ruav_cells.copy(),
                 "t_s": float(s.t_s), "battery_wh": s.battery_wh.copy(), "live": s.live.copy(),
@@ -97,27 +97,27 @@ class FleetGymEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self._state = _reset_state(self.fa, self.mission, self.np_random, options)
-        return ref.observation(self.fa, self._state), self._info()
+        self.model_state = _reset_state(self.fa, self.mission, self.np_random, options)
+        return ref.observation(self.fa, self.model_state), self._info()
 
     def step(self, action):
-        if self._state is None:
+        if self.model_state is None:
             raise RuntimeError("call reset() before step()")
-        if self._state.done:
+        if self.model_state.done:
             raise RuntimeError("the episode is over (every rUAV has left): call reset()")
         acts = np.asarray(action, dtype=np.int64).reshape(-1)
         if acts.shape != (self.fa.n_chargers,) or acts.min() < 0 or acts.max() >= grid.N_ACTIONS:
             raise ValueError(f"action {action!r} is not one move in 0..8 per charger ({self.fa.n_chargers})")
-        r = ref.step(self.fa, self._state, ref.joint_action(acts))  # ValueError if unavailable
+        r = ref.step(self.fa, self.model_state, ref.joint_action(acts))  # ValueError if unavailable
         info = self._info()
         info["harvested_wh"] = r.harvested_wh.copy()
         info["left"] = r.left.copy()
-        return ref.observation(self.fa, self._state), float(r.reward), bool(r.done), False, info
+        return ref.observation(self.fa, self.model_state), float(r.reward), bool(r.done), False, info
 
     def render(self):
-        if self.render_mode != "ansi" or self._state is None:
+        if self.render_mode != "ansi" or self.model_state is None:
             return None
-        return render_ansi(self.fa, self._state)
+        return render_ansi(self.fa, self.model_state)
 
 
 def render_ansi(fa: ModelArrays, s: ref.FleetState) -> str:
@@ -150,7 +150,7 @@ def parallel_env(mission: str | Mission, render_mode: str | None = None):
             self._obs_space = spaces.Box(0.0, 1.0, (network_policy.observation_size(k, n),), dtype=np.float64)
             self._act_space = spaces.Discrete(grid.N_ACTIONS)
             self.render_mode = render_mode
-            self._state: ref.FleetState | None = None
+            self.model_state: ref.FleetState | None = None
             self._rng = np.random.default_rng()
 
         def observation_space(self, agent):
@@ -160,7 +160,7 @@ def parallel_env(mission: str | Mission, render_mode: str | None = None):
             return self._act_space
 
         def _masks(self) -> np.ndarray:
-            s = self._state
+            s = self.model_state
             drop = ref.dropped(self.fa, s)
             masks = np.zeros((self.fa.n_chargers, grid.N_ACTIONS), dtype=np.int8)
             for j in range(self.fa.n_chargers):
@@ -175,7 +175,7 @@ def parallel_env(mission: str | Mission, render_mode: str | None = None):
 
         def _infos(self):
             masks = self._masks()
-            s = self._state
+            s = self.model_state
             return {a: {"action_mask": masks[j], "cell": int(s.charger_cells[j]), "t_s": float(s.t_s)}
                     for j, a in enumerate(self.agents)}
 
@@ -183,16 +183,16 @@ def parallel_env(mission: str | Mission, render_mode: str | None = None):
             if seed is not None:
                 self._rng = np.random.default_rng(seed)
             # Other keys are ignored: PettingZoo's own api test resets with options={"options": 1}.
-            self._state = _reset_state(self.fa, self.mission, self._rng, options, strict=False)
+            self.model_state = _reset_state(self.fa, self.mission, self._rng, options, strict=False)
             self.agents = list(self.possible_agents)
-            obs = ref.observation(self.fa, self._state)
+            obs = ref.observation(self.fa, self.model_state)
             return {a: obs.copy() for a in self.agents}, self._infos()
 
         def step(self, actions):
-            if self._state is None or not self.agents:
+            if self.model_state is None or not self.agents:
                 raise RuntimeError("call reset() before step()")
             masks = self._masks()
-            s = self._state
+            s = self.model_state
             chosen = []
             taken: list[int] = []
             for j, agent in enumerate(self.possible_agents):
@@ -221,9 +221,9 @@ def parallel_env(mission: str | Mission, render_mode: str | None = None):
             return observations, rewards, terminations, truncations, infos
 
         def render(self):
-            if self.render_mode != "ansi" or self._state is None:
+            if self.render_mode != "ansi" or self.model_state is None:
                 return None
-            return render_ansi(self.fa, self._state)
+            return render_ansi(self.fa, self.model_state)
 
         def close(self):
             pass

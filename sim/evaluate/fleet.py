@@ -22,9 +22,9 @@ from sim.evaluate.charger import SIGNIFICANCE_SE
 from sim.learn.qlearning import STREAM_CONDITIONS, STREAM_RANDOM_POLICY, stream
 from sim.model.reference import ModelArrays, model_arrays
 
-_KINDS = {"random": engine.KIND_RANDOM, "static": engine.KIND_STATIC, "best-static": engine.KIND_STATIC,
-          "lowest-battery-first": engine.KIND_LOWEST_FIRST, "most-battery-first": engine.KIND_MOST_FIRST,
-          "tour": engine.KIND_TOUR}
+POLICY_KINDS = {"random": engine.KIND_RANDOM, "static": engine.KIND_STATIC, "best-static": engine.KIND_STATIC,
+                "lowest-battery-first": engine.KIND_LOWEST_FIRST, "most-battery-first": engine.KIND_MOST_FIRST,
+                "tour": engine.KIND_TOUR}
 METRICS = ("mean_min", "min_min", "jain", "harvested_wh")
 
 
@@ -136,8 +136,8 @@ def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: Mo
         kind = engine.KIND_NETWORK
         qm = np.zeros((1, 1))
         net = engine.net_flat(policy.weights, policy.prior_bonus)
-    elif isinstance(policy, str) and policy in _KINDS:
-        kind = _KINDS[policy]
+    elif isinstance(policy, str) and policy in POLICY_KINDS:
+        kind = POLICY_KINDS[policy]
         qm = np.zeros((1, 1))
         if policy in ("static", "best-static"):
             cells = fa.static_cells if policy == "static" else fa.best_static_cells

@@ -19,7 +19,7 @@ FALLBACK = ("#9467bd", "#8c564b", "#e377c2", "#17becf")
 PNG_META = {"Software": None}  # keep the PNGs byte-identical across matplotlib builds' metadata
 
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -61,7 +61,7 @@ def _smooth(y: np.ndarray, window: int) -> np.ndarray:
 
 
 def plot_training(summary: dict, curves: dict[str, np.ndarray], path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     sets = _settings(summary, "fig3")
     fig, axes = plt.subplots(1, len(sets), figsize=(5.2 * len(sets), 4.2), sharey=True, squeeze=False)
     k = len(summary["training_seeds"])
@@ -108,7 +108,7 @@ def plot_training(summary: dict, curves: dict[str, np.ndarray], path: Path) -> P
 
 def _bars(summary: dict, sets: list[dict], xlabels: list[str], title: str, xlabel: str, path: Path) -> Path:
     """Left: mean flying time ± SE; right: the paired gain over no charging ± its paired SE."""
-    plt = _plt()
+    plt = pyplot()
     names = policy_order(summary)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5.2))
     width = 0.8 / len(names)

@@ -8,7 +8,7 @@ with the run's seed). The points (one per setting, protocol and seed, plus one p
 baseline) run through sim.experiments.sweeps like any sweep (local processes or a Ray cluster, resumable);
 their results are gathered by key, so the numbers do not depend on scheduling or worker count.
 
-Errors of the learned policy (``_two_way_se``): a learned figure varies with the training seed
+Errors of the learned policy (``two_way_se``): a learned figure varies with the training seed
 and with the evaluation episodes. With Y[j, e] (seed j of K, episode e of E; for a paired
 difference Y = learned - baseline on the same episode) the standard error of the grand mean is
     SE = sqrt( var_j(mean_e Y[j, :]) / K  +  var_e(mean_j Y[:, e]) / E )
@@ -64,13 +64,7 @@ def learned_name(protocol: str) -> str:
 # ---------------------------------------------------------------- points (sim.experiments.sweeps)
 
 
-def _conditions(mission, n_episodes: int, seed: int):
-    from sim.evaluate.charger import sample_conditions
-
-    return sample_conditions(mission, n_episodes, seed)
-
-
-def _points(config: dict) -> list:
+def sweep_points(config: dict) -> list:
     """The run's sweep points, from its config: one per (setting, protocol, seed), one per (setting, baseline).
 
     The protocols' parameters come from the config (not looked up by name), so that a rerun from an
@@ -122,7 +116,7 @@ def _mean_se_1d(x: np.ndarray) -> tuple[float, float]:
     return float(x.mean()), float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else float("nan")
 
 
-def _two_way_se(y: np.ndarray) -> tuple[float, float]:
+def two_way_se(y: np.ndarray) -> tuple[float, float]:
     """Mean and SE of a [K seeds, E episodes] array: between-seed plus episode term (module doc)."""
     k, e = y.shape
     episode_term = y.mean(axis=0).var(ddof=1) / e if e > 1 else 0.0
@@ -130,10 +124,10 @@ def _two_way_se(y: np.ndarray) -> tuple[float, float]:
     return float(y.mean()), float(np.sqrt(seed_term + episode_term))
 
 
-def _paired(y: np.ndarray, base: np.ndarray) -> dict[str, Any]:
+def paired(y: np.ndarray, base: np.ndarray) -> dict[str, Any]:
     """Learned-or-baseline ``y`` ([K, E] or [E]) minus a baseline [E], on the same episodes."""
     d = np.atleast_2d(y) - base[None, :]
-    mean, se = _two_way_se(d)
+    mean, se = two_way_se(d)
     per_seed = d.mean(axis=1)
     per_seed_se = d.std(axis=1, ddof=1) / np.sqrt(d.shape[1])
     z = mean / se if se > 0 else (float("inf") if mean > 0 else float("-inf") if mean < 0 else 0.0)
@@ -157,13 +151,13 @@ def summarise_setting(setting: Setting, baselines: dict[str, np.ndarray], learne
         mean, se = _mean_se_1d(y)
         pols[name] = {"kind": "baseline", "mean_min": mean, "se_min": se}
     for name, y in learned.items():
-        mean, se = _two_way_se(y)
+        mean, se = two_way_se(y)
         pols[name] = {"kind": "learned", "mean_min": mean, "se_min": se,
                       "per_seed_mean_min": [float(x) for x in y.mean(axis=1)],
                       "se_between_seeds_included": y.shape[0] > 1}
     for name, entry in pols.items():
         y = learned.get(name, baselines.get(name))
-        entry["vs"] = {b: _paired(y, baselines[b]) for b in COMPARED_WITH if b != name}
+        entry["vs"] = {b: paired(y, baselines[b]) for b in COMPARED_WITH if b != name}
         gains = (np.atleast_2d(y) - nc[None, :]).mean(axis=1)
         entry["oracle_gain_pct"] = float(100.0 * gains.mean() / oracle_gain) if oracle_gain > 0 else float("nan")
         entry["oracle_gain_pct_per_seed"] = [float(100.0 * g / oracle_gain) for g in gains]
@@ -323,7 +317,7 @@ def run_reproduction(out: str | Path = "results", n_seeds: int = 5, seed: int = 
     config = config or build_config(n_seeds, seed, episodes, eval_episodes)
     if ray_address is None:
         workers = workers or min(2, os.cpu_count() or 1)
-    points = _points(config)
+    points = sweep_points(config)
     _log(f"{len(config['settings'])} settings x {len(config['protocols'])} protocols x "
          f"{len(config['training_seeds'])} seeds, plus {len(config['baselines'])} baselines per setting: "
          f"{len(points)} points", progress)

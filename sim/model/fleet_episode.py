@@ -14,7 +14,7 @@ from companion.core import grid
 from companion.core.errors import UserError
 from sim.engine import kernels as engine
 from sim.evaluate.baselines import FLEET_POLICY_NAMES
-from sim.evaluate.fleet import _KINDS, mask_table
+from sim.evaluate.fleet import POLICY_KINDS, mask_table
 from sim.learn.qlearning import STREAM_RANDOM_POLICY, stream
 from sim.model.episode import check_batteries
 from sim.model.reference import ModelArrays, model_arrays
@@ -77,8 +77,8 @@ def resolve_fleet_policy(mission, fa: ModelArrays, policy):
     if hasattr(policy, "weights"):
         return "network", -1, policy
     name = str(policy)
-    if name in _KINDS:
-        return name, _KINDS[name], None
+    if name in POLICY_KINDS:
+        return name, POLICY_KINDS[name], None
     if name == "no-charge":
         return name, engine.KIND_STATIC, None
     if not name.endswith(".npz"):

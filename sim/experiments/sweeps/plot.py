@@ -28,7 +28,7 @@ def _read(path: Path) -> list[dict[str, str]]:
 
 def plot_gain(csv_path: str | Path, png_path: str | Path, x: str = "radio.pt_w", hue: str = "radio.separation_m",
               versus: str = "no-charge") -> Path:
-    from sim.experiments.figures import PNG_META, _plt
+    from sim.experiments.figures import PNG_META, pyplot
 
     rows = _read(Path(csv_path))
     col = f"diff_vs_{versus}_min"
@@ -41,7 +41,7 @@ def plot_gain(csv_path: str | Path, png_path: str | Path, x: str = "radio.pt_w",
         if r[col] != "":
             gains[(r["policy"], float(r[hue]), float(r[x]))].append(float(r[col]))
     hues = sorted({h for _, h, _ in gains})
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(learned), figsize=(5.4 * len(learned), 4.2), sharey=True, squeeze=False)
     colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.85, len(hues)))
     for ax, pol in zip(axes[0], learned, strict=True):
