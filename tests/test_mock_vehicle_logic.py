@@ -108,16 +108,18 @@ def test_kinematics_never_teleports_and_respects_limits():
 
 
 def test_kinematics_travel_time_matches_trapezoid_profile():
-    # 10 m at vmax 8, amax 4 is a triangle profile: bang-bang takes 2*sqrt(d/a) = 3.16 s to the
-    # target, 2.94 s to within 0.1 m of it; the discrete braking curve may gain a step or two.
-    k = Kinematics(limits=Limits(max_speed_xy_m_s=8.0, max_accel_xy_m_s2=4.0))
+    # 10 m at vmax 8, amax 4 is a triangle profile (it never reaches 8 m/s): bang-bang takes
+    # 2*sqrt(d/a) = 3.162 s to the target and is within 0.1 m of it sqrt(2*0.1/a) = 0.224 s before,
+    # at 2.939 s; the stepped model gets there on the first 20 ms step after that, the 147th.
+    d, a, near = 10.0, 4.0, 0.1
+    k = Kinematics(limits=Limits(max_speed_xy_m_s=8.0, max_accel_xy_m_s2=a))
     k.pos = [0.0, 0.0, -10.0]
-    t, max_x = 0.0, 0.0
-    while math.dist(k.pos, [10.0, 0.0, -10.0]) > 0.1 and t < 20:
-        k.step(DT, [10.0, 0.0, -10.0])
-        t += DT
+    steps, max_x = 0, 0.0
+    while math.dist(k.pos, [d, 0.0, -10.0]) > near and steps < 20 / DT:
+        k.step(DT, [d, 0.0, -10.0])
+        steps += 1
         max_x = max(max_x, k.pos[0])
-    assert 2.8 < t < 5.0
+    assert steps == math.ceil((2 * math.sqrt(d / a) - math.sqrt(2 * near / a)) / DT)
     for _ in range(200):
         k.step(DT, [10.0, 0.0, -10.0])
         max_x = max(max_x, k.pos[0])
@@ -211,7 +213,8 @@ def test_px4_offboard_loss_falls_back_to_posctl_after_com_of_loss_t():
     s.run(0.2)
     assert s.mode_string() == "POSCTL"
     lost = [e for e in s.events if e[0] == "offboard_lost"]
-    assert len(lost) == 1 and 1.0 < lost[0][1] - t_last <= 1.0 + 2 * DT
+    # the first 20 ms step with the last setpoint more than COM_OF_LOSS_T = 1 s ago (at 1 s it is still recent)
+    assert len(lost) == 1 and lost[0][1] - t_last == pytest.approx(1.0 + DT)
     pos = list(s.v.kin.pos)
     s.run(3.0)  # Position mode with no RC cannot run: PX4 descends where it is (MPC_LAND_SPEED)
     assert math.hypot(pos[0] - s.v.kin.pos[0], pos[1] - s.v.kin.pos[1]) < 0.1
