@@ -119,12 +119,12 @@ class _BytesConn:
     def __init__(self, data: bytes, chunk: int = 263):
         self.mav = mavlink.MAVLink(None)
         self.mav.robust_parsing = True
-        self._chunks = [data[i:i + chunk] for i in range(0, len(data), chunk)]
+        self.chunks = [data[i:i + chunk] for i in range(0, len(data), chunk)]
 
     def recv_msg(self):
         while True:
-            m = self.mav.parse_char(self._chunks.pop(0) if self._chunks else b"")
-            if m is not None or not self._chunks:
+            m = self.mav.parse_char(self.chunks.pop(0) if self.chunks else b"")
+            if m is not None or not self.chunks:
                 return m
 
 
@@ -146,7 +146,7 @@ def test_100k_random_bytes_and_truncated_frames_do_not_crash_or_hang():
     for _ in range(100_000):
         got = link.poll(500)
         msgs += got
-        empty_polls = empty_polls + 1 if not got and not link.conn._chunks else 0
+        empty_polls = empty_polls + 1 if not got and not link.conn.chunks else 0
         if empty_polls >= 3:
             break
     assert time.monotonic() - t0 < 60  # bounded (no hang); not a speed assert

@@ -21,7 +21,7 @@ def test_signed_client_accepted_unsigned_and_wrong_key_ignored():
         enable_signing(good.conn, SECRET)
         try:
             hb = good.wait_heartbeat()
-            assert hb is not None and hb._signed  # the vehicle signs what it sends
+            assert hb is not None and hb.get_signed()  # the vehicle signs what it sends
             assert good.set_mode("GUIDED").result == mavlink.MAV_RESULT_ACCEPTED
             # an unsigned injector on the same link tries to arm: ignored, counted
             for _ in range(5):
@@ -68,7 +68,7 @@ def test_key_from_env_and_never_logged(tmp_path):
             enable_signing(c.conn, derive_secret(env_key.encode()))
             try:
                 hb = c.wait_heartbeat(10)
-                assert hb is not None and hb._signed
+                assert hb is not None and hb.get_signed()
                 ack = c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
                 assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
             finally:

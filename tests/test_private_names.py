@@ -1,7 +1,7 @@
-"""No module reaches into another module's private names: no ``from m import _name`` and no
-``m._name`` on an imported module ``m``, in sim/, companion/ and tests/ (dunder names and a
-module's use of its own names are fine). A leading underscore is the only way a module says
-"not my interface"; this keeps the saying true."""
+"""No module reaches into another module's private names: no ``from m import _name``, no
+``m._name`` on an imported module ``m`` and no ``obj._name`` on another module's object, in sim/,
+companion/ and tests/ (dunder names and a module's use of its own names are fine). A leading
+underscore is how a module says "not my interface"; this keeps the saying true."""
 
 from __future__ import annotations
 
@@ -31,6 +31,10 @@ BEING_REWRITTEN = {
 # drops them: the gradient against finite differences, and the trainer's own evaluation episodes.
 WAITING_FOR_THE_DQN_REWRITE = {("tests/test_fleet_policies.py", "dqn._grads"),
                                ("tests/test_fleet_residual.py", "dqn._episodes")}
+# TODO: the companion's own modules that call the Companion's (runner.py) private methods; the
+# pilot/controller reshaping gives them an interface.
+WAITING_FOR_THE_COMPANION_RESHAPE = {("companion/autopilot_params.py", "comp._send_ap"),
+                                     ("companion/episode_resume.py", "comp._send_ep_start")}
 # Private by name only: documented parts of the standard library's interface.
 STDLIB_INTERFACE = {"os._exit", "sys._getframe"}
 
@@ -74,6 +78,19 @@ def _module_at(module: str, rest: str) -> str | None:
     return obj.__name__ if inspect.ismodule(obj) else None
 
 
+ALLOWED_ON_OBJECTS = WAITING_FOR_THE_DQN_REWRITE | WAITING_FOR_THE_COMPANION_RESHAPE
+
+
+def _own(value: ast.expr, classes: set[str]) -> bool:
+    """``value`` is the object itself (self, cls, super()) or a class of this module (its instances'
+    private attributes are this module's own; this scan knows an instance by its constructor call)."""
+    if isinstance(value, ast.Name):
+        return value.id in ("self", "cls") or value.id in classes
+    if isinstance(value, ast.Call) and isinstance(value.func, ast.Name):
+        return value.func.id in ("super", *classes)
+    return False
+
+
 def _absolute(node: ast.ImportFrom, here: str, is_package: bool) -> str:
     if not node.level:
         return node.module or ""
@@ -112,10 +129,13 @@ def violations(text: str, rel: str) -> list[str]:
                     out.append(f"{rel}:{node.lineno}: from {source} import {a.name}")
                 elif a.name != "*" and _is_module(f"{source}.{a.name}"):
                     modules[a.asname or a.name] = f"{source}.{a.name}"
+    classes = {n.name for n in ast.walk(tree) if isinstance(n, ast.ClassDef)}
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and _private(node.attr):
             dotted = _dotted(node.value)
             if dotted is None or dotted.split(".")[0] not in modules:
+                if not _own(node.value, classes) and (rel, ast.unparse(node)) not in ALLOWED_ON_OBJECTS:
+                    out.append(f"{rel}:{node.lineno}: {ast.unparse(node)} (an object's)")
                 continue
             head, _, rest = dotted.partition(".")
             target = _module_at(modules[head], rest)
@@ -136,13 +156,15 @@ def test_no_module_uses_another_modules_private_names():
     assert not found, "private names used across modules:\n" + "\n".join(found)
 
 
-def test_the_scan_sees_both_kinds():
-    """The scan flags an import of a private name and an attribute on an imported module, and
-    leaves dunders, own names and attributes of objects alone."""
+def test_the_scan_sees_each_kind():
+    """The scan flags an import of a private name, one on an imported module and one on another
+    object, and leaves dunders and a module's own objects alone."""
     probe = ("import json\nimport sim.cli as cli\nfrom companion.core.mission import _x\n"
              "from sim.model import fleet_reference as ref\nfrom private_names_probe_other import __doc__\n"
-             "a = json._default_decoder\nb = cli.__name__\nc = object()._y\nd = cli._z\n"
-             "e = ref.network_policy._obs_cells\n")
+             "class Mine:\n    def f(self):\n        return self._a, Mine()._b, super()._c\n"
+             "a = json._default_decoder\nb = cli.__name__\nd = cli._z\ne = ref.network_policy._obs_cells\n"
+             "f = some_object._y\n")
     found = violations(probe, "tests/probe.py")
     assert [f.split(": ", 1)[1] for f in found] == ["from companion.core.mission import _x", "json._default_decoder",
-                                                    "cli._z", "ref.network_policy._obs_cells"]
+                                                    "cli._z", "ref.network_policy._obs_cells",
+                                                    "some_object._y (an object's)"]

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _stop)
-    emu._say(f"{mission.n_ruavs} rUAVs (system ids {list(mission.deployment.ruav_system_ids)}), batteries "
+    emu.say(f"{mission.n_ruavs} rUAVs (system ids {list(mission.deployment.ruav_system_ids)}), batteries "
              f"{[round(x, 3) for x in batteries]} Wh, signing {'on' if key is not None else 'off'}")
     interrupted = False
     try:

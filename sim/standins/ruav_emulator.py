@@ -311,7 +311,7 @@ class RuavEmulator:
 
     # -- logging
 
-    def _say(self, text: str) -> None:
+    def say(self, text: str) -> None:
         self._print(text)
 
     def _prefix(self) -> str:
@@ -320,7 +320,7 @@ class RuavEmulator:
     def _event(self, kind: str, **data) -> None:
         ev = {"t_vehicle_s": self.vehicle_s, "event": kind, **data}
         self.events.append(ev)
-        self._say(f"{kind} {json.dumps(data, sort_keys=True)}")
+        self.say(f"{kind} {json.dumps(data, sort_keys=True)}")
 
     # -- vehicle link
 
@@ -513,7 +513,7 @@ class RuavEmulator:
     def _error(self, text: str) -> None:
         self.counters.errors += 1
         if self.counters.errors <= 5:
-            self._say(text)
+            self.say(text)
 
     def _dispatch(self, handler, msg) -> None:
         try:
@@ -570,7 +570,7 @@ class RuavEmulator:
             try:
                 c.close()
             except OSError as e:
-                self._say(f"closing a link: {e}")
+                self.say(f"closing a link: {e}")
 
 
 VEHICLE_MSG_IDS = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
