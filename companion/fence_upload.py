@@ -188,7 +188,7 @@ class _Talk:
         return autopilot_params.decode(flavour, m.param_value, m.param_type)
 
 
-def _talk(ex, mission) -> _Talk:
+def talk_for(ex, mission) -> _Talk:
     f = mission.failsafe
     return _Talk(ex, ex.target, f.command_timeout_s, f.command_retries)
 
@@ -224,7 +224,7 @@ def install(ex, mission, flavour: str, ekf_origin: grid.GlobalOrigin | None = No
         return FenceResult(True, "the mission has no fence section: no autopilot fence")
     if mission.deployment.origin is None and ekf_origin is None:
         return FenceResult(False, "a local mission's fence needs the EKF origin (GPS_GLOBAL_ORIGIN)")
-    talk = _talk(ex, mission)
+    talk = talk_for(ex, mission)
     wanted = fence_params(mission, flavour)
     items = polygon_items(mission, flavour, ekf_origin)
     if vehicle_latlon is not None and not inside_fence(items, *vehicle_latlon):
@@ -254,7 +254,7 @@ def after_flight(ex, mission, flavour: str, saved: Saved | None) -> FenceResult:
         return FenceResult(True, "fence kept")
     if saved is None:
         return FenceResult(False, "nothing saved before the flight to restore")
-    talk = _talk(ex, mission)
+    talk = talk_for(ex, mission)
     try:
         for name, (value, ptype) in saved.params.items():
             talk.write_param(flavour, name, value, ptype)

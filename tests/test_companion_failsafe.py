@@ -178,7 +178,9 @@ def test_streams_position_setpoints_at_the_rate(tmp_path):
     r.ap.clear()
     r.advance(2.0)
     sps = setpoints(r.ap)
-    assert 20 <= len(sps) <= 40  # 15 Hz of vehicle time over 2 s, on the 20 Hz position ticks
+    # 15 Hz of vehicle time over 2 s: 30; each 50 ms position tick sends at most one (the 66.7 ms
+    # period is longer), so the stream never bunches up
+    assert len(sps) == 30
     sp = sps[-1]
     assert sp.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and sp.type_mask == 3576
     assert (sp.x, sp.y, sp.z) == pytest.approx(r.c.table.setpoints[4])

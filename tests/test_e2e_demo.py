@@ -6,10 +6,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from polling import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,18 +44,22 @@ def test_interrupted_demo_leaves_no_process_behind(tmp_path, sig):
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     kids: list[int] = []
+    comp_log = tmp_path / "companion" / "flight_log.jsonl"
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and len(kids) < 3:
-            kids = children_of(proc.pid)
-            time.sleep(0.2)
+        def three_children() -> list[int]:
+            found = children_of(proc.pid)
+            return found if len(found) >= 3 else []
+
+        kids = wait_until(three_children, 60.0, "the demo's three child processes", 0.2)
         assert len(kids) == 3, "the demo should run three child processes"
-        time.sleep(2.0)  # let them get going (links open, takeoff)
+        # under way: links open, the companion has taken off
+        wait_until(lambda: comp_log.exists() and '"event":"takeoff"' in comp_log.read_text(), 60.0,
+                   "the companion to log its takeoff", 0.05)
         os.kill(proc.pid, sig)  # only the demo: the children are in their own process groups
         proc.wait(20)
         assert proc.returncode != 0
-        time.sleep(0.2)
-        assert [k for k in kids if alive(k)] == []
+        # it stopped its children before it returned: gone, or zombies until init reaps them
+        wait_until(lambda: not [k for k in kids if alive(k)], 5.0, "the demo's children to be gone")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -81,7 +85,7 @@ def test_policy_for_another_mission_is_refused_before_anything_starts(tmp_path):
 def test_events_are_merged_sorted_and_routine_mock_lines_dropped(tmp_path):
     import json
 
-    from sim.e2e.demo import _events
+    from sim.e2e.demo import merged_events
 
     comp = tmp_path / "companion"
     comp.mkdir()
@@ -98,7 +102,7 @@ def test_events_are_merged_sorted_and_routine_mock_lines_dropped(tmp_path):
         {"t": 40.0, "event": "bad_input_summary", "counts": {"x": 2}},
     ]) + "\n")
     emu = {"events": [{"event": "ruav_left", "t_vehicle_s": 300.0}, {"event": "position_rate", "t_vehicle_s": 1.0}]}
-    ev = _events(comp, {}, mock, emu)
+    ev = merged_events(comp, {}, mock, emu)
     assert [(e["source"], e["event"]) for e in ev] == [
         ("mock", "bad_input_summary"), ("mock", "fault_blackout_start"), ("companion", "failsafe_heartbeat_lost"),
         ("companion", "failsafe_cleared"), ("ruavs", "ruav_left")]
@@ -157,13 +161,13 @@ def test_a_fault_demo_says_when_its_blackout_is_too_short_for_the_failsafe_at_th
     """Free-running, a blackout has no vehicle clock: the companion sees it after the heartbeat
     timeout (1.5 s) of wall time, so a 3 s one only at speed-ups up to 2."""
     from companion.core.mission import load_mission
-    from sim.e2e.demo import DemoOptions, _warn_if_blackout_hidden
+    from sim.e2e.demo import DemoOptions, warn_if_blackout_hidden
 
     m = load_mission(ROOT / "mission_configs" / "scenario-1.yaml")
     said: list[str] = []
-    _warn_if_blackout_hidden(DemoOptions(faults="blackout=600:3", lockstep=False), m, 10.0, said.append)
+    warn_if_blackout_hidden(DemoOptions(faults="blackout=600:3", lockstep=False), m, 10.0, said.append)
     assert len(said) == 1 and "the 3 s one passes without a failsafe" in said[0] and "15 vehicle s" in said[0]
     for opt, speedup in ((DemoOptions(faults="blackout=600:3", lockstep=False), 1.9),
                          (DemoOptions(faults="loss=0.1", lockstep=False), 100.0)):
-        _warn_if_blackout_hidden(opt, m, speedup, said.append)
+        warn_if_blackout_hidden(opt, m, speedup, said.append)
     assert len(said) == 1  # the failsafe can be seen there: no note

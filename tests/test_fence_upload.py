@@ -92,7 +92,7 @@ def test_after_flight(after, items_left):
     site = FIELD.replace(section="failsafe", geofence_margin_m=50.0)
     triangle = fence_upload.polygon_items(site, "ardupilot")[:3]
     triangle = [dataclasses.replace(t, param1=3.0) for t in triangle]
-    fence_upload._talk(ex, FIELD).upload(triangle)
+    fence_upload.talk_for(ex, FIELD).upload(triangle)
     v.params.set("FENCE_ACTION", 2)
     mission = FIELD.replace(fence=Fence(after_flight=after))
     res = fence_upload.install(ex, mission, "ardupilot")
@@ -115,12 +115,12 @@ def test_refused_fence_fails_with_the_autopilots_reason(monkeypatch):
 
 def test_read_back_mismatch_fails(monkeypatch):
     v = _vehicle("ardupilot")
-    real = MockVehicle._set_fence
+    real = MockVehicle.set_fence
 
     def shifted(self, items, now_s):  # an autopilot that stores every vertex 1e-7 degrees off
         real(self, [dataclasses.replace(i, lat_e7=i.lat_e7 + 1) for i in items], now_s)
 
-    monkeypatch.setattr(MockVehicle, "_set_fence", shifted)
+    monkeypatch.setattr(MockVehicle, "set_fence", shifted)
     res = fence_upload.install(_exchange(v), FIELD, "ardupilot")
     assert not res.ok and "reads back" in res.reason
     assert _p(v, "FENCE_ENABLE") == 0

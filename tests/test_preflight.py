@@ -11,9 +11,14 @@ import subprocess
 import pytest
 import yaml
 
-from tests.test_companion_mock import ROOT, Flight, _tuav
+from sim.e2e.demo import tuav_argv
+from tests.test_companion_mock import ROOT, Flight
 
 pytestmark = pytest.mark.timeout(240)
+
+
+def _tuav(*args) -> list[str]:
+    return tuav_argv(*map(str, args))
 
 FIELD = ROOT / "mission_configs" / "scenario-1-field.yaml"
 SCENARIO_1 = ROOT / "mission_configs" / "scenario-1.yaml"

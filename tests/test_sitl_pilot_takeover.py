@@ -18,7 +18,7 @@ import pytest
 
 from companion import autopilot as ap
 from companion.mavlink import mavlink
-from sim.e2e.demo import _read_jsonl
+from sim.e2e.demo import read_jsonl
 from sim.e2e.sitl_fault_runs import SitlFlight, wait_until
 from sim.standins.sitl import Sitl
 from tests.sitl_support import require_sitl
@@ -73,7 +73,7 @@ def test_pilot_switch_to_position_during_a_stream_pause_leaves_the_companion_pas
             comp = flight.companion("c1")
             log = tmp_path / "c1" / "flight_log.jsonl"
             assert wait_until(lambda: any(r.get("type") == "decision" and r.get("k", -1) >= 2
-                                          for r in _read_jsonl(log)), 150.0), "\n".join(comp.lines[-30:])
+                                          for r in read_jsonl(log)), 150.0), "\n".join(comp.lines[-30:])
             pilot = Pilot(sitl)
             assert pilot.mode() is not None, "no HEARTBEAT on the pilot's link"
             pilot.thread.start()
@@ -88,10 +88,10 @@ def test_pilot_switch_to_position_during_a_stream_pause_leaves_the_companion_pas
                 comp.proc.send_signal(signal.SIGCONT)
 
             def reaction():
-                kinds = [r.get("event") for r in _read_jsonl(log)]
+                kinds = [r.get("event") for r in read_jsonl(log)]
                 return next((k for k in kinds if k in ("pilot_override", "failsafe_mode_lost")), None)
-            assert wait_until(reaction, 20.0) == "pilot_override", [r.get("event") for r in _read_jsonl(log)]
-            events = [r for r in _read_jsonl(log) if r.get("type") == "event"]
+            assert wait_until(reaction, 20.0) == "pilot_override", [r.get("event") for r in read_jsonl(log)]
+            events = [r for r in read_jsonl(log) if r.get("type") == "event"]
             override = next(e for e in events if e["event"] == "pilot_override")
             # the reason says the switch came within a pause (or gap) of our stream: the case the old
             # rule read as PX4's fallback

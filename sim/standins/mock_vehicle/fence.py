@@ -208,7 +208,7 @@ class FenceMixin:
         if mtype != FENCE:
             return [self._mission_ack(msg, mavlink.MAV_MISSION_UNSUPPORTED, mtype)]
         if msg.count == 0:
-            self._set_fence([], now_s)
+            self.set_fence([], now_s)
             return [self._mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED)]
         if msg.count > MAX_FENCE_ITEMS:
             return [self._mission_ack(msg, mavlink.MAV_MISSION_NO_SPACE)]
@@ -237,7 +237,7 @@ class FenceMixin:
         self._upload = None
         result = self._validate(up["items"])
         if result == mavlink.MAV_MISSION_ACCEPTED:
-            self._set_fence(up["items"], now_s)
+            self.set_fence(up["items"], now_s)
         else:
             self.events("fence_refused", now_s, result=mavlink.enums["MAV_MISSION_RESULT"][result].name)
         return [self._mission_ack(msg, result)]
@@ -264,7 +264,7 @@ class FenceMixin:
             i += n
         return mavlink.MAV_MISSION_ACCEPTED
 
-    def _set_fence(self, items: list[FenceItem], now_s: float) -> None:
+    def set_fence(self, items: list[FenceItem], now_s: float) -> None:
         self.fence_items = list(items)
         self.events("fence_stored", now_s, items=len(items))
 
@@ -290,10 +290,10 @@ class FenceMixin:
             return []
         mtype = getattr(msg, "mission_type", 0)
         if mtype in (FENCE, mavlink.MAV_MISSION_TYPE_ALL):
-            self._set_fence([], now_s)
+            self.set_fence([], now_s)
         return [self._mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED, mtype)]
 
-    _fence_handlers: ClassVar[dict[str, Callable]] = {
+    fence_handlers: ClassVar[dict[str, Callable]] = {
         "MISSION_COUNT": _on_mission_count,
         "MISSION_ITEM_INT": _on_mission_item_int,
         "MISSION_REQUEST_LIST": _on_mission_request_list,

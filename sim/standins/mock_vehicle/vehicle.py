@@ -651,7 +651,7 @@ class MockVehicle(TelemetryMixin, FenceMixin):
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
         "TIMESYNC": _on_timesync,
-        **FenceMixin._fence_handlers,  # the mission protocol (the fence; other mission types are empty)
+        **FenceMixin.fence_handlers,  # the mission protocol (the fence; other mission types are empty)
     }
 
 
