@@ -135,11 +135,11 @@ def most_battery_first_moves(rows: int, cols: int, next_cell: np.ndarray, n_char
         for a in range(grid.N_ACTIONS):
             nc = next_cell[cur[:, j], a]
             ok = nc >= 0
-            for o in range(k):
+            for o in range(k):  # move_left's rule, on the batch
                 if o < j:
-                    ok &= (new[:, o] != nc) & ~((nc == cur[:, o]) & (new[:, o] == cur[:, j]))
+                    ok &= ~moves_clash(cur[:, o], new[:, o], cur[:, j], nc)
                 if o > j:
-                    ok &= cur[:, o] != nc
+                    ok &= ~moves_clash(cur[:, o], cur[:, o], cur[:, j], nc)
             d = dist_key(np.where(ok, nc, 0), tgt)
             better = ok & active & (d < best_d)
             best_d = np.where(better, d, best_d)
@@ -200,28 +200,82 @@ class NetworkPolicy:
 
 
 def choose_joint(values: np.ndarray, charger_cells, dropped, next_cell: np.ndarray) -> list[int]:
-    """Per charger in index order: the best allowed move of its head (ties: hover, then the lowest index)."""
+    """Per charger in index order: the best move of its head that ``move_left`` allows it (ties: hover, then
+    the lowest index); a charger that dropped out hovers."""
     k = len(charger_cells)
     cur = [int(c) for c in charger_cells]
-    new: list[int] = []
+    new = list(cur)
     acts: list[int] = []
+    masked = np.empty((1, grid.N_ACTIONS))
     for j in range(k):
-        if dropped[j]:
-            acts.append(grid.HOVER)
-            new.append(cur[j])
-            continue
-        allowed = np.zeros(grid.N_ACTIONS, dtype=bool)
-        for a in range(grid.N_ACTIONS):
-            nc = int(next_cell[cur[j], a])
-            if nc < 0 or nc in new or any(nc == cur[o] for o in range(j + 1, k)):
-                continue
-            if any(nc == cur[o] and new[o] == cur[j] for o in range(j)):
-                continue
-            allowed[a] = True
-        a = grid.greedy_action(values[j], allowed.astype(np.int8))
+        a = grid.HOVER
+        if not dropped[j]:
+            for b in range(grid.N_ACTIONS):
+                masked[0, b] = values[j][b] if move_left(cur, new, j, int(next_cell[cur[j], b])) else -np.inf
+            a = greedy_in_row(masked, 0, grid.N_ACTIONS, grid.HOVER)
         acts.append(a)
-        new.append(int(next_cell[cur[j], a]))
+        new[j] = int(next_cell[cur[j], a])
     return acts
+
+
+# ---------------------------------------------------------------- the rules, written once
+#
+# docs/model.md, "Fleets": the joint-move rule and the greedy choice. Plain loops, comparisons and
+# indexing only, so that the offline engine compiles these very functions with numba
+# (sim/engine/kernels.py) while the companion runs them as they are; ``moves_clash`` also works
+# elementwise on arrays (``most_battery_first_moves``).
+
+
+def moves_clash(cur_a, new_a, cur_b, new_b):
+    """Two chargers' moves ``cur_a -> new_a`` and ``cur_b -> new_b`` clash: the same new cell, or a swap."""
+    return (new_a == new_b) | ((new_a == cur_b) & (new_b == cur_a))
+
+
+def joint_move_ok(cur, new):
+    """The joint-move rule: every charger's new cell on the grid (-1: off it) and no two moves clashing."""
+    k = len(cur)
+    for i in range(k):
+        if new[i] < 0:
+            return False
+        for j in range(i + 1, k):
+            if moves_clash(cur[i], new[i], cur[j], new[j]):
+                return False
+    return True
+
+
+def move_left(cur, new, j, nc):
+    """The stricter rule of chargers that choose one by one in index order: may charger ``j`` move to cell
+    ``nc`` when chargers ``0..j-1`` have chosen ``new[:j]`` and the later ones still stand on ``cur``? The
+    later ones are taken to hover, so whatever they then choose by this rule, the joint move is
+    available (``joint_move_ok``)."""
+    if nc < 0:
+        return False
+    for o in range(len(cur)):
+        if o < j and moves_clash(cur[o], new[o], cur[j], nc):
+            return False
+        if o > j and moves_clash(cur[o], cur[o], cur[j], nc):
+            return False
+    return True
+
+
+def max_in_row(values, r, n):
+    """The largest of ``values[r, :n]``."""
+    best = values[r, 0]
+    for a in range(1, n):
+        best = max(best, values[r, a])
+    return best
+
+
+def greedy_in_row(values, r, n, hover):
+    """The greedy choice: the argmax of ``values[r, :n]``, where -inf marks what is unavailable; ties go to
+    ``hover`` when it is among the best, else to the lowest index (``hover`` for an all -inf row)."""
+    best = max_in_row(values, r, n)
+    if values[r, hover] == best:  # hover is -inf (never best) where it is unavailable
+        return hover
+    for a in range(n):
+        if values[r, a] == best:
+            return a
+    return hover
 
 
 def weights_sha256(weights) -> str:

@@ -163,13 +163,14 @@ def parallel_env(mission: str | Mission, render_mode: str | None = None):
             s = self._state
             drop = ref.dropped(self.fa, s)
             masks = np.zeros((self.fa.n_chargers, grid.N_ACTIONS), dtype=np.int8)
+            cur = [int(c) for c in s.charger_cells]
             for j in range(self.fa.n_chargers):
                 for a in range(grid.N_ACTIONS):
-                    nc = int(self.fa.next_cell[s.charger_cells[j], a])
                     if drop[j] and a != grid.HOVER:
                         continue
-                    others = [int(s.charger_cells[o]) for o in range(self.fa.n_chargers) if o != j]
-                    if nc >= 0 and nc not in others:
+                    # the joint-move rule's stricter variant with everyone else hovering: onto the grid,
+                    # into no other charger's current cell
+                    if network_policy.move_left(cur, cur, j, int(self.fa.next_cell[cur[j], a])):
                         masks[j, a] = 1
             return masks
 
@@ -194,18 +195,19 @@ def parallel_env(mission: str | Mission, render_mode: str | None = None):
             masks = self._masks()
             s = self._state
             chosen = []
-            taken: list[int] = []
+            cur = [int(c) for c in s.charger_cells]
+            new = list(cur)
             for j, agent in enumerate(self.possible_agents):
                 a = int(actions[agent])
                 if not 0 <= a < grid.N_ACTIONS:
                     raise ValueError(f"{agent}: action {actions[agent]!r} is outside Discrete(9)")
                 if not masks[j, a]:  # (D) a masked-out move is not taken: the charger hovers
                     a = grid.HOVER
-                nc = int(self.fa.next_cell[s.charger_cells[j], a])
-                if nc in taken:  # (D) an earlier charger took that free cell this step: hover
-                    a, nc = grid.HOVER, int(s.charger_cells[j])
+                nc = int(self.fa.next_cell[cur[j], a])
+                if not network_policy.move_left(cur, new, j, nc):  # (D) an earlier charger took that free cell
+                    a, nc = grid.HOVER, cur[j]
                 chosen.append(a)
-                taken.append(nc)
+                new[j] = nc
             r = ref.step(self.fa, s, ref.joint_action(chosen))
             obs = ref.observation(self.fa, s)
             done = r.done

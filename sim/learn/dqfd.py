@@ -83,23 +83,16 @@ def demonstrations(fa: ModelArrays, mission, rng: np.random.Generator, count: in
     out_action = np.full(count * (t_max + 1), -1, dtype=np.int64)
     out_reward = np.zeros(count * (t_max + 1))
     out_done = np.ones(count * (t_max + 1), dtype=bool)
-    rcc = np.empty((t_max, k), dtype=np.int64)
-    rrc = np.empty((t_max, n), dtype=np.int64)
-    rb = np.empty((t_max, n))
-    rh = np.empty(t_max)
-    rr = np.empty(t_max)
-    ra = np.empty(t_max, dtype=np.int64)
-    robs = np.empty((t_max + 1, n_obs))
+    rec = fe.recording(t_max, k, n, n_obs)
+    pol = fe.policy_args(kind)
     ft = np.empty(n)
     no_rng = np.random.default_rng(0)  # the claim-rule baselines draw nothing
     row = 0
     for e in range(count):
-        steps, _ = fe.run_episode(kind, np.zeros((1, 1)), battery[e], cells[e], keys[e], no_rng,
-                                  np.empty(1, dtype=np.int64), W, ft, True, rcc, rrc, rb, rh, rr, ra, False, 0.0,
-                                  np.empty(1), 0.0, np.empty((1, 1), dtype=np.int64), *fe.NO_NET, robs)
-        out_obs[row:row + steps + 1] = robs[:steps + 1]
-        out_action[row:row + steps] = ra[:steps]
-        out_reward[row:row + steps] = rr[:steps]
+        steps, _ = fe.run_episode(pol, battery[e], cells[e], keys[e], no_rng, W, fe.no_learning(), rec, ft)
+        out_obs[row:row + steps + 1] = rec.obs[:steps + 1]
+        out_action[row:row + steps] = rec.action[:steps]
+        out_reward[row:row + steps] = rec.reward[:steps]
         out_done[row:row + steps] = False
         out_done[row + steps - 1] = True
         row += steps + 1

@@ -21,29 +21,21 @@ from sim.model.reference import ModelArrays, model_arrays
 
 
 def record_episode(fa: ModelArrays, kind: int, q: np.ndarray, battery_wh, charger_cells, key: int,
-                   rng: np.random.Generator, actions=None, net=engine.NO_NET) -> dict[str, np.ndarray]:
+                   rng: np.random.Generator, actions=None, net=None) -> dict[str, np.ndarray]:
     """Run one episode with recording; per step: charger cells, rUAV cells, batteries, harvest, reward,
     joint action; ``flying_time_min`` [n] and ``steps``. KIND_ACTIONS replays ``actions`` (joint)."""
     t_max = fa.max_steps() if actions is None else len(actions)
-    acts = np.ascontiguousarray(np.zeros(1) if actions is None else actions, dtype=np.int64)
-    ccell = np.empty((t_max, fa.n_chargers), dtype=np.int64)
-    rcell = np.empty((t_max, fa.n_ruavs), dtype=np.int64)
-    battery = np.empty((t_max, fa.n_ruavs))
-    harvest = np.empty(t_max)
-    reward = np.empty(t_max)
-    joint = np.empty(t_max, dtype=np.int64)
+    rec = engine.recording(t_max, fa.n_chargers, fa.n_ruavs)
     ft = np.empty(fa.n_ruavs)
-    steps, total = engine.run_episode(kind, np.ascontiguousarray(q, dtype=np.float64),
-                                  np.ascontiguousarray(battery_wh, dtype=np.float64),
-                                  np.ascontiguousarray(charger_cells, dtype=np.int64), np.uint64(key), rng, acts,
-                                  engine.kernel_args(fa), ft, True, ccell, rcell, battery, harvest, reward, joint,
-                                  False, 0.0, np.zeros(1), 0.0, np.zeros((1, 1), dtype=np.int64),
-                                  *net, np.zeros((1, 1)))
+    steps, total = engine.run_episode(engine.policy_args(kind, q, actions, net),
+                                      np.ascontiguousarray(battery_wh, dtype=np.float64),
+                                      np.ascontiguousarray(charger_cells, dtype=np.int64), np.uint64(key), rng,
+                                      engine.kernel_args(fa), engine.no_learning(), rec, ft)
     if steps < 0:
         k = -steps - 1
-        raise ValueError(f"joint action {acts[k]} at step {k} is unavailable")
-    return {"charger_cells": ccell[:steps], "ruav_cells": rcell[:steps], "battery_wh": battery[:steps],
-            "harvested_wh": harvest[:steps], "reward": reward[:steps], "joint_action": joint[:steps],
+        raise ValueError(f"joint action {actions[k]} at step {k} is unavailable")
+    return {"charger_cells": rec.ccell[:steps], "ruav_cells": rec.rcell[:steps], "battery_wh": rec.battery[:steps],
+            "harvested_wh": rec.harvest[:steps], "reward": rec.reward[:steps], "joint_action": rec.action[:steps],
             "flying_time_min": ft / 60.0, "steps": steps, "harvested_wh_total": total}
 
 

@@ -73,8 +73,8 @@ def split_action(ja: int, k: int) -> list[int]:
 
 
 def available_moves(fa: ModelArrays, cur, drop) -> np.ndarray:
-    """bool [9^K]: the available joint moves (docs/model.md, "Fleets": on the grid, no shared cell, no swap; a dropped
-    charger only hovers)."""
+    """bool [9^K]: the available joint moves (docs/model.md, "Fleets": on the grid, no shared cell, no swap, as
+    ``companion.core.network_policy.joint_move_ok`` says; a dropped charger only hovers)."""
     k = fa.n_chargers
     ok = np.zeros(fa.n_joint_actions, dtype=bool)
     for ja in range(fa.n_joint_actions):
@@ -82,11 +82,7 @@ def available_moves(fa: ModelArrays, cur, drop) -> np.ndarray:
         if any(drop[j] and acts[j] != grid.HOVER for j in range(k)):
             continue
         new = [int(fa.next_cell[cur[j], acts[j]]) for j in range(k)]
-        if min(new) < 0 or len(set(new)) < k:
-            continue
-        if any(new[i] == cur[j] and new[j] == cur[i] for i in range(k) for j in range(i + 1, k)):
-            continue
-        ok[ja] = True
+        ok[ja] = network_policy.joint_move_ok([int(c) for c in cur], new)
     return ok
 
 
