@@ -7,8 +7,10 @@ move gets ``bonus`` added to its value (a residual policy: with a zero last laye
 most-battery-first exactly). The joint move is chosen charger by charger in index order:
 each takes its head's best move among those the joint-move rule leaves it (on the grid, not an
 earlier charger's new cell, not a later charger's current cell, no swap with an earlier charger;
-a charger that dropped out hovers); ties go to hover, then to the lowest action index. This module
-needs numpy alone: the companion runs it, and the offline engine's compiled twin is tested against it.
+a charger that dropped out hovers: ``move_left``); ties go to hover, then to the lowest action index
+(``greedy_in_row``). This module needs numpy alone. It is also the one home of the fleet's rules (the
+joint-move rule and the greedy choice, at the end): the offline engine compiles those functions as
+they are, and its network pass is tested against this one.
 
 File: arrays ``w0, b0, w1, b1, ...`` (float64) and ``meta`` (a JSON string: format, version, mission
 fingerprint, architecture, sha256 of the weights, training). Loaded with ``allow_pickle=False`` and

@@ -6,10 +6,11 @@ tuple ``EngineArgs``), two loops over the same rules:
 - ``run_episode`` steps any mission: K chargers under the joint-move rule, moving rUAVs, chargers
   that drop out, every policy (greedy over a joint table, random, static, lowest-/most-battery-first,
   tour, a replayed action sequence, a network), with recording and joint tabular Q-learning;
-  ``evaluate_kernel``, ``train_kernel`` and ``collect_kernel`` run it over many episodes. It is a loop
-  over one function per concern: the policy's choice (``_choose``), the step (``_move_ruavs``,
-  ``_energy``), the learning update (``_learn``) and the recording (``_record``). Its plain-Python twin
-  is ``sim.model.fleet_reference`` (tests/test_fleet_engine.py).
+  ``evaluate_kernel``, ``train_kernel`` and ``collect_kernel`` run it over many episodes. Its loop reads
+  as the step: the policy's choice (one function per policy: ``_random_move``, ``_claim_targets`` and
+  ``_towards_targets``, ``_network_choice``, ...), the step (``_move_ruavs``, ``_energy``), the learning
+  update (``_learn``) and the recording (``_record``). Its plain-Python twin is
+  ``sim.model.fleet_reference`` (tests/test_fleet_engine.py).
 - the one-charger fast path, for a charger over static rUAVs (the paper's missions): ``train_one_kernel``
   and ``evaluate_one_kernel``, which ``sim.learn.qlearning``, ``sim.evaluate.charger``, ``tuav reproduce`` and the
   sweeps run (through ``run_training`` and ``run_evaluation``). It is ``run_episode`` for K = 1 without
@@ -27,9 +28,9 @@ harvest from per-(joint-)cell tables (``paper_tables``) where those are small. T
 (``companion.core.grid.state_index`` defines it; the twins use that).
 
 Named tuples, not structrefs, carry the kernels' arguments (``EngineArgs``, ``Policy``, ``Learning``,
-``Recording``) and an episode's working arrays (``Episode``): numba passes a tuple as a plain struct
-and reads a field by name at no cost (a constant index into it), where a structref is a boxed,
-reference-counted object behind a pointer.
+``Recording``): numba passes a tuple as a plain struct and reads a field by name as a constant index
+into it, where a structref is a boxed, reference-counted object behind a pointer. The hot loop takes
+their arrays into locals first (see the note at ``run_episode``).
 
 Numba's on-disk cache keys a kernel on this file alone: after editing one of the companion's rules
 compiled here, touch this file (or delete its ``__pycache__``) so that the kernels are recompiled.
@@ -338,11 +339,11 @@ def _join(acts):
 
 
 @njit(cache=True, inline="always")
-def _joint_cell(W, cur):
+def _joint_cell(cell_pow, cur):
     """The chargers' joint cell."""
-    jc = cur[0] * W.cell_pow[0]
+    jc = cur[0] * cell_pow[0]
     for j in range(1, cur.shape[0]):
-        jc += cur[j] * W.cell_pow[j]
+        jc += cur[j] * cell_pow[j]
     return jc
 
 
@@ -370,503 +371,109 @@ def tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count):
 
 # ---------------------------------------------------------------- one episode, any mission, any policy
 #
-# ``run_episode`` is a loop over one function per concern, each inlined into it. They take and return
-# arrays and scalars, never the Generator: the draws (``rng.random()``) stay in the loop, since a helper
-# taking it made training five times slower (measured: 6.5 M against 31 M steps/s).
-
-# An episode's working arrays: the state (batteries, levels, cells, drop-outs, the tours' progress)
-# and the scratch of the policies (targets, the observation, the network's layers, masked rows).
-Episode = namedtuple("Episode", [
-    "battery", "live", "lvl", "thr", "rcell", "cur", "new", "acts", "dropped", "u",
-    "target", "claimed", "tour_pos", "dwell_count", "pcell", "prs",
-    "obs", "h_in", "h_out", "vals", "prior", "row", "hover_ok", "hover_ok_count"])
-
-
-@njit(cache=True, inline="always")
-def _new_episode(W, pol, battery0, cells0, n_na):
-    """A fresh episode's arrays (``n_na``: the joint actions); the levels are set by ``_init_levels``."""
-    n = battery0.shape[0]
-    k = cells0.shape[0]
-    widest = 1
-    for li in range(pol.net_sizes.shape[0]):
-        widest = max(widest, pol.net_sizes[li])
-    return Episode(battery0.copy(), np.ones(n, dtype=np.bool_), np.empty(n, dtype=np.int64), np.empty(n),
-                   W.ruav_cells.copy(), cells0.copy(), np.empty(k, dtype=np.int64), np.empty(k, dtype=np.int64),
-                   np.zeros(k, dtype=np.bool_), np.empty(k),
-                   np.empty(k, dtype=np.int64), np.zeros(n, dtype=np.bool_), np.zeros(k, dtype=np.int64),
-                   np.zeros(k, dtype=np.int64), np.empty(k, dtype=np.int64), np.empty(n),
-                   np.zeros(3 * k + 6 * n), np.zeros(widest), np.zeros(widest), np.empty((k, N_ACTIONS)),
-                   np.full(k, HOVER, dtype=np.int64), np.empty((1, n_na)), np.empty((2, n_na), dtype=np.bool_),
-                   np.full(2, -1, dtype=np.int64))
-
-
-@njit(cache=True, inline="always")
-def _prior_bonus(pol):
-    """A network's prior bonus: the one number after its layers (``net_flat``), else 0."""
-    net_len = 0
-    for li in range(1, pol.net_sizes.shape[0]):
-        net_len += pol.net_sizes[li - 1] * pol.net_sizes[li] + pol.net_sizes[li]
-    if pol.kind == KIND_NETWORK and pol.net_params.shape[0] > net_len:
-        return pol.net_params[net_len]
-    return 0.0
-
-
-@njit(cache=True, inline="always")
-def _drops_at(W, t, dropped):
-    """Which chargers have dropped out by step ``t``."""
-    for j in range(dropped.shape[0]):
-        dropped[j] = t >= W.dropout_step[j]
-
-
-# ---- the policy's choice
-
-
-@njit(cache=True, inline="always")
-def _observe(W, t, ep):
-    """The fleet-v2 observation into ``ep.obs`` (``companion.core.network_policy.observation``: docs/model.md
-    "Fleets", then the cells of the coming step: a live path rUAV's next, the rest stay or walk unseen)."""
-    k = ep.cur.shape[0]
-    n = ep.battery.shape[0]
-    cols = W.cols
-    rs = max(1, W.rows - 1)
-    cs = max(1, cols - 1)
-    obs = ep.obs
-    for j in range(k):
-        obs[3 * j] = (ep.cur[j] // cols) / rs
-        obs[3 * j + 1] = (ep.cur[j] % cols) / cs
-        obs[3 * j + 2] = 0.0 if ep.dropped[j] else 1.0
-    for i in range(n):
-        live = ep.live[i]
-        rc = ep.rcell[i]
-        obs[3 * k + 4 * i] = ep.battery[i] / W.capacity_wh if live else 0.0
-        obs[3 * k + 4 * i + 1] = 1.0 if live else 0.0
-        obs[3 * k + 4 * i + 2] = (rc // cols) / rs
-        obs[3 * k + 4 * i + 3] = (rc % cols) / cs
-        nc = rc
-        if live and W.mob_kind[i] == MOB_PATH:
-            nc = W.path[i, (t // W.every[i]) % W.path_len[i]]
-        obs[3 * k + 4 * n + 2 * i] = (nc // cols) / rs
-        obs[3 * k + 4 * n + 2 * i + 1] = (nc % cols) / cs
-
-
-@njit(cache=True, inline="always")
-def _random_move(W, ep):
-    """One try of the random policy from the draws ``ep.u`` (one per live charger): each live charger
-    uniform over its on-grid moves; True if the joint move is available (else the caller draws again:
-    rejection keeps it uniform over the available joint moves)."""
-    for j in range(ep.cur.shape[0]):
-        c = ep.cur[j]
-        ep.acts[j] = HOVER if ep.dropped[j] else W.avail[c, _pick(ep.u[j], W.n_avail[c])]
-        ep.new[j] = W.next_cell[c, ep.acts[j]]
-    return _joint_move_ok(ep.cur, ep.new)
-
-
-@njit(cache=True, inline="always")
-def _hover_mask(W, t, ep, row, na):
-    """``ep.hover_ok[row]``: the joint actions in which every charger dropped out by step ``t`` hovers,
-    built again only when the number dropped out changes (drop-outs are for good)."""
-    count = 0
-    for j in range(ep.cur.shape[0]):
-        if t >= W.dropout_step[j]:
-            count += 1
-    if count == ep.hover_ok_count[row]:
-        return
-    ep.hover_ok_count[row] = count
-    for a in range(na):
-        x = a
-        ok = True
-        for j in range(ep.cur.shape[0] - 1, -1, -1):
-            if t >= W.dropout_step[j] and x % N_ACTIONS != HOVER:
-                ok = False
-            x //= N_ACTIONS
-        ep.hover_ok[row, a] = ok
-
-
-@njit(cache=True, inline="always")
-def _masked_row(q, s, ep, row, na):
-    """Row ``s`` of ``q`` with -inf where ``ep.hover_ok[row]`` is False, into ``ep.row[0]``."""
-    for a in range(na):
-        ep.row[0, a] = q[s, a] if ep.hover_ok[row, a] else -np.inf
-
-
-@njit(cache=True, inline="always")
-def _table_move(W, q, s, t, any_dropped, ep, na, hover_ja):
-    """Greedy over the masked joint table (the masked row holds the joint-move rule); a charger that
-    dropped out hovers."""
-    if not any_dropped:
-        ja = _greedy(q, s, na, hover_ja)
-    else:
-        _hover_mask(W, t, ep, 0, na)
-        _masked_row(q, s, ep, 0, na)
-        ja = _greedy(ep.row, 0, na, hover_ja)
-    _split(ja, ep.acts)
-    for j in range(ep.cur.shape[0]):
-        ep.new[j] = W.next_cell[ep.cur[j], ep.acts[j]]
-
-
-REPLAY_OK, REPLAY_END, REPLAY_BAD = 0, 1, 2
-
-
-@njit(cache=True, inline="always")
-def _replay_move(W, actions, t, ep, na):
-    """Joint action ``actions[t]``: REPLAY_OK, REPLAY_END after the last, REPLAY_BAD if unavailable."""
-    if t >= actions.shape[0]:
-        return REPLAY_END
-    ja = actions[t]
-    if ja < 0 or ja >= na:
-        return REPLAY_BAD
-    _split(ja, ep.acts)
-    ok = True
-    for j in range(ep.cur.shape[0]):
-        if ep.dropped[j] and ep.acts[j] != HOVER:
-            ok = False
-        ep.new[j] = W.next_cell[ep.cur[j], ep.acts[j]]
-    return REPLAY_OK if ok and _joint_move_ok(ep.cur, ep.new) else REPLAY_BAD
-
-
-@njit(cache=True, inline="always")
-def _claim_targets(ep, most):
-    """Lowest-/most-battery-first: each live charger in index order claims the live unclaimed rUAV of
-    least (most) battery, lowest index on ties; ``ep.target`` its cell, -1 for none."""
-    n = ep.battery.shape[0]
-    for i in range(n):
-        ep.claimed[i] = False
-    for j in range(ep.cur.shape[0]):
-        ep.target[j] = -1
-        if ep.dropped[j]:
-            continue
-        ti = -1
-        best_b = 0.0
-        for i in range(n):
-            b = ep.battery[i]
-            better = ti < 0 or (most and b > best_b) or (not most and b < best_b)
-            if ep.live[i] and not ep.claimed[i] and better:
-                best_b = b
-                ti = i
-        if ti >= 0:
-            ep.claimed[ti] = True
-            ep.target[j] = ep.rcell[ti]
-
-
-@njit(cache=True, inline="always")
-def _tour_targets(W, ep):
-    """Tour: each live charger's target is the cell of its tour's current rUAV, the ones that left skipped."""
-    for j in range(ep.cur.shape[0]):
-        ep.target[j] = -1
-        n_tour = W.tour_len[j]
-        if not ep.dropped[j] and n_tour > 0:
-            for _ in range(n_tour):
-                r = W.tour[j, ep.tour_pos[j]]
-                if ep.live[r]:
-                    ep.target[j] = ep.rcell[r]
-                    break
-                ep.tour_pos[j] = (ep.tour_pos[j] + 1) % n_tour
-                ep.dwell_count[j] = 0
-
-
-@njit(cache=True, inline="always")
-def _tour_dwell(W, ep):
-    """Hover ``tour_dwell`` steps over the rUAV, the arrival step included, then on to the next (D)."""
-    for j in range(ep.cur.shape[0]):
-        if ep.target[j] >= 0 and ep.new[j] == ep.target[j]:
-            ep.dwell_count[j] += 1
-            if ep.dwell_count[j] >= W.tour_dwell:
-                ep.dwell_count[j] = 0
-                ep.tour_pos[j] = (ep.tour_pos[j] + 1) % W.tour_len[j]
-
-
-@njit(cache=True, inline="always")
-def _towards_targets(W, ep):
-    """In index order, each charger's move closest to its target (Chebyshev, then Euclidean; ties: the
-    lower action) among those ``move_left`` allows it; hover is always among them (D), and without a
-    target it hovers."""
-    for j in range(ep.cur.shape[0]):
-        c = ep.cur[j]
-        tc = ep.target[j]
-        best_a = HOVER
-        if tc >= 0:
-            best_d = _dist_key(c, tc, W.cols)
-            for a in range(N_ACTIONS):
-                nc = W.next_cell[c, a]
-                if not _move_left(ep.cur, ep.new, j, nc):
-                    continue
-                d = _dist_key(nc, tc, W.cols)
-                if d < best_d:
-                    best_d = d
-                    best_a = a
-        ep.acts[j] = best_a
-        ep.new[j] = W.next_cell[c, best_a]
-
-
-@njit(cache=True, inline="always")
-def _heuristic_move(W, kind, ep):
-    """Lowest-/most-battery-first and tour (and a network's prior, most-battery-first): a target per
-    charger, then the moves towards them."""
-    if kind == KIND_TOUR:
-        _tour_targets(W, ep)
-    else:
-        most = kind == KIND_MOST_FIRST or kind == KIND_NETWORK  # a network's prior: most-battery-first
-        _claim_targets(ep, most)
-    _towards_targets(W, ep)
-    if kind == KIND_TOUR:
-        _tour_dwell(W, ep)
-
-
-@njit(cache=True, inline="always")
-def _forward(net_params, net_sizes, h_in, h_out):
-    """The MLP on ``h_in`` (ReLU between layers), its output left in ``h_in``. Layer by layer: the bias,
-    then each nonzero input's row of W added in input order."""
-    off = 0
-    n_layers = net_sizes.shape[0] - 1
-    for li in range(n_layers):
-        d_in = net_sizes[li]
-        d_out = net_sizes[li + 1]
-        for o in range(d_out):
-            h_out[o] = net_params[off + d_in * d_out + o]
-        for x in range(d_in):
-            hx = h_in[x]
-            if hx != 0.0:
-                base = off + x * d_out
-                for o in range(d_out):
-                    h_out[o] += hx * net_params[base + o]
-        off += d_in * d_out + d_out
-        for o in range(d_out):
-            h_in[o] = max(h_out[o], 0.0) if li < n_layers - 1 else h_out[o]
-
-
-@njit(cache=True, inline="always")
-def _network_move(W, pol, prior_bonus, ep):
-    """A network's joint move (``companion.core.network_policy.NetworkPolicy.choose``): its input is the
-    observation, with a prior then the prior's moves (``ep.acts``, most-battery-first's) one-hot; charger
-    j's head ``h[9j:9j + 9]``, the prior's move given the bonus, and per charger in index order the
-    greedy choice among the moves ``move_left`` allows it; a charger that dropped out hovers."""
-    k = ep.cur.shape[0]
-    h = ep.h_in
-    n_in_obs = pol.net_sizes[0]
-    if prior_bonus > 0.0:
-        n_in_obs = pol.net_sizes[0] - N_ACTIONS * k
-        for j in range(k):
-            ep.prior[j] = ep.acts[j]
-            for a in range(N_ACTIONS):
-                h[n_in_obs + N_ACTIONS * j + a] = 1.0 if a == ep.prior[j] else 0.0
-    for x in range(n_in_obs):
-        h[x] = ep.obs[x]
-    _forward(pol.net_params, pol.net_sizes, h, ep.h_out)
-    for j in range(k):
-        c = ep.cur[j]
-        a = HOVER
-        if not ep.dropped[j]:
-            for b in range(N_ACTIONS):
-                v = h[N_ACTIONS * j + b]
-                if prior_bonus > 0.0 and b == ep.prior[j]:
-                    v += prior_bonus
-                ep.vals[j, b] = v if _move_left(ep.cur, ep.new, j, W.next_cell[c, b]) else -np.inf
-            a = _greedy(ep.vals, j, N_ACTIONS, HOVER)
-        ep.acts[j] = a
-        ep.new[j] = W.next_cell[c, a]
-
-
-# ---- the step
-
-
-@njit(cache=True, inline="always")
-def _move_ruavs(W, key, t, live, rcell):
-    """The rUAVs move (docs/model.md "Fleets"): index order, without the chargers' knowledge; gone ones
-    neither move nor block; a walk move off the grid or onto a live rUAV's cell is skipped."""
-    n = rcell.shape[0]
-    for i in range(n):
-        if not live[i]:
-            continue
-        mk = W.mob_kind[i]
-        if mk == MOB_PATH:
-            rcell[i] = W.path[i, (t // W.every[i]) % W.path_len[i]]
-        elif mk == MOB_WALK and episode_uniform(key, t, i, 0) < W.walk_p[i]:
-            jj = _pick(episode_uniform(key, t, i, 1), N_ACTIONS - 1)
-            nc = W.next_cell[rcell[i], jj if jj < HOVER else jj + 1]  # the 8 neighbours: every move but hover
-            if nc >= 0:
-                for o in range(n):
-                    if o != i and live[o] and rcell[o] == nc:
-                        nc = -1
-                        break
-            if nc >= 0:
-                rcell[i] = nc
-
-
-@njit(cache=True, inline="always")
-def _energy(W, ep, t_s, use_tables, any_mobile, level_wh, out_ft):
-    """Every live rUAV's battery over the step at everyone's new cells: the summed power of the live
-    chargers (index order) times T / 3600 (D: one multiplication, not a division per rUAV; the two
-    differ in the last bit only). With ``use_tables`` (static rUAVs, nobody dropped out) the
-    per-(joint-)cell tables of paper_tables hold those numbers (one charger: the twin's, bit for bit).
-    Leaving as in sim.model.reference.step. Returns (harvested_wh, n_left, change of the levels' part
-    of the state index)."""
-    n = ep.battery.shape[0]
-    harvested = 0.0
-    n_left = 0
-    dsum = 0
-    n_pc = 0  # the live chargers' cells, in index order: once per step, not a test per rUAV and charger
-    for j in range(ep.cur.shape[0]):
-        if not ep.dropped[j]:
-            ep.pcell[n_pc] = ep.cur[j]
-            n_pc += 1
-    jc = 0
-    if use_tables:
-        jc = _joint_cell(W, ep.cur)
-    elif not any_mobile:
-        # static rUAVs: every rUAV's summed power at once, charger by charger along the table's
-        # contiguous rows (the same sums in the same order), not a gather per rUAV (city-10x10: 3
-        # chargers, 20 rUAVs; measured in the commit message)
-        for i in range(n):
-            ep.prs[i] = 0.0
-        for j in range(n_pc):
-            c = ep.pcell[j]
-            for i in range(n):
-                ep.prs[i] += W.harvest_w[c, i]
-    for i in range(n):
-        if not ep.live[i]:
-            continue
-        if use_tables:
-            pr = -1.0  # loaded only if it leaves (see _ruav_step)
-            delta = W.delta_tab[jc, i]
-            step_harvest = W.harv_tab[jc, i]
-        else:
-            pr = 0.0
-            if any_mobile:
-                for j in range(n_pc):
-                    pr += W.pair_w[ep.pcell[j], ep.rcell[i]]
-            else:  # static rUAVs: summed above
-                pr = ep.prs[i]
-            delta = (pr - W.consumption_w) * W.wh_per_w
-            step_harvest = pr * W.wh_per_w
-        lv0 = ep.lvl[i]  # a local: the compiler then knows an unchanged level is unchanged
-        b, lv, th, leaves = _ruav_step(ep.battery[i], lv0, ep.thr[i], delta, W.capacity_wh, W.reserve_wh, level_wh,
-                                       W.levels)
-        if leaves:
-            if use_tables:  # static rUAVs: the power the tables were made of
-                pr = 0.0
-                for j in range(n_pc):
-                    pr += W.harvest_w[ep.pcell[j], i]
-            h, out_ft[i] = _ruav_leave(ep.battery[i], pr, t_s, W.consumption_w, W.reserve_wh)
-            harvested += h
-            ep.live[i] = False
-            n_left += 1
-        else:
-            harvested += step_harvest
-        ep.battery[i] = b
-        if lv != lv0:  # rare (a level dropped, or it left): see _ruav_step
-            dsum += (lv - lv0) * W.level_pow[i]
-            ep.lvl[i], ep.thr[i] = lv, th
-    return harvested, n_left, dsum
-
-
-# ---- the learning update and the recording
-
-
-@njit(cache=True, inline="always")
-def _learn(W, q, learn, s, ja, s2, reward, t, last, ep, na):
-    """The Q-learning update of ``q[s, ja]`` after step ``t`` (no bootstrap on the ``last`` step); the
-    target's max over the moves available at ``s2`` (the masked row, and a charger that has dropped
-    out by the next step hovers); learning rate ``alpha_table[visits]`` as in ``train_one_kernel``."""
-    if not last:
-        next_dropped = False
-        for j in range(ep.cur.shape[0]):
-            next_dropped = next_dropped or t + 1 >= W.dropout_step[j]
-        if not next_dropped:
-            best = _max_q(q, s2, na)
-        else:
-            _hover_mask(W, t + 1, ep, 1, na)
-            _masked_row(q, s2, ep, 1, na)
-            best = _max_q(ep.row, 0, na)
-        target_q = reward + learn.gamma * best
-    else:
-        target_q = reward
-    n_alpha = learn.alpha_table.shape[0]
-    if n_alpha == 1:
-        alpha = learn.alpha_table[0]
-    else:
-        vv = learn.visits[s, ja]
-        alpha = learn.alpha_table[vv] if vv < n_alpha else learn.alpha_table[n_alpha - 1]
-        learn.visits[s, ja] = vv + 1
-    q[s, ja] = (1.0 - alpha) * q[s, ja] + alpha * target_q
-
-
-@njit(cache=True, inline="always")
-def _record(rec, t, ep, harvested, reward, ja):
-    rec.ccell[t, :] = ep.cur
-    rec.rcell[t, :] = ep.rcell
-    rec.battery[t, :] = ep.battery
-    rec.harvest[t] = harvested
-    rec.reward[t] = reward
-    rec.action[t] = ja
-
-
-@njit(cache=True, inline="always")
-def _record_obs(rec, t, obs):
-    for x in range(rec.obs.shape[1]):
-        rec.obs[t, x] = obs[x]
-
-
-# ---- the episode
-
-
-@njit(cache=True, inline="always")
-def _choose(W, pol, prior_bonus, t, any_dropped, s, explore, ep, na, hover_ja):
-    """The chargers' joint move into ``ep.acts`` and ``ep.new`` for every policy but the random one (and
-    exploration, which ``run_episode`` draws); returns a REPLAY_* code."""
-    kind = pol.kind
-    if kind == KIND_TABLE:
-        _table_move(W, pol.q, s, t, any_dropped, ep, na, hover_ja)
-    elif kind == KIND_STATIC:
-        for j in range(ep.cur.shape[0]):
-            ep.acts[j] = HOVER
-            ep.new[j] = ep.cur[j]
-    elif kind == KIND_ACTIONS:
-        return _replay_move(W, pol.actions, t, ep, na)
-    elif kind != KIND_NETWORK or prior_bonus > 0.0:
-        _heuristic_move(W, kind, ep)
-    if kind == KIND_NETWORK:
-        _network_move(W, pol, prior_bonus, ep)
-    return REPLAY_OK
+# The step is written out in one loop, its rules in the scalar helpers above. Scalars in, scalars out
+# (arrays only indexed): numba increfs and decrefs every array handed to an inlined helper, and in this
+# loop its pruning of those pairs fails, so that each array-taking helper costs more than the step
+# itself (measured: run_episode split into helpers by concern, on named tuples or on plain arrays, ran
+# fleet-2x6's static, random and most-battery-first policies 2.5 to 10 times slower). The arguments
+# come as named tuples, taken into locals once per episode. The Generator is never handed to a helper
+# either: a helper taking it made training five times slower (measured: 6.5 M against 31 M steps/s).
 
 
 @njit(cache=True)
 def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
-    """One episode from ``battery0`` [n] and charger cells ``cells0`` [K] under ``pol`` (a ``Policy``);
-    returns (steps, harvested_wh); ``out_ft`` [n] gets the flying times in seconds.
+    """One episode from ``battery0`` [n] and charger cells ``cells0`` [K] under ``pol`` (a ``Policy``), with
+    ``learn`` (a ``Learning``) and ``rec`` (a ``Recording``); returns (steps, harvested_wh).
 
-    Policies: KIND_TABLE (greedy over the masked joint table, ties: all hover, else the lowest joint
-    index), KIND_RANDOM, KIND_STATIC (hover over ``cells0``), KIND_LOWEST_FIRST, KIND_MOST_FIRST,
-    KIND_TOUR, KIND_ACTIONS (replay ``pol.actions``; returns -(k + 1) if action k is unavailable),
-    KIND_NETWORK (``_network_move``; with ``learn.eps`` > 0 epsilon-greedy, exploring as the random
-    policy). With ``learn.on`` (KIND_TABLE only): epsilon-greedy with ``learn.eps`` (one uniform for the
-    test when 0 < eps < 1, one more per live charger for an exploratory joint move: ``train_one_kernel``'s
-    draws for one charger) and the update of ``pol.q`` after every step (``_learn``). ``rec``: a
-    ``Recording``.
+    Policies (``kind``): KIND_TABLE (greedy over the masked joint table ``q``, ties: all hover, else
+    the lowest joint index), KIND_RANDOM, KIND_STATIC (hover over ``cells0``), KIND_LOWEST_FIRST,
+    KIND_MOST_FIRST, KIND_TOUR, KIND_ACTIONS (replay ``actions``; returns -(k + 1) if action k is
+    unavailable). ``out_ft`` [n] gets the flying times in seconds. With ``rec`` every step is
+    recorded (cells after the step's moves, batteries at its end, harvest, reward, joint action).
+
+    With ``learn`` (KIND_TABLE only): epsilon-greedy with ``eps`` (one uniform for the test when
+    0 < eps < 1, one more for an exploratory joint move: ``train_one_kernel``'s draws) and
+    the Q-learning update of ``q`` after every step (no bootstrap on the last step), the learning
+    rate ``alpha_table[visits]`` as in ``train_one_kernel``.
+
+    KIND_NETWORK: the MLP in ``net_params`` (flat: per layer W [in, out] row-major, then b [out]; one
+    more number after them is a prior's bonus, see ``net_flat``) with layer sizes ``net_sizes``, ReLU
+    between layers, one head of N_ACTIONS per charger, reading the first ``net_sizes[0]`` entries of
+    the fleet-v2 observation; with a bonus, most-battery-first's joint move is computed first, the
+    network reads the first ``net_sizes[0] - 9K`` entries of the observation and then those moves
+    one-hot, and each charger's prior move gets the bonus added; the joint move chosen as in
+    ``companion.core.network_policy.choose_joint``; with ``eps`` > 0 epsilon-greedy (exploration as the
+    random policy). With ``rec_obs`` of T + 1 rows the first ``rec_obs.shape[1]`` entries of the
+    observation at each step's start (and after the last step) are recorded.
     """
-    kind = pol.kind
+    # Every array into a local first: the loop then reads no tuple (see the note above).
+    kind, q, actions, net_params, net_sizes = pol
+    learn, eps, alpha_table, gamma, visits = learn
+    rec, rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action, rec_obs = rec
+    pair_w, next_cell, avail, n_avail, ruav_cells = W.pair_w, W.next_cell, W.avail, W.n_avail, W.ruav_cells
+    mob_kind, path, path_len, every, walk_p = W.mob_kind, W.path, W.path_len, W.every, W.walk_p
+    dropout_step, tour, tour_len, level_pow, cell_pow = W.dropout_step, W.tour, W.tour_len, W.level_pow, W.cell_pow
+    action_pow, delta_tab, harv_tab, static_w = W.action_pow, W.delta_tab, W.harv_tab, W.harvest_w
+    capacity_wh, consumption_w, reserve_wh, step_s = W.capacity_wh, W.consumption_w, W.reserve_wh, W.step_s
+    mu, nu, wh_per_w = W.mu, W.nu, W.wh_per_w
+    cols, levels, dwell, tables = W.cols, W.levels, W.tour_dwell, W.tables != TABLES_NONE
     n = battery0.shape[0]
     k = cells0.shape[0]
-    na = W.action_pow[0] * N_ACTIONS
-    first_drop = W.dropout_step[0]
+    na = action_pow[0] * N_ACTIONS
+    first_drop = dropout_step[0]
     for j in range(k):
-        first_drop = min(first_drop, W.dropout_step[j])
-    level_wh = W.capacity_wh / W.levels
-    cell_stride = _cell_stride(W.levels, n)
+        first_drop = min(first_drop, dropout_step[j])
+    n_alpha = alpha_table.shape[0]
+    level_wh = capacity_wh / levels
+    cell_stride = _cell_stride(levels, n)
     hover_ja = 0
     for _ in range(k):
         hover_ja = hover_ja * N_ACTIONS + HOVER
     any_mobile = False
     for i in range(n):
-        if W.mob_kind[i] != MOB_STATIC:
+        if mob_kind[i] != MOB_STATIC:
             any_mobile = True
+    battery = battery0.copy()
+    live = np.ones(n, dtype=np.bool_)
+    for i in range(n):
         out_ft[i] = np.nan
-    ep = _new_episode(W, pol, battery0, cells0, na)
-    prior_bonus = _prior_bonus(pol)
-    record_obs = rec.obs.shape[0] > 1
-    tables = W.tables != TABLES_NONE
+    lvl = np.empty(n, dtype=np.int64)
+    thr = np.empty(n)
+    rcell = ruav_cells.copy()
+    cur = cells0.copy()
+    new = np.empty(k, dtype=np.int64)
+    acts = np.empty(k, dtype=np.int64)
+    target = np.empty(k, dtype=np.int64)
+    dropped = np.zeros(k, dtype=np.bool_)
+    pcell = np.empty(k, dtype=np.int64)
+    prs = np.empty(n)
+    claimed = np.zeros(n, dtype=np.bool_)
+    tour_pos = np.zeros(k, dtype=np.int64)
+    dwell_count = np.zeros(k, dtype=np.int64)
+    rows = W.rows
+    rs = max(1, rows - 1)
+    cs = max(1, cols - 1)
+    n_obs = 3 * k + 6 * n  # fleet-v2 (companion.core.network_policy.observation)
+    obs = np.zeros(n_obs)
+    n_rec_obs = rec_obs.shape[1]
+    widest = 1
+    net_len = 0
+    for li in range(net_sizes.shape[0]):
+        widest = max(widest, net_sizes[li])
+        if li > 0:
+            net_len += net_sizes[li - 1] * net_sizes[li] + net_sizes[li]
+    prior_bonus = 0.0
+    if kind == KIND_NETWORK and net_params.shape[0] > net_len:
+        prior_bonus = net_params[net_len]
+    prior = np.full(k, HOVER, dtype=np.int64)
+    h_in = np.zeros(widest)
+    h_out = np.zeros(widest)
+    vals = np.empty((k, N_ACTIONS))  # the network's move values, -inf where the rule forbids
+    qrow = np.empty((1, na))  # a row of q, -inf where a dropped charger would move
+    record_obs = rec_obs.shape[0] > 1
     if kind == KIND_TOUR:
-        tour_start(ep.cur, ep.rcell, W.tour, W.tour_len, W.cols, ep.tour_pos, ep.dwell_count)
-    lsum = _init_levels(ep.battery, level_wh, W.levels, W.level_pow, ep.lvl, ep.thr)
+        tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count)
+    lsum = _init_levels(battery, level_wh, levels, level_pow, lvl, thr)
     n_live = n
     t = 0
     t_s = 0.0
@@ -874,50 +481,346 @@ def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
     while n_live > 0:
         any_dropped = t >= first_drop
         if any_dropped:
-            _drops_at(W, t, ep.dropped)
+            for j in range(k):
+                dropped[j] = t >= dropout_step[j]
         s = 0
-        if learn.on or kind == KIND_TABLE:
-            s = _joint_cell(W, ep.cur) * cell_stride + lsum
+        # ---- the chargers' joint move
         explore = False
-        if learn.on or kind == KIND_NETWORK:
-            explore = learn.eps >= 1.0 or (learn.eps > 0.0 and rng.random() < learn.eps)
+        if learn:
+            s = cur[0] * cell_pow[0]
+            for j in range(1, k):
+                s += cur[j] * cell_pow[j]
+            s = s * cell_stride + lsum
+        if learn or kind == KIND_NETWORK:
+            explore = eps >= 1.0 or (eps > 0.0 and rng.random() < eps)
         if kind == KIND_NETWORK or record_obs:
-            _observe(W, t, ep)
+            # the observation of docs/model.md "Fleets" (companion.core.network_policy.observation)
+            for j in range(k):
+                obs[3 * j] = (cur[j] // cols) / rs
+                obs[3 * j + 1] = (cur[j] % cols) / cs
+                obs[3 * j + 2] = 0.0 if dropped[j] else 1.0
+            for i in range(n):
+                obs[3 * k + 4 * i] = battery[i] / capacity_wh if live[i] else 0.0
+                obs[3 * k + 4 * i + 1] = 1.0 if live[i] else 0.0
+                obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
+                obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
+                nc = rcell[i]  # fleet-v2: the cell during this step (a path's next; the rest stay or walk unseen)
+                if live[i] and mob_kind[i] == MOB_PATH:
+                    nc = path[i, (t // every[i]) % path_len[i]]
+                obs[3 * k + 4 * n + 2 * i] = (nc // cols) / rs
+                obs[3 * k + 4 * n + 2 * i + 1] = (nc % cols) / cs
             if record_obs:
-                _record_obs(rec, t, ep.obs)
+                for x in range(n_rec_obs):
+                    rec_obs[t, x] = obs[x]
         if kind == KIND_RANDOM or explore:
+            # Uniform over the available joint moves: each live charger uniform over its on-grid
+            # moves, redrawn until the joint move is available (rejection keeps it uniform). One
+            # charger: exactly one draw, the fast path's.
             while True:
                 for j in range(k):
-                    ep.u[j] = 0.0 if ep.dropped[j] else rng.random()
-                if _random_move(W, ep):
+                    if dropped[j]:
+                        acts[j] = HOVER
+                    else:
+                        c = cur[j]
+                        acts[j] = avail[c, _pick(rng.random(), n_avail[c])]
+                    new[j] = next_cell[cur[j], acts[j]]
+                ok = True
+                for i in range(k):
+                    for j in range(i + 1, k):
+                        if _moves_clash(cur[i], new[i], cur[j], new[j]):
+                            ok = False
+                if ok:
                     break
-        else:
-            code = _choose(W, pol, prior_bonus, t, any_dropped, s, explore, ep, na, hover_ja)
-            if code == REPLAY_END:
+        elif kind == KIND_TABLE:
+            if not learn:
+                s = cur[0] * cell_pow[0]
+                for j in range(1, k):
+                    s += cur[j] * cell_pow[j]
+                s = s * cell_stride + lsum
+            if not any_dropped:  # the masked row holds the whole rule
+                best_a = _greedy(q, s, na, hover_ja)
+            else:  # the masked row holds the rest of the rule; a dropped charger hovers
+                for a in range(na):
+                    x = a
+                    okd = True
+                    for j in range(k - 1, -1, -1):
+                        if dropped[j] and x % N_ACTIONS != HOVER:
+                            okd = False
+                        x //= N_ACTIONS
+                    qrow[0, a] = q[s, a] if okd else -np.inf
+                best_a = _greedy(qrow, 0, na, hover_ja)
+            x = best_a
+            for j in range(k - 1, -1, -1):
+                acts[j] = x % N_ACTIONS
+                x //= N_ACTIONS
+            for j in range(k):
+                new[j] = next_cell[cur[j], acts[j]]
+        elif kind == KIND_NETWORK and prior_bonus == 0.0:
+            pass  # chosen below, after the prior (if any)
+        elif kind == KIND_STATIC:
+            for j in range(k):
+                acts[j] = HOVER
+                new[j] = cur[j]
+        elif kind == KIND_ACTIONS:
+            if t >= actions.shape[0]:
                 return t, total
-            if code == REPLAY_BAD:
+            x = actions[t]
+            if x < 0 or x >= na:
                 return -(t + 1), total
-        ja = _join(ep.acts)
+            for j in range(k - 1, -1, -1):
+                acts[j] = x % N_ACTIONS
+                x //= N_ACTIONS
+            ok = True
+            for j in range(k):
+                if dropped[j] and acts[j] != HOVER:
+                    ok = False
+                new[j] = next_cell[cur[j], acts[j]]
+            if not (ok and _joint_move_ok(cur, new)):
+                return -(t + 1), total
+        else:
+            # lowest-/most-battery-first and tour: a target cell per charger, then moves towards it.
+            if kind == KIND_TOUR:
+                for j in range(k):
+                    target[j] = -1
+                    if not dropped[j] and tour_len[j] > 0:
+                        for _ in range(tour_len[j]):  # skip the rUAVs that left
+                            if live[tour[j, tour_pos[j]]]:
+                                target[j] = rcell[tour[j, tour_pos[j]]]
+                                break
+                            tour_pos[j] = (tour_pos[j] + 1) % tour_len[j]
+                            dwell_count[j] = 0
+            else:
+                most = kind == KIND_MOST_FIRST or kind == KIND_NETWORK  # a network's prior: most-battery-first
+                for i in range(n):
+                    claimed[i] = False
+                for j in range(k):
+                    target[j] = -1
+                    if dropped[j]:
+                        continue
+                    ti = -1
+                    best_b = 0.0
+                    for i in range(n):
+                        better = ti < 0 or (most and battery[i] > best_b) or (not most and battery[i] < best_b)
+                        if live[i] and not claimed[i] and better:
+                            best_b = battery[i]
+                            ti = i
+                    if ti >= 0:
+                        claimed[ti] = True
+                        target[j] = rcell[ti]
+            # In index order, the move closest to the target (Chebyshev, then Euclidean; ties: the
+            # lower action) among those on the grid, off the earlier chargers' new cells and the later
+            # chargers' current cells, swapping with no earlier charger; hover is always among them (D).
+            for j in range(k):
+                best_a = HOVER
+                if target[j] >= 0:
+                    best_d = _dist_key(cur[j], target[j], cols)
+                    for a in range(N_ACTIONS):
+                        nc = next_cell[cur[j], a]
+                        if nc < 0:
+                            continue
+                        ok = True  # move_left, written out: scalars only in this loop
+                        for o in range(k):
+                            if o < j and _moves_clash(cur[o], new[o], cur[j], nc):
+                                ok = False
+                            if o > j and _moves_clash(cur[o], cur[o], cur[j], nc):
+                                ok = False
+                        if not ok:
+                            continue
+                        d = _dist_key(nc, target[j], cols)
+                        if d < best_d:
+                            best_d = d
+                            best_a = a
+                acts[j] = best_a
+                new[j] = next_cell[cur[j], best_a]
+            if kind == KIND_TOUR:
+                for j in range(k):  # hover `dwell` steps over the rUAV, the arrival step included (D)
+                    if target[j] >= 0 and new[j] == target[j]:
+                        dwell_count[j] += 1
+                        if dwell_count[j] >= dwell:
+                            dwell_count[j] = 0
+                            tour_pos[j] = (tour_pos[j] + 1) % tour_len[j]
+        if kind == KIND_NETWORK and not explore:
+            for j in range(k):
+                prior[j] = acts[j]  # most-battery-first's joint move when there is a prior (D)
+            n_in_obs = net_sizes[0]
+            if prior_bonus > 0.0:  # the observation, then the prior's moves one-hot
+                n_in_obs = net_sizes[0] - N_ACTIONS * k
+                for j in range(k):
+                    for a in range(N_ACTIONS):
+                        h_in[n_in_obs + N_ACTIONS * j + a] = 1.0 if a == prior[j] else 0.0
+            for x in range(n_in_obs):
+                h_in[x] = obs[x]
+            off = 0
+            n_layers = net_sizes.shape[0] - 1
+            for li in range(n_layers):
+                d_in = net_sizes[li]
+                d_out = net_sizes[li + 1]
+                for o in range(d_out):
+                    h_out[o] = net_params[off + d_in * d_out + o]
+                for x in range(d_in):
+                    hx = h_in[x]
+                    if hx != 0.0:
+                        base = off + x * d_out
+                        for o in range(d_out):
+                            h_out[o] += hx * net_params[base + o]
+                off += d_in * d_out + d_out
+                for o in range(d_out):
+                    h_in[o] = max(h_out[o], 0.0) if li < n_layers - 1 else h_out[o]
+            # h_in[9j + a]: charger j's value of move a; the joint-move rule in index order
+            for j in range(k):
+                if dropped[j]:
+                    acts[j] = HOVER
+                    new[j] = cur[j]
+                    continue
+                for a in range(N_ACTIONS):
+                    if prior_bonus > 0.0 and a == prior[j]:
+                        h_in[N_ACTIONS * j + a] += prior_bonus
+                    ok = _move_left(cur, new, j, next_cell[cur[j], a])
+                    vals[j, a] = h_in[N_ACTIONS * j + a] if ok else -np.inf
+                best_a = _greedy(vals, j, N_ACTIONS, HOVER)
+                acts[j] = best_a
+                new[j] = next_cell[cur[j], best_a]
+        ja = acts[0]
+        for j in range(1, k):
+            ja = ja * N_ACTIONS + acts[j]
         for j in range(k):
-            ep.cur[j] = ep.new[j]
+            cur[j] = new[j]
+        # ---- the rUAVs move (docs/model.md "Fleets"): index order, without the chargers' knowledge; gone ones
+        # neither move nor block; a walk move off the grid or onto a live rUAV's cell is skipped.
         if any_mobile:
-            _move_ruavs(W, key, t, ep.live, ep.rcell)
-        harvested, n_left, dsum = _energy(W, ep, t_s, tables and not any_dropped, any_mobile, level_wh, out_ft)
-        lsum += dsum
-        t_s += W.step_s
+            for i in range(n):
+                if not live[i]:
+                    continue
+                mk = mob_kind[i]
+                if mk == MOB_PATH:
+                    rcell[i] = path[i, (t // every[i]) % path_len[i]]
+                elif mk == MOB_WALK and episode_uniform(key, t, i, 0) < walk_p[i]:
+                    jj = _pick(episode_uniform(key, t, i, 1), N_ACTIONS - 1)
+                    nc = next_cell[rcell[i], jj if jj < HOVER else jj + 1]  # the 8 neighbours: every move but hover
+                    if nc >= 0:
+                        for o in range(n):
+                            if o != i and live[o] and rcell[o] == nc:
+                                nc = -1
+                                break
+                    if nc >= 0:
+                        rcell[i] = nc
+        # ---- energy at everyone's cells: the summed power of the live chargers (index order) times
+        # T / 3600 (D: one multiplication, not a division per rUAV; the two differ in the last bit only).
+        # With `tables` (static rUAVs, nobody dropped out) the per-(joint-)cell tables of paper_tables hold
+        # those numbers (one charger: the twin's, bit for bit). Leaving as in sim.model.reference.step.
+        harvested = 0.0
+        n_left = 0
+        n_pc = 0  # the live chargers' cells, in index order: once per step, not a test per rUAV and charger
+        for j in range(k):
+            if not dropped[j]:
+                pcell[n_pc] = cur[j]
+                n_pc += 1
+        use_tables = tables and not any_dropped
+        jc = 0
+        if use_tables:
+            for j in range(k):
+                jc += cur[j] * cell_pow[j]
+        elif not any_mobile:
+            # static rUAVs: every rUAV's summed power at once, charger by charger along the table's
+            # contiguous rows (the same sums in the same order), not a gather per rUAV (city-10x10: 3
+            # chargers, 20 rUAVs; measured in the commit message)
+            for i in range(n):
+                prs[i] = 0.0
+            for j in range(n_pc):
+                c = pcell[j]
+                for i in range(n):
+                    prs[i] += static_w[c, i]
+        for i in range(n):
+            if not live[i]:
+                continue
+            if use_tables:
+                pr = -1.0  # loaded only if it leaves (see _ruav_step)
+                delta = delta_tab[jc, i]
+                step_harvest = harv_tab[jc, i]
+            else:
+                pr = 0.0
+                if any_mobile:
+                    for j in range(n_pc):
+                        pr += pair_w[pcell[j], rcell[i]]
+                else:  # static rUAVs: summed above
+                    pr = prs[i]
+                delta = (pr - consumption_w) * wh_per_w
+                step_harvest = pr * wh_per_w
+            lv0 = lvl[i]  # a local: the compiler then knows an unchanged level is unchanged
+            b, lv, th, leaves = _ruav_step(battery[i], lv0, thr[i], delta, capacity_wh, reserve_wh, level_wh,
+                                           levels)
+            if leaves:
+                if use_tables:  # static rUAVs: the power the tables were made of
+                    pr = 0.0
+                    for j in range(n_pc):
+                        pr += static_w[pcell[j], i]
+                h, out_ft[i] = _ruav_leave(battery[i], pr, t_s, consumption_w, reserve_wh)
+                harvested += h
+                live[i] = False
+                n_left += 1
+            else:
+                harvested += step_harvest
+            battery[i] = b
+            if lv != lv0:  # rare (a level dropped, or it left): see _ruav_step
+                lsum += (lv - lv0) * level_pow[i]
+                lvl[i], thr[i] = lv, th
+        t_s += step_s
         n_live -= n_left
         total += harvested
-        reward = W.mu * harvested + W.nu * n_left
-        if learn.on:
-            _learn(W, pol.q, learn, s, ja, _joint_cell(W, ep.cur) * cell_stride + lsum, reward, t, n_live == 0, ep,
-                   na)
-        if rec.on:
-            _record(rec, t, ep, harvested, reward, ja)
+        reward = mu * harvested + nu * n_left
+        if learn:
+            s2 = cur[0] * cell_pow[0]
+            for j in range(1, k):
+                s2 += cur[j] * cell_pow[j]
+            s2 = s2 * cell_stride + lsum
+            if n_live > 0:
+                next_dropped = False
+                for j in range(k):
+                    next_dropped = next_dropped or t + 1 >= dropout_step[j]
+                if not next_dropped:
+                    best = _max_q(q, s2, na)
+                else:
+                    for a in range(na):
+                        x = a
+                        okd = True
+                        for j in range(k - 1, -1, -1):
+                            if t + 1 >= dropout_step[j] and x % N_ACTIONS != HOVER:
+                                okd = False
+                            x //= N_ACTIONS
+                        qrow[0, a] = q[s2, a] if okd else -np.inf
+                    best = _max_q(qrow, 0, na)
+                target_q = reward + gamma * best
+            else:
+                target_q = reward  # the step that ends the episode: no bootstrap
+            if n_alpha == 1:
+                alpha = alpha_table[0]
+            else:
+                vv = visits[s, ja]
+                alpha = alpha_table[vv] if vv < n_alpha else alpha_table[n_alpha - 1]
+                visits[s, ja] = vv + 1
+            q[s, ja] = (1.0 - alpha) * q[s, ja] + alpha * target_q
+        if rec:
+            rec_ccell[t, :] = cur
+            rec_rcell[t, :] = rcell
+            rec_battery[t, :] = battery
+            rec_harvest[t] = harvested
+            rec_reward[t] = reward
+            rec_action[t] = ja
         t += 1
-    if record_obs and t < rec.obs.shape[0]:  # the observation after the last step
-        _drops_at(W, t, ep.dropped)
-        _observe(W, t, ep)
-        _record_obs(rec, t, ep.obs)
+    if record_obs and t < rec_obs.shape[0]:
+        for j in range(k):
+            obs[3 * j] = (cur[j] // cols) / rs
+            obs[3 * j + 1] = (cur[j] % cols) / cs
+            obs[3 * j + 2] = 0.0 if t >= dropout_step[j] else 1.0
+        for i in range(n):
+            obs[3 * k + 4 * i] = 0.0
+            obs[3 * k + 4 * i + 1] = 0.0
+            obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
+            obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
+            obs[3 * k + 4 * n + 2 * i] = (rcell[i] // cols) / rs  # all gone: nobody moves
+            obs[3 * k + 4 * n + 2 * i + 1] = (rcell[i] % cols) / cs
+        for x in range(n_rec_obs):
+            rec_obs[t, x] = obs[x]
     return t, total
 
 
