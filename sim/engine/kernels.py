@@ -6,11 +6,9 @@ tuple ``EngineArgs``), two loops over the same rules:
 - ``run_episode`` steps any mission: K chargers under the joint-move rule, moving rUAVs, chargers
   that drop out, every policy (greedy over a joint table, random, static, lowest-/most-battery-first,
   tour, a replayed action sequence, a network), with recording and joint tabular Q-learning;
-  ``evaluate_kernel``, ``train_kernel`` and ``collect_kernel`` run it over many episodes. Its loop reads
-  as the step: the policy's choice (one function per policy: ``_random_move``, ``_claim_targets`` and
-  ``_towards_targets``, ``_network_choice``, ...), the step (``_move_ruavs``, ``_energy``), the learning
-  update (``_learn``) and the recording (``_record``). Its plain-Python twin is
-  ``sim.model.fleet_reference`` (tests/test_fleet_engine.py).
+  ``evaluate_kernel``, ``train_kernel`` and ``collect_kernel`` run it over many episodes. Its loop is
+  written out (see the note above it). Its plain-Python twin is ``sim.model.fleet_reference``
+  (tests/test_fleet_engine.py).
 - the one-charger fast path, for a charger over static rUAVs (the paper's missions): ``train_one_kernel``
   and ``evaluate_one_kernel``, which ``sim.learn.qlearning``, ``sim.evaluate.charger``, ``tuav reproduce`` and the
   sweeps run (through ``run_training`` and ``run_evaluation``). It is ``run_episode`` for K = 1 without
@@ -29,8 +27,8 @@ harvest from per-(joint-)cell tables (``paper_tables``) where those are small. T
 
 Named tuples, not structrefs, carry the kernels' arguments (``EngineArgs``, ``Policy``, ``Learning``,
 ``Recording``): numba passes a tuple as a plain struct and reads a field by name as a constant index
-into it, where a structref is a boxed, reference-counted object behind a pointer. The hot loop takes
-their arrays into locals first (see the note at ``run_episode``).
+into it, where a structref is a boxed, reference-counted object behind a pointer. ``run_episode`` takes
+their members into locals once per episode.
 
 Numba's on-disk cache keys a kernel on this file alone: after editing one of the companion's rules
 compiled here, touch this file (or delete its ``__pycache__``) so that the kernels are recompiled.
@@ -375,9 +373,110 @@ def tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count):
 # (arrays only indexed): numba increfs and decrefs every array handed to an inlined helper, and in this
 # loop its pruning of those pairs fails, so that each array-taking helper costs more than the step
 # itself (measured: run_episode split into helpers by concern, on named tuples or on plain arrays, ran
-# fleet-2x6's static, random and most-battery-first policies 2.5 to 10 times slower). The arguments
+# fleet-2x6's static, random and most-battery-first policies 2.5 to 10 times slower). Only the slow
+# paths take arrays: a network's pass and the observation (tens of microseconds a step), the recording. The arguments
 # come as named tuples, taken into locals once per episode. The Generator is never handed to a helper
 # either: a helper taking it made training five times slower (measured: 6.5 M against 31 M steps/s).
+
+
+@njit(cache=True, inline="always")
+def _observe(obs, t, cur, dropped, battery, live, rcell, mob_kind, path, every, path_len, rows, cols, capacity_wh):
+    """The fleet-v2 observation into ``obs`` (``companion.core.network_policy.observation``: docs/model.md
+    "Fleets", then the cells of the coming step: a live path rUAV's next, the rest stay or walk unseen)."""
+    k = cur.shape[0]
+    n = battery.shape[0]
+    rs = max(1, rows - 1)
+    cs = max(1, cols - 1)
+    for j in range(k):
+        obs[3 * j] = (cur[j] // cols) / rs
+        obs[3 * j + 1] = (cur[j] % cols) / cs
+        obs[3 * j + 2] = 0.0 if dropped[j] else 1.0
+    for i in range(n):
+        obs[3 * k + 4 * i] = battery[i] / capacity_wh if live[i] else 0.0
+        obs[3 * k + 4 * i + 1] = 1.0 if live[i] else 0.0
+        obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
+        obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
+        nc = rcell[i]
+        if live[i] and mob_kind[i] == MOB_PATH:
+            nc = path[i, (t // every[i]) % path_len[i]]
+        obs[3 * k + 4 * n + 2 * i] = (nc // cols) / rs
+        obs[3 * k + 4 * n + 2 * i + 1] = (nc % cols) / cs
+
+
+@njit(cache=True, inline="always")
+def _network_input(h, obs, prior, n_in, prior_bonus):
+    """A network's input into ``h``: the observation's first entries, then with a prior its moves
+    ``prior`` one-hot (9 per charger)."""
+    k = prior.shape[0]
+    n_in_obs = n_in
+    if prior_bonus > 0.0:
+        n_in_obs = n_in - N_ACTIONS * k
+        for j in range(k):
+            for a in range(N_ACTIONS):
+                h[n_in_obs + N_ACTIONS * j + a] = 1.0 if a == prior[j] else 0.0
+    for x in range(n_in_obs):
+        h[x] = obs[x]
+
+
+@njit(cache=True, inline="always")
+def _forward(net_params, net_sizes, h_in, h_out):
+    """The MLP on ``h_in`` (ReLU between layers), its output left in ``h_in``. Layer by layer: the bias,
+    then each nonzero input's row of W added in input order."""
+    off = 0
+    n_layers = net_sizes.shape[0] - 1
+    for li in range(n_layers):
+        d_in = net_sizes[li]
+        d_out = net_sizes[li + 1]
+        for o in range(d_out):
+            h_out[o] = net_params[off + d_in * d_out + o]
+        for x in range(d_in):
+            hx = h_in[x]
+            if hx != 0.0:
+                base = off + x * d_out
+                for o in range(d_out):
+                    h_out[o] += hx * net_params[base + o]
+        off += d_in * d_out + d_out
+        for o in range(d_out):
+            h_in[o] = max(h_out[o], 0.0) if li < n_layers - 1 else h_out[o]
+
+
+@njit(cache=True, inline="always")
+def _network_choice(h, prior, prior_bonus, cur, dropped, next_cell, vals, acts, new):
+    """A network's joint move from its output ``h`` (``NetworkPolicy.choose``): charger j's head
+    ``h[9j:9j + 9]``, the prior's move given the bonus, and per charger in index order the greedy choice
+    among the moves ``move_left`` allows it; a charger that dropped out hovers."""
+    for j in range(cur.shape[0]):
+        a = HOVER
+        if not dropped[j]:
+            for b in range(N_ACTIONS):
+                v = h[N_ACTIONS * j + b]
+                if prior_bonus > 0.0 and b == prior[j]:
+                    v += prior_bonus
+                vals[j, b] = v if _move_left(cur, new, j, next_cell[cur[j], b]) else -np.inf
+            a = _greedy(vals, j, N_ACTIONS, HOVER)
+        acts[j] = a
+        new[j] = next_cell[cur[j], a]
+
+
+# ---- the step
+
+
+@njit(cache=True, inline="always")
+def _record(rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action, t, cur, rcell, battery,
+            harvested, reward, ja):
+    """Step ``t`` recorded: charger cells after the moves, rUAV cells, batteries, harvest, reward, joint action."""
+    rec_ccell[t, :] = cur
+    rec_rcell[t, :] = rcell
+    rec_battery[t, :] = battery
+    rec_harvest[t] = harvested
+    rec_reward[t] = reward
+    rec_action[t] = ja
+
+
+@njit(cache=True, inline="always")
+def _record_obs(rec_obs, t, obs):
+    for x in range(rec_obs.shape[1]):
+        rec_obs[t, x] = obs[x]
 
 
 @njit(cache=True)
@@ -451,11 +550,8 @@ def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
     tour_pos = np.zeros(k, dtype=np.int64)
     dwell_count = np.zeros(k, dtype=np.int64)
     rows = W.rows
-    rs = max(1, rows - 1)
-    cs = max(1, cols - 1)
     n_obs = 3 * k + 6 * n  # fleet-v2 (companion.core.network_policy.observation)
     obs = np.zeros(n_obs)
-    n_rec_obs = rec_obs.shape[1]
     widest = 1
     net_len = 0
     for li in range(net_sizes.shape[0]):
@@ -469,7 +565,6 @@ def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
     h_in = np.zeros(widest)
     h_out = np.zeros(widest)
     vals = np.empty((k, N_ACTIONS))  # the network's move values, -inf where the rule forbids
-    qrow = np.empty((1, na))  # a row of q, -inf where a dropped charger would move
     record_obs = rec_obs.shape[0] > 1
     if kind == KIND_TOUR:
         tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count)
@@ -494,24 +589,10 @@ def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
         if learn or kind == KIND_NETWORK:
             explore = eps >= 1.0 or (eps > 0.0 and rng.random() < eps)
         if kind == KIND_NETWORK or record_obs:
-            # the observation of docs/model.md "Fleets" (companion.core.network_policy.observation)
-            for j in range(k):
-                obs[3 * j] = (cur[j] // cols) / rs
-                obs[3 * j + 1] = (cur[j] % cols) / cs
-                obs[3 * j + 2] = 0.0 if dropped[j] else 1.0
-            for i in range(n):
-                obs[3 * k + 4 * i] = battery[i] / capacity_wh if live[i] else 0.0
-                obs[3 * k + 4 * i + 1] = 1.0 if live[i] else 0.0
-                obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
-                obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
-                nc = rcell[i]  # fleet-v2: the cell during this step (a path's next; the rest stay or walk unseen)
-                if live[i] and mob_kind[i] == MOB_PATH:
-                    nc = path[i, (t // every[i]) % path_len[i]]
-                obs[3 * k + 4 * n + 2 * i] = (nc // cols) / rs
-                obs[3 * k + 4 * n + 2 * i + 1] = (nc % cols) / cs
+            _observe(obs, t, cur, dropped, battery, live, rcell, mob_kind, path, every, path_len, rows, cols,
+                     capacity_wh)
             if record_obs:
-                for x in range(n_rec_obs):
-                    rec_obs[t, x] = obs[x]
+                _record_obs(rec_obs, t, obs)
         if kind == KIND_RANDOM or explore:
             # Uniform over the available joint moves: each live charger uniform over its on-grid
             # moves, redrawn until the joint move is available (rejection keeps it uniform). One
@@ -539,16 +620,25 @@ def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
                 s = s * cell_stride + lsum
             if not any_dropped:  # the masked row holds the whole rule
                 best_a = _greedy(q, s, na, hover_ja)
-            else:  # the masked row holds the rest of the rule; a dropped charger hovers
+            else:  # the masked row holds the rest of the rule; a dropped charger hovers. greedy_in_row
+                # over the row with those moves masked too, written out: masking a copy of the row first
+                # made joint-table training on pair-3x3-dropout twice as slow (measured)
+                best = -np.inf
+                best_a = hover_ja
                 for a in range(na):
-                    x = a
-                    okd = True
-                    for j in range(k - 1, -1, -1):
-                        if dropped[j] and x % N_ACTIONS != HOVER:
-                            okd = False
-                        x //= N_ACTIONS
-                    qrow[0, a] = q[s, a] if okd else -np.inf
-                best_a = _greedy(qrow, 0, na, hover_ja)
+                    v = q[s, a]
+                    if v > best:
+                        x = a
+                        okd = True
+                        for j in range(k - 1, -1, -1):
+                            if dropped[j] and x % N_ACTIONS != HOVER:
+                                okd = False
+                            x //= N_ACTIONS
+                        if okd:
+                            best = v
+                            best_a = a
+                if q[s, hover_ja] == best:
+                    best_a = hover_ja
             x = best_a
             for j in range(k - 1, -1, -1):
                 acts[j] = x % N_ACTIONS
@@ -642,44 +732,9 @@ def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
         if kind == KIND_NETWORK and not explore:
             for j in range(k):
                 prior[j] = acts[j]  # most-battery-first's joint move when there is a prior (D)
-            n_in_obs = net_sizes[0]
-            if prior_bonus > 0.0:  # the observation, then the prior's moves one-hot
-                n_in_obs = net_sizes[0] - N_ACTIONS * k
-                for j in range(k):
-                    for a in range(N_ACTIONS):
-                        h_in[n_in_obs + N_ACTIONS * j + a] = 1.0 if a == prior[j] else 0.0
-            for x in range(n_in_obs):
-                h_in[x] = obs[x]
-            off = 0
-            n_layers = net_sizes.shape[0] - 1
-            for li in range(n_layers):
-                d_in = net_sizes[li]
-                d_out = net_sizes[li + 1]
-                for o in range(d_out):
-                    h_out[o] = net_params[off + d_in * d_out + o]
-                for x in range(d_in):
-                    hx = h_in[x]
-                    if hx != 0.0:
-                        base = off + x * d_out
-                        for o in range(d_out):
-                            h_out[o] += hx * net_params[base + o]
-                off += d_in * d_out + d_out
-                for o in range(d_out):
-                    h_in[o] = max(h_out[o], 0.0) if li < n_layers - 1 else h_out[o]
-            # h_in[9j + a]: charger j's value of move a; the joint-move rule in index order
-            for j in range(k):
-                if dropped[j]:
-                    acts[j] = HOVER
-                    new[j] = cur[j]
-                    continue
-                for a in range(N_ACTIONS):
-                    if prior_bonus > 0.0 and a == prior[j]:
-                        h_in[N_ACTIONS * j + a] += prior_bonus
-                    ok = _move_left(cur, new, j, next_cell[cur[j], a])
-                    vals[j, a] = h_in[N_ACTIONS * j + a] if ok else -np.inf
-                best_a = _greedy(vals, j, N_ACTIONS, HOVER)
-                acts[j] = best_a
-                new[j] = next_cell[cur[j], best_a]
+            _network_input(h_in, obs, prior, net_sizes[0], prior_bonus)
+            _forward(net_params, net_sizes, h_in, h_out)
+            _network_choice(h_in, prior, prior_bonus, cur, dropped, next_cell, vals, acts, new)
         ja = acts[0]
         for j in range(1, k):
             ja = ja * N_ACTIONS + acts[j]
@@ -779,16 +834,19 @@ def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
                     next_dropped = next_dropped or t + 1 >= dropout_step[j]
                 if not next_dropped:
                     best = _max_q(q, s2, na)
-                else:
+                else:  # max_in_row over the moves left, written out (see the table's greedy choice above)
+                    best = -np.inf
                     for a in range(na):
-                        x = a
-                        okd = True
-                        for j in range(k - 1, -1, -1):
-                            if t + 1 >= dropout_step[j] and x % N_ACTIONS != HOVER:
-                                okd = False
-                            x //= N_ACTIONS
-                        qrow[0, a] = q[s2, a] if okd else -np.inf
-                    best = _max_q(qrow, 0, na)
+                        v = q[s2, a]
+                        if v > best:
+                            x = a
+                            okd = True
+                            for j in range(k - 1, -1, -1):
+                                if t + 1 >= dropout_step[j] and x % N_ACTIONS != HOVER:
+                                    okd = False
+                                x //= N_ACTIONS
+                            if okd:
+                                best = v
                 target_q = reward + gamma * best
             else:
                 target_q = reward  # the step that ends the episode: no bootstrap
@@ -800,27 +858,14 @@ def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
                 visits[s, ja] = vv + 1
             q[s, ja] = (1.0 - alpha) * q[s, ja] + alpha * target_q
         if rec:
-            rec_ccell[t, :] = cur
-            rec_rcell[t, :] = rcell
-            rec_battery[t, :] = battery
-            rec_harvest[t] = harvested
-            rec_reward[t] = reward
-            rec_action[t] = ja
+            _record(rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action, t, cur, rcell, battery,
+                    harvested, reward, ja)
         t += 1
-    if record_obs and t < rec_obs.shape[0]:
+    if record_obs and t < rec_obs.shape[0]:  # the observation after the last step
         for j in range(k):
-            obs[3 * j] = (cur[j] // cols) / rs
-            obs[3 * j + 1] = (cur[j] % cols) / cs
-            obs[3 * j + 2] = 0.0 if t >= dropout_step[j] else 1.0
-        for i in range(n):
-            obs[3 * k + 4 * i] = 0.0
-            obs[3 * k + 4 * i + 1] = 0.0
-            obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
-            obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
-            obs[3 * k + 4 * n + 2 * i] = (rcell[i] // cols) / rs  # all gone: nobody moves
-            obs[3 * k + 4 * n + 2 * i + 1] = (rcell[i] % cols) / cs
-        for x in range(n_rec_obs):
-            rec_obs[t, x] = obs[x]
+            dropped[j] = t >= dropout_step[j]
+        _observe(obs, t, cur, dropped, battery, live, rcell, mob_kind, path, every, path_len, rows, cols, capacity_wh)
+        _record_obs(rec_obs, t, obs)
     return t, total
 
 
