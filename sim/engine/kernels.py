@@ -328,24 +328,6 @@ def _split(ja, acts):
 
 
 @njit(cache=True, inline="always")
-def _join(acts):
-    """The joint action of the chargers' ``acts``."""
-    ja = acts[0]
-    for j in range(1, acts.shape[0]):
-        ja = ja * N_ACTIONS + acts[j]
-    return ja
-
-
-@njit(cache=True, inline="always")
-def _joint_cell(cell_pow, cur):
-    """The chargers' joint cell."""
-    jc = cur[0] * cell_pow[0]
-    for j in range(1, cur.shape[0]):
-        jc += cur[j] * cell_pow[j]
-    return jc
-
-
-@njit(cache=True, inline="always")
 def _dist_key(cell, target, cols):
     """(Chebyshev, squared Euclidean) cell distance, as one comparable number."""
     dr = abs(cell // cols - target // cols)
