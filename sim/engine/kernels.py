@@ -1,12 +1,14 @@
 """The compiled engine: numba kernels stepping every mission (docs/model.md; fleets: docs/fleets.md).
 
-One engine, one arrays type (``sim.model.reference.ModelArrays``), two loops over the same rules:
+One engine, one arrays type (``sim.model.reference.ModelArrays``, handed to the kernels as the named
+tuple ``EngineArgs``), two loops over the same rules:
 
 - ``run_episode`` steps any mission: K chargers under the joint-move rule, moving rUAVs, chargers
   that drop out, every policy (greedy over a joint table, random, static, lowest-/most-battery-first,
   tour, a replayed action sequence, a network), with recording and joint tabular Q-learning;
-  ``evaluate_kernel``, ``train_kernel`` and ``collect_kernel`` run it over many episodes. Its
-  plain-Python twin is ``sim.model.fleet_reference`` (tests/test_fleet_engine.py).
+  ``evaluate_kernel``, ``train_kernel`` and ``collect_kernel`` run it over many episodes. Its loop is
+  written out (see the note above it). Its plain-Python twin is ``sim.model.fleet_reference``
+  (tests/test_fleet_engine.py).
 - the one-charger fast path, for a charger over static rUAVs (the paper's missions): ``train_one_kernel``
   and ``evaluate_one_kernel``, which ``sim.learn.qlearning``, ``sim.evaluate.charger``, ``tuav reproduce`` and the
   sweeps run (through ``run_training`` and ``run_evaluation``). It is ``run_episode`` for K = 1 without
@@ -15,11 +17,21 @@ One engine, one arrays type (``sim.model.reference.ModelArrays``), two loops ove
   the same evaluations: tests/test_fleet_engine.py).
 
 Both loops take their rules from the helpers below: the battery -> level rule (``_level``, kept up to
-date incrementally), one rUAV's step (``_ruav_step``) and its leaving (``_ruav_leave``), the greedy
-choice (``_greedy``, ``_max_q``), the uniform pick (``_pick``), and the grid's constants and
-``action_of``. Static rUAVs read their step's battery change and harvest from per-(joint-)cell tables
-(``paper_tables``) where those are small. The state index ``cell * levels^n + sum(l_i * levels^(n-1-i))``
-is kept up to date step by step (``companion.core.grid.state_index`` defines it; the twins use that).
+date incrementally), one rUAV's step (``_ruav_step``) and its leaving (``_ruav_leave``), the uniform
+pick (``_pick``), and, compiled from the companion's own functions so that each is written once, the
+greedy choice (``companion.core.network_policy.greedy_in_row``), the joint-move rule (``joint_move_ok``,
+``move_left``) and the grid's ``action_of``. Static rUAVs read their step's battery change and
+harvest from per-(joint-)cell tables (``paper_tables``) where those are small. The state index
+``cell * levels^n + sum(l_i * levels^(n-1-i))`` is kept up to date step by step
+(``companion.core.grid.state_index`` defines it; the twins use that).
+
+Named tuples, not structrefs, carry the kernels' arguments (``EngineArgs``, ``Policy``, ``Learning``,
+``Recording``): numba passes a tuple as a plain struct and reads a field by name as a constant index
+into it, where a structref is a boxed, reference-counted object behind a pointer. ``run_episode`` takes
+their members into locals once per episode.
+
+Numba's on-disk cache keys a kernel on this file alone: after editing one of the companion's rules
+compiled here, touch this file (or delete its ``__pycache__``) so that the kernels are recompiled.
 
 Randomness:
 - the policy's own draws (``random``, exploration) come from a ``numpy.random.Generator`` passed in
@@ -40,18 +52,37 @@ cell and the action.
 
 from __future__ import annotations
 
+import types
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
-from companion.core import grid
+from companion.core import grid, network_policy
 from companion.core.errors import UserError
 from sim.model.reference import MOB_PATH, MOB_STATIC, MOB_WALK, ModelArrays
 
-# The grid's constants and its action rule, as numba sees them: module globals are folded into
-# the compiled code as constants, and grid.action_of is plain arithmetic, compiled as it is.
 HOVER = grid.HOVER
 N_ACTIONS = grid.N_ACTIONS
-_action_of = njit(cache=True, inline="always")(grid.action_of)
+
+
+def _compiled(rule, **rules):
+    """A companion rule compiled as it is written, inlined where it is called; ``rules`` binds the other
+    rules it calls to their compiled versions (numba compiles only calls to compiled functions)."""
+    if rules:
+        rule = types.FunctionType(rule.__code__, {**rule.__globals__, **rules}, rule.__name__, rule.__defaults__,
+                                  rule.__closure__)
+    return njit(cache=True, inline="always")(rule)
+
+
+# The grid's constants and the companion's rules, as numba sees them: module globals are folded into
+# the compiled code as constants, and the rules are plain loops and arithmetic, compiled as they are.
+_action_of = _compiled(grid.action_of)
+_moves_clash = _compiled(network_policy.moves_clash)
+_joint_move_ok = _compiled(network_policy.joint_move_ok, moves_clash=_moves_clash)
+_move_left = _compiled(network_policy.move_left, moves_clash=_moves_clash)
+_max_q = _compiled(network_policy.max_in_row)
+_greedy = _compiled(network_policy.greedy_in_row, max_in_row=_max_q)
 
 # Policy kinds (no-charge needs no kernel: closed form, see sim.evaluate.charger and sim.evaluate.fleet).
 KIND_TABLE = 0  # greedy over a (joint) Q-table
@@ -64,17 +95,63 @@ KIND_ACTIONS = 6  # replay a given joint-action sequence
 KIND_NETWORK = 7  # a network policy (companion.core.network_policy's rule, compiled)
 FAST_KINDS = (KIND_TABLE, KIND_RANDOM, KIND_STATIC, KIND_MOST_FIRST)  # what the one-charger fast path runs
 
-def kernel_args(m: ModelArrays) -> tuple:
-    """The mission's arrays and numbers in the order the kernels take them (``W``)."""
+# ---------------------------------------------------------------- the kernels' arguments, by name
+
+# A mission as the kernels take it: ModelArrays' arrays and numbers, plus the tables of paper_tables.
+EngineArgs = namedtuple("EngineArgs", [
+    "pair_w", "next_cell", "avail", "n_avail", "ruav_cells", "mob_kind", "path", "path_len", "every", "walk_p",
+    "dropout_step", "tour", "tour_len", "level_pow", "cell_pow", "action_pow",
+    "delta_tab", "harv_tab",  # paper_tables: a live rUAV's change and harvest per (joint) cell
+    "harvest_w",  # Pr [cells, n]
+    "capacity_wh", "consumption_w", "reserve_wh", "step_s", "mu", "nu", "init_lo_wh", "init_hi_wh",
+    "wh_per_w",  # T / 3600
+    "rows", "cols", "levels", "tour_dwell", "tables"])  # tables: TABLES_* (tables_kind)
+
+# The policy an episode runs: its kind, a masked (joint) Q-table (KIND_TABLE), a joint-action sequence
+# (KIND_ACTIONS), a network (KIND_NETWORK: ``net_flat``'s flat parameters and layer sizes).
+Policy = namedtuple("Policy", ["kind", "q", "actions", "net_params", "net_sizes"])
+
+# Tabular Q-learning (``on``, KIND_TABLE only) and the exploration rate ``eps`` (also a network's).
+Learning = namedtuple("Learning", ["on", "eps", "alpha_table", "gamma", "visits"])
+
+# Per step t (``on``): charger cells after the moves, rUAV cells, batteries at the step's end, harvest,
+# reward, joint action; ``obs`` with more than one row: the observation's first ``obs.shape[1]``
+# entries at each step's start (and after the last step).
+Recording = namedtuple("Recording", ["on", "ccell", "rcell", "battery", "harvest", "reward", "action", "obs"])
+
+
+def kernel_args(m: ModelArrays) -> EngineArgs:
+    """The mission's arrays and numbers as the kernels take them (``W``)."""
     if m.step_power_w is not None:  # the kernels take the power of the new cell only
         raise UserError("transit: the hop between cells is modelled by `tuav simulate` (the reference step), not by "
                         "the compiled engine of evaluate and train; use the mission without its transit section")
-    return (m.pair_w, m.next_cell, m.avail, m.n_avail, m.ruav_cells, m.mob_kind, m.path, m.path_len,
-            m.every, m.walk_p, m.dropout_step, m.tour, m.tour_len, m.level_pow, m.cell_pow, m.action_pow,
-            np.array([m.capacity_wh, m.consumption_w, m.reserve_wh, m.step_s, m.mu, m.nu,
-                      m.init_lo_wh, m.init_hi_wh, m.step_s / 3600.0]),
-            np.array([m.rows, m.cols, m.levels, m.tour_dwell, tables_kind(m)], dtype=np.int64),
-            *paper_tables(m), np.ascontiguousarray(m.harvest_w, dtype=np.float64))
+    delta_tab, harv_tab = paper_tables(m)
+    return EngineArgs(
+        m.pair_w, m.next_cell, m.avail, m.n_avail, m.ruav_cells, m.mob_kind, m.path, m.path_len, m.every, m.walk_p,
+        m.dropout_step, m.tour, m.tour_len, m.level_pow, m.cell_pow, m.action_pow,
+        delta_tab, harv_tab, np.ascontiguousarray(m.harvest_w, dtype=np.float64),
+        float(m.capacity_wh), float(m.consumption_w), float(m.reserve_wh), float(m.step_s), float(m.mu), float(m.nu),
+        float(m.init_lo_wh), float(m.init_hi_wh), float(m.step_s / 3600.0),
+        int(m.rows), int(m.cols), int(m.levels), int(m.tour_dwell), int(tables_kind(m)))
+
+
+def policy_args(kind: int, q: np.ndarray | None = None, actions=None, net=None) -> Policy:
+    """``Policy`` with unused parts filled (the same array types always, so one compilation serves all)."""
+    params, sizes = NO_NET if net is None else net
+    return Policy(int(kind), np.ascontiguousarray(np.zeros((1, 1)) if q is None else q, dtype=np.float64),
+                  np.ascontiguousarray(np.zeros(1) if actions is None else actions, dtype=np.int64),
+                  np.ascontiguousarray(params, dtype=np.float64), np.ascontiguousarray(sizes, dtype=np.int64))
+
+
+def recording(t_max: int, k: int, n: int, n_obs: int = 0) -> Recording:
+    """Empty recording arrays for ``t_max`` steps (with ``n_obs``: that many observation entries)."""
+    return Recording(True, np.empty((t_max, k), dtype=np.int64), np.empty((t_max, n), dtype=np.int64),
+                     np.empty((t_max, n)), np.empty(t_max), np.empty(t_max), np.empty(t_max, dtype=np.int64),
+                     np.empty((t_max + 1, n_obs) if n_obs else (1, 1)))
+
+
+def no_learning(eps: float = 0.0) -> Learning:
+    return Learning(False, float(eps), np.empty(1), 0.0, np.empty((1, 1), dtype=np.int64))
 
 
 # Static rUAVs: per (joint) charger cell tables of the step's battery change and harvest, so the hot
@@ -114,7 +191,7 @@ def paper_tables(m: ModelArrays) -> tuple[np.ndarray, np.ndarray]:
     pr = np.zeros((cell_of.shape[1], m.n_ruavs))
     for j in range(m.n_chargers):
         pr = pr + hw[cell_of[j]]
-    wh_per_w = m.step_s / 3600.0  # the kernel's fp[8]
+    wh_per_w = m.step_s / 3600.0  # the kernel's W.wh_per_w
     return np.ascontiguousarray((pr - m.consumption_w) * wh_per_w), np.ascontiguousarray(pr * wh_per_w)
 
 
@@ -206,27 +283,6 @@ def _cell_stride(levels, n):
     return stride
 
 
-@njit(cache=True, inline="always")
-def _max_q(q, s, n_actions):
-    """Max of a masked Q row (unavailable actions hold -inf), branch-free."""
-    best = q[s, 0]
-    for a in range(1, n_actions):
-        best = max(best, q[s, a])
-    return best
-
-
-@njit(cache=True, inline="always")
-def _greedy(q, s, n_actions, hover):
-    """Argmax of a masked Q row; ties to ``hover`` (all chargers hover) when it is best, else the lowest index."""
-    best = _max_q(q, s, n_actions)
-    if q[s, hover] == best:  # hover is -inf (never best) where it is unavailable
-        return hover
-    for a in range(n_actions):
-        if q[s, a] == best:
-            return a
-    return hover  # an all -inf row (a joint cell no episode reaches)
-
-
 # ---------------------------------------------------------------- the episode's own random stream
 
 
@@ -249,37 +305,26 @@ def episode_uniform(key, t, i, j):
 
 
 @njit(cache=True)
-def _joint_ok(cur, new):
-    """A joint move is available: all on the grid, no shared cell after it, no two chargers swapping."""
-    k = cur.shape[0]
-    for i in range(k):
-        if new[i] < 0:
-            return False
-        for j in range(i + 1, k):
-            if new[i] == new[j]:
-                return False
-            if new[i] == cur[j] and new[j] == cur[i]:
-                return False
-    return True
-
-
-@njit(cache=True)
 def joint_available(cur, dropped, next_cell, ja, acts, new):
     """Is joint action ``ja`` available from charger cells ``cur``? Fills ``acts`` and ``new``.
 
-    A charger that dropped out can only hover (its autopilot holds it; docs/fleets.md (D)). Not used in
-    the hot loop (which has the same rule written out, see ``run_episode``).
+    A charger that dropped out can only hover (its autopilot holds it; docs/fleets.md (D)); the rest is
+    the joint-move rule (``companion.core.network_policy.joint_move_ok``).
     """
-    k = cur.shape[0]
-    x = ja
-    for j in range(k - 1, -1, -1):
-        acts[j] = x % N_ACTIONS
-        x //= N_ACTIONS
-    for j in range(k):
+    _split(ja, acts)
+    for j in range(cur.shape[0]):
         if dropped[j] and acts[j] != HOVER:
             return False
         new[j] = next_cell[cur[j], acts[j]]
-    return _joint_ok(cur, new)
+    return _joint_move_ok(cur, new)
+
+
+@njit(cache=True, inline="always")
+def _split(ja, acts):
+    """The chargers' actions of joint action ``ja`` into ``acts`` [K]."""
+    for j in range(acts.shape[0] - 1, -1, -1):
+        acts[j] = ja % N_ACTIONS
+        ja //= N_ACTIONS
 
 
 @njit(cache=True, inline="always")
@@ -306,14 +351,120 @@ def tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count):
 
 # ---------------------------------------------------------------- one episode, any mission, any policy
 #
-# The step is written out in one loop, its rules in the scalar helpers above (see their note).
+# The step is written out in one loop, its rules in the scalar helpers above. Scalars in, scalars out
+# (arrays only indexed): numba increfs and decrefs every array handed to an inlined helper, and in this
+# loop its pruning of those pairs fails, so that each array-taking helper costs more than the step
+# itself (measured: run_episode split into helpers by concern, on named tuples or on plain arrays, ran
+# fleet-2x6's static, random and most-battery-first policies 2.5 to 10 times slower). Only the slow
+# paths take arrays: a network's pass and the observation (tens of microseconds a step), the recording. The arguments
+# come as named tuples, taken into locals once per episode. The Generator is never handed to a helper
+# either: a helper taking it made training five times slower (measured: 6.5 M against 31 M steps/s).
+
+
+@njit(cache=True, inline="always")
+def _observe(obs, t, cur, dropped, battery, live, rcell, mob_kind, path, every, path_len, rows, cols, capacity_wh):
+    """The fleet-v2 observation into ``obs`` (``companion.core.network_policy.observation``: docs/model.md
+    "Fleets", then the cells of the coming step: a live path rUAV's next, the rest stay or walk unseen)."""
+    k = cur.shape[0]
+    n = battery.shape[0]
+    rs = max(1, rows - 1)
+    cs = max(1, cols - 1)
+    for j in range(k):
+        obs[3 * j] = (cur[j] // cols) / rs
+        obs[3 * j + 1] = (cur[j] % cols) / cs
+        obs[3 * j + 2] = 0.0 if dropped[j] else 1.0
+    for i in range(n):
+        obs[3 * k + 4 * i] = battery[i] / capacity_wh if live[i] else 0.0
+        obs[3 * k + 4 * i + 1] = 1.0 if live[i] else 0.0
+        obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
+        obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
+        nc = rcell[i]
+        if live[i] and mob_kind[i] == MOB_PATH:
+            nc = path[i, (t // every[i]) % path_len[i]]
+        obs[3 * k + 4 * n + 2 * i] = (nc // cols) / rs
+        obs[3 * k + 4 * n + 2 * i + 1] = (nc % cols) / cs
+
+
+@njit(cache=True, inline="always")
+def _network_input(h, obs, prior, n_in, prior_bonus):
+    """A network's input into ``h``: the observation's first entries, then with a prior its moves
+    ``prior`` one-hot (9 per charger)."""
+    k = prior.shape[0]
+    n_in_obs = n_in
+    if prior_bonus > 0.0:
+        n_in_obs = n_in - N_ACTIONS * k
+        for j in range(k):
+            for a in range(N_ACTIONS):
+                h[n_in_obs + N_ACTIONS * j + a] = 1.0 if a == prior[j] else 0.0
+    for x in range(n_in_obs):
+        h[x] = obs[x]
+
+
+@njit(cache=True, inline="always")
+def _forward(net_params, net_sizes, h_in, h_out):
+    """The MLP on ``h_in`` (ReLU between layers), its output left in ``h_in``. Layer by layer: the bias,
+    then each nonzero input's row of W added in input order."""
+    off = 0
+    n_layers = net_sizes.shape[0] - 1
+    for li in range(n_layers):
+        d_in = net_sizes[li]
+        d_out = net_sizes[li + 1]
+        for o in range(d_out):
+            h_out[o] = net_params[off + d_in * d_out + o]
+        for x in range(d_in):
+            hx = h_in[x]
+            if hx != 0.0:
+                base = off + x * d_out
+                for o in range(d_out):
+                    h_out[o] += hx * net_params[base + o]
+        off += d_in * d_out + d_out
+        for o in range(d_out):
+            h_in[o] = max(h_out[o], 0.0) if li < n_layers - 1 else h_out[o]
+
+
+@njit(cache=True, inline="always")
+def _network_choice(h, prior, prior_bonus, cur, dropped, next_cell, vals, acts, new):
+    """A network's joint move from its output ``h`` (``NetworkPolicy.choose``): charger j's head
+    ``h[9j:9j + 9]``, the prior's move given the bonus, and per charger in index order the greedy choice
+    among the moves ``move_left`` allows it; a charger that dropped out hovers."""
+    for j in range(cur.shape[0]):
+        a = HOVER
+        if not dropped[j]:
+            for b in range(N_ACTIONS):
+                v = h[N_ACTIONS * j + b]
+                if prior_bonus > 0.0 and b == prior[j]:
+                    v += prior_bonus
+                vals[j, b] = v if _move_left(cur, new, j, next_cell[cur[j], b]) else -np.inf
+            a = _greedy(vals, j, N_ACTIONS, HOVER)
+        acts[j] = a
+        new[j] = next_cell[cur[j], a]
+
+
+# ---- the step
+
+
+@njit(cache=True, inline="always")
+def _record(rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action, t, cur, rcell, battery,
+            harvested, reward, ja):
+    """Step ``t`` recorded: charger cells after the moves, rUAV cells, batteries, harvest, reward, joint action."""
+    rec_ccell[t, :] = cur
+    rec_rcell[t, :] = rcell
+    rec_battery[t, :] = battery
+    rec_harvest[t] = harvested
+    rec_reward[t] = reward
+    rec_action[t] = ja
+
+
+@njit(cache=True, inline="always")
+def _record_obs(rec_obs, t, obs):
+    for x in range(rec_obs.shape[1]):
+        rec_obs[t, x] = obs[x]
 
 
 @njit(cache=True)
-def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
-                out_ft, rec, rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action,
-                learn, eps, alpha_table, gamma, visits, net_params, net_sizes, rec_obs):
-    """One episode from ``battery0`` [n] and charger cells ``cells0`` [K]; returns (steps, harvested_wh).
+def run_episode(pol, battery0, cells0, key, rng, W, learn, rec, out_ft):
+    """One episode from ``battery0`` [n] and charger cells ``cells0`` [K] under ``pol`` (a ``Policy``), with
+    ``learn`` (a ``Learning``) and ``rec`` (a ``Recording``); returns (steps, harvested_wh).
 
     Policies (``kind``): KIND_TABLE (greedy over the masked joint table ``q``, ties: all hover, else
     the lowest joint index), KIND_RANDOM, KIND_STATIC (hover over ``cells0``), KIND_LOWEST_FIRST,
@@ -336,11 +487,17 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     random policy). With ``rec_obs`` of T + 1 rows the first ``rec_obs.shape[1]`` entries of the
     observation at each step's start (and after the last step) are recorded.
     """
-    (pair_w, next_cell, avail, n_avail, ruav_cells, mob_kind, path, path_len, every, walk_p, dropout_step,
-     tour, tour_len, level_pow, cell_pow, action_pow, fp, ip, delta_tab, harv_tab, static_w) = W
-    capacity_wh, consumption_w, reserve_wh, step_s, mu, nu = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5]
-    wh_per_w = fp[8]
-    cols, levels, dwell, tables = ip[1], ip[2], ip[3], ip[4] != TABLES_NONE
+    # Every array into a local first: the loop then reads no tuple (see the note above).
+    kind, q, actions, net_params, net_sizes = pol
+    learn, eps, alpha_table, gamma, visits = learn
+    rec, rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action, rec_obs = rec
+    pair_w, next_cell, avail, n_avail, ruav_cells = W.pair_w, W.next_cell, W.avail, W.n_avail, W.ruav_cells
+    mob_kind, path, path_len, every, walk_p = W.mob_kind, W.path, W.path_len, W.every, W.walk_p
+    dropout_step, tour, tour_len, level_pow, cell_pow = W.dropout_step, W.tour, W.tour_len, W.level_pow, W.cell_pow
+    action_pow, delta_tab, harv_tab, static_w = W.action_pow, W.delta_tab, W.harv_tab, W.harvest_w
+    capacity_wh, consumption_w, reserve_wh, step_s = W.capacity_wh, W.consumption_w, W.reserve_wh, W.step_s
+    mu, nu, wh_per_w = W.mu, W.nu, W.wh_per_w
+    cols, levels, dwell, tables = W.cols, W.levels, W.tour_dwell, W.tables != TABLES_NONE
     n = battery0.shape[0]
     k = cells0.shape[0]
     na = action_pow[0] * N_ACTIONS
@@ -374,12 +531,9 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     claimed = np.zeros(n, dtype=np.bool_)
     tour_pos = np.zeros(k, dtype=np.int64)
     dwell_count = np.zeros(k, dtype=np.int64)
-    rows = ip[0]
-    rs = max(1, rows - 1)
-    cs = max(1, cols - 1)
+    rows = W.rows
     n_obs = 3 * k + 6 * n  # fleet-v2 (companion.core.network_policy.observation)
     obs = np.zeros(n_obs)
-    n_rec_obs = rec_obs.shape[1]
     widest = 1
     net_len = 0
     for li in range(net_sizes.shape[0]):
@@ -392,7 +546,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
     prior = np.full(k, HOVER, dtype=np.int64)
     h_in = np.zeros(widest)
     h_out = np.zeros(widest)
-    allowed = np.zeros(N_ACTIONS, dtype=np.bool_)
+    vals = np.empty((k, N_ACTIONS))  # the network's move values, -inf where the rule forbids
     record_obs = rec_obs.shape[0] > 1
     if kind == KIND_TOUR:
         tour_start(cur, rcell, tour, tour_len, cols, tour_pos, dwell_count)
@@ -417,24 +571,10 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
         if learn or kind == KIND_NETWORK:
             explore = eps >= 1.0 or (eps > 0.0 and rng.random() < eps)
         if kind == KIND_NETWORK or record_obs:
-            # the observation of docs/model.md "Fleets" (companion.core.network_policy.observation)
-            for j in range(k):
-                obs[3 * j] = (cur[j] // cols) / rs
-                obs[3 * j + 1] = (cur[j] % cols) / cs
-                obs[3 * j + 2] = 0.0 if dropped[j] else 1.0
-            for i in range(n):
-                obs[3 * k + 4 * i] = battery[i] / capacity_wh if live[i] else 0.0
-                obs[3 * k + 4 * i + 1] = 1.0 if live[i] else 0.0
-                obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
-                obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
-                nc = rcell[i]  # fleet-v2: the cell during this step (a path's next; the rest stay or walk unseen)
-                if live[i] and mob_kind[i] == MOB_PATH:
-                    nc = path[i, (t // every[i]) % path_len[i]]
-                obs[3 * k + 4 * n + 2 * i] = (nc // cols) / rs
-                obs[3 * k + 4 * n + 2 * i + 1] = (nc % cols) / cs
+            _observe(obs, t, cur, dropped, battery, live, rcell, mob_kind, path, every, path_len, rows, cols,
+                     capacity_wh)
             if record_obs:
-                for x in range(n_rec_obs):
-                    rec_obs[t, x] = obs[x]
+                _record_obs(rec_obs, t, obs)
         if kind == KIND_RANDOM or explore:
             # Uniform over the available joint moves: each live charger uniform over its on-grid
             # moves, redrawn until the joint move is available (rejection keeps it uniform). One
@@ -450,7 +590,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 ok = True
                 for i in range(k):
                     for j in range(i + 1, k):
-                        if new[i] == new[j] or (new[i] == cur[j] and new[j] == cur[i]):
+                        if _moves_clash(cur[i], new[i], cur[j], new[j]):
                             ok = False
                 if ok:
                     break
@@ -462,7 +602,9 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 s = s * cell_stride + lsum
             if not any_dropped:  # the masked row holds the whole rule
                 best_a = _greedy(q, s, na, hover_ja)
-            else:  # the masked row holds the rest of the rule; a dropped charger hovers
+            else:  # the masked row holds the rest of the rule; a dropped charger hovers. greedy_in_row
+                # over the row with those moves masked too, written out: masking a copy of the row first
+                # made joint-table training on pair-3x3-dropout twice as slow (measured)
                 best = -np.inf
                 best_a = hover_ja
                 for a in range(na):
@@ -505,13 +647,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 if dropped[j] and acts[j] != HOVER:
                     ok = False
                 new[j] = next_cell[cur[j], acts[j]]
-                if new[j] < 0:
-                    ok = False
-            for i in range(k):
-                for j in range(i + 1, k):
-                    if new[i] == new[j] or (new[i] == cur[j] and new[j] == cur[i]):
-                        ok = False
-            if not ok:
+            if not (ok and _joint_move_ok(cur, new)):
                 return -(t + 1), total
         else:
             # lowest-/most-battery-first and tour: a target cell per charger, then moves towards it.
@@ -554,11 +690,11 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                         nc = next_cell[cur[j], a]
                         if nc < 0:
                             continue
-                        ok = True
+                        ok = True  # move_left, written out: scalars only in this loop
                         for o in range(k):
-                            if o < j and (new[o] == nc or (nc == cur[o] and new[o] == cur[j])):
+                            if o < j and _moves_clash(cur[o], new[o], cur[j], nc):
                                 ok = False
-                            if o > j and cur[o] == nc:
+                            if o > j and _moves_clash(cur[o], cur[o], cur[j], nc):
                                 ok = False
                         if not ok:
                             continue
@@ -578,58 +714,9 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
         if kind == KIND_NETWORK and not explore:
             for j in range(k):
                 prior[j] = acts[j]  # most-battery-first's joint move when there is a prior (D)
-            n_in_obs = net_sizes[0]
-            if prior_bonus > 0.0:  # the observation, then the prior's moves one-hot
-                n_in_obs = net_sizes[0] - N_ACTIONS * k
-                for j in range(k):
-                    for a in range(N_ACTIONS):
-                        h_in[n_in_obs + N_ACTIONS * j + a] = 1.0 if a == prior[j] else 0.0
-            for x in range(n_in_obs):
-                h_in[x] = obs[x]
-            off = 0
-            n_layers = net_sizes.shape[0] - 1
-            for li in range(n_layers):
-                d_in = net_sizes[li]
-                d_out = net_sizes[li + 1]
-                for o in range(d_out):
-                    h_out[o] = net_params[off + d_in * d_out + o]
-                for x in range(d_in):
-                    hx = h_in[x]
-                    if hx != 0.0:
-                        base = off + x * d_out
-                        for o in range(d_out):
-                            h_out[o] += hx * net_params[base + o]
-                off += d_in * d_out + d_out
-                for o in range(d_out):
-                    h_in[o] = max(h_out[o], 0.0) if li < n_layers - 1 else h_out[o]
-            # h_in[9j + a]: charger j's value of move a; the joint-move rule in index order
-            for j in range(k):
-                if dropped[j]:
-                    acts[j] = HOVER
-                    new[j] = cur[j]
-                    continue
-                best = -np.inf
-                for a in range(N_ACTIONS):
-                    nc = next_cell[cur[j], a]
-                    ok = nc >= 0
-                    for o in range(k):
-                        if o < j and (new[o] == nc or (nc == cur[o] and new[o] == cur[j])):
-                            ok = False
-                        if o > j and cur[o] == nc:
-                            ok = False
-                    allowed[a] = ok
-                    if prior_bonus > 0.0 and a == prior[j]:
-                        h_in[N_ACTIONS * j + a] += prior_bonus
-                    if ok and h_in[N_ACTIONS * j + a] > best:
-                        best = h_in[N_ACTIONS * j + a]
-                best_a = HOVER
-                if not (allowed[HOVER] and h_in[N_ACTIONS * j + HOVER] == best):
-                    for a in range(N_ACTIONS):
-                        if allowed[a] and h_in[N_ACTIONS * j + a] == best:
-                            best_a = a
-                            break
-                acts[j] = best_a
-                new[j] = next_cell[cur[j], best_a]
+            _network_input(h_in, obs, prior, net_sizes[0], prior_bonus)
+            _forward(net_params, net_sizes, h_in, h_out)
+            _network_choice(h_in, prior, prior_bonus, cur, dropped, next_cell, vals, acts, new)
         ja = acts[0]
         for j in range(1, k):
             ja = ja * N_ACTIONS + acts[j]
@@ -729,7 +816,7 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                     next_dropped = next_dropped or t + 1 >= dropout_step[j]
                 if not next_dropped:
                     best = _max_q(q, s2, na)
-                else:
+                else:  # max_in_row over the moves left, written out (see the table's greedy choice above)
                     best = -np.inf
                     for a in range(na):
                         v = q[s2, a]
@@ -753,28 +840,21 @@ def run_episode(kind, q, battery0, cells0, key, rng, actions, W,
                 visits[s, ja] = vv + 1
             q[s, ja] = (1.0 - alpha) * q[s, ja] + alpha * target_q
         if rec:
-            rec_ccell[t, :] = cur
-            rec_rcell[t, :] = rcell
-            rec_battery[t, :] = battery
-            rec_harvest[t] = harvested
-            rec_reward[t] = reward
-            rec_action[t] = ja
+            _record(rec_ccell, rec_rcell, rec_battery, rec_harvest, rec_reward, rec_action, t, cur, rcell, battery,
+                    harvested, reward, ja)
         t += 1
-    if record_obs and t < rec_obs.shape[0]:
+    if record_obs and t < rec_obs.shape[0]:  # the observation after the last step
         for j in range(k):
-            obs[3 * j] = (cur[j] // cols) / rs
-            obs[3 * j + 1] = (cur[j] % cols) / cs
-            obs[3 * j + 2] = 0.0 if t >= dropout_step[j] else 1.0
-        for i in range(n):
-            obs[3 * k + 4 * i] = 0.0
-            obs[3 * k + 4 * i + 1] = 0.0
-            obs[3 * k + 4 * i + 2] = (rcell[i] // cols) / rs
-            obs[3 * k + 4 * i + 3] = (rcell[i] % cols) / cs
-            obs[3 * k + 4 * n + 2 * i] = (rcell[i] // cols) / rs  # all gone: nobody moves
-            obs[3 * k + 4 * n + 2 * i + 1] = (rcell[i] % cols) / cs
-        for x in range(n_rec_obs):
-            rec_obs[t, x] = obs[x]
+            dropped[j] = t >= dropout_step[j]
+        _observe(obs, t, cur, dropped, battery, live, rcell, mob_kind, path, every, path_len, rows, cols, capacity_wh)
+        _record_obs(rec_obs, t, obs)
     return t, total
+
+
+@njit(cache=True, inline="always")
+def _no_recording():
+    return Recording(False, np.empty((1, 1), dtype=np.int64), np.empty((1, 1), dtype=np.int64), np.empty((1, 1)),
+                     np.empty(1), np.empty(1), np.empty(1, dtype=np.int64), np.empty((1, 1)))
 
 
 @njit(cache=True)
@@ -783,14 +863,11 @@ def evaluate_kernel(kind, q, battery0, cells0, keys, rng, W, out_ft_min, out_har
     """``run_episode`` over rows of ``battery0`` [E, n], ``cells0`` [E, K], ``keys`` [E]."""
     n = battery0.shape[1]
     ft = np.empty(n)
-    dummy2 = np.empty((1, 1), dtype=np.int64)
-    dummyb = np.empty((1, 1))
-    dummy1 = np.empty(1)
-    dummya = np.empty(1, dtype=np.int64)
+    pol = Policy(kind, q, np.empty(1, dtype=np.int64), net_params, net_sizes)
+    learn = Learning(False, 0.0, np.empty(1), 0.0, np.empty((1, 1), dtype=np.int64))
+    rec = _no_recording()
     for e in range(battery0.shape[0]):
-        steps, harvested = run_episode(kind, q, battery0[e], cells0[e], keys[e], rng, dummya, W, ft, False,
-                                       dummy2, dummy2, dummyb, dummy1, dummy1, dummya,
-                                       False, 0.0, dummy1, 0.0, dummy2, net_params, net_sizes, dummyb)
+        steps, harvested = run_episode(pol, battery0[e], cells0[e], keys[e], rng, W, learn, rec, ft)
         for i in range(n):
             out_ft_min[e, i] = ft[i] / 60.0
         out_harvested_wh[e] = harvested
@@ -807,25 +884,20 @@ def train_kernel(q, visits, eps, alpha_table, gamma, rng, listed_cells, W, out_m
     ``train_one_kernel``'s draws, and so is the whole run (tests check the Q-table bit for bit).
     Returns the number of steps.
     """
-    pair_w, ruav_cells, mob_kind, fp = W[0], W[4], W[5], W[16]
-    lo, hi = fp[6], fp[7]
-    n = ruav_cells.shape[0]
+    lo, hi = W.init_lo_wh, W.init_hi_wh
+    n = W.ruav_cells.shape[0]
     k = listed_cells.shape[0]
-    n_cells = pair_w.shape[0]
+    n_cells = W.pair_w.shape[0]
     any_mobile = False
     for i in range(n):
-        if mob_kind[i] != MOB_STATIC:
+        if W.mob_kind[i] != MOB_STATIC:
             any_mobile = True
     battery = np.empty(n)
     cells0 = np.empty(k, dtype=np.int64)
     taken = np.zeros(n_cells, dtype=np.bool_)
     ft = np.empty(n)
-    dummy2 = np.empty((1, 1), dtype=np.int64)
-    dummyb = np.empty((1, 1))
-    dummy1 = np.empty(1)
-    dummya = np.empty(1, dtype=np.int64)
-    no_params = np.zeros(1)
-    no_sizes = np.zeros(1, dtype=np.int64)  # no network: layer sizes 0
+    pol = Policy(KIND_TABLE, q, np.empty(1, dtype=np.int64), np.zeros(1), np.zeros(1, dtype=np.int64))
+    rec = _no_recording()
     steps = 0
     for e in range(eps.shape[0]):
         for i in range(n):
@@ -848,9 +920,8 @@ def train_kernel(q, visits, eps, alpha_table, gamma, rng, listed_cells, W, out_m
         key = np.uint64(0)
         if any_mobile:
             key = np.uint64(rng.random() * 9007199254740992.0)
-        t, _ = run_episode(KIND_TABLE, q, battery, cells0, key, rng, dummya, W, ft, False,
-                           dummy2, dummy2, dummyb, dummy1, dummy1, dummya, True, eps[e], alpha_table, gamma, visits,
-                           no_params, no_sizes, dummyb)
+        t, _ = run_episode(pol, battery, cells0, key, rng, W, Learning(True, eps[e], alpha_table, gamma, visits), rec,
+                           ft)
         steps += t
         total = 0.0
         for i in range(n):
@@ -882,26 +953,19 @@ def collect_kernel(net_params, net_sizes, eps, battery0, cells0, keys, rng, W, t
     k = cells0.shape[1]
     ft = np.empty(n)
     n_obs = out_obs.shape[1]
-    rcc = np.empty((t_max, k), dtype=np.int64)
-    rrc = np.empty((t_max, n), dtype=np.int64)
-    rb = np.empty((t_max, n))
-    rh = np.empty(t_max)
-    rr = np.empty(t_max)
-    ra = np.empty(t_max, dtype=np.int64)
-    robs = np.empty((t_max + 1, n_obs))
-    dummy1 = np.empty(1)
-    dummy2 = np.empty((1, 1), dtype=np.int64)
-    dummya = np.empty(1, dtype=np.int64)
+    rec = Recording(True, np.empty((t_max, k), dtype=np.int64), np.empty((t_max, n), dtype=np.int64),
+                    np.empty((t_max, n)), np.empty(t_max), np.empty(t_max), np.empty(t_max, dtype=np.int64),
+                    np.empty((t_max + 1, n_obs)))
+    pol = Policy(KIND_NETWORK, np.zeros((1, 1)), np.empty(1, dtype=np.int64), net_params, net_sizes)
+    learn = Learning(False, eps, np.empty(1), 0.0, np.empty((1, 1), dtype=np.int64))
     row = 0
     for e in range(battery0.shape[0]):
-        steps, _ = run_episode(KIND_NETWORK, np.zeros((1, 1)), battery0[e], cells0[e], keys[e], rng, dummya, W, ft,
-                               True, rcc, rrc, rb, rh, rr, ra, False, eps, dummy1, 0.0, dummy2,
-                               net_params, net_sizes, robs)
+        steps, _ = run_episode(pol, battery0[e], cells0[e], keys[e], rng, W, learn, rec, ft)
         for t in range(steps + 1):
-            out_obs[row + t, :] = robs[t]
+            out_obs[row + t, :] = rec.obs[t]
         for t in range(steps):
-            out_action[row + t] = ra[t]
-            out_reward[row + t] = rr[t]
+            out_action[row + t] = rec.action[t]
+            out_reward[row + t] = rec.reward[t]
             out_done[row + t] = t == steps - 1
         out_action[row + steps] = -1  # the row after an episode's last step starts no transition
         out_reward[row + steps] = 0.0
@@ -959,11 +1023,11 @@ def train_one_kernel(q, visits, eps, alpha_table, gamma, rng, W, out_mean_flying
     uniform; per step one uniform for the eps test when 0 < eps < 1, and one more for an
     exploratory action (``train_kernel``'s draws for one charger). Returns the number of steps.
     """
-    next_cell, avail, n_avail, level_pow, fp, ip = W[1], W[2], W[3], W[13], W[16], W[17]
-    delta_tab, harv_tab, harvest_w = W[18], W[19], W[20]
-    capacity_wh, consumption_w, reserve_wh, step_s = fp[0], fp[1], fp[2], fp[3]
-    mu, nu, lo, hi = fp[4], fp[5], fp[6], fp[7]
-    levels = ip[2]
+    next_cell, avail, n_avail, level_pow = W.next_cell, W.avail, W.n_avail, W.level_pow
+    delta_tab, harv_tab, harvest_w = W.delta_tab, W.harv_tab, W.harvest_w
+    capacity_wh, consumption_w, reserve_wh, step_s = W.capacity_wh, W.consumption_w, W.reserve_wh, W.step_s
+    mu, nu, lo, hi = W.mu, W.nu, W.init_lo_wh, W.init_hi_wh
+    levels = W.levels
     n = level_pow.shape[0]
     n_cells = next_cell.shape[0]
     level_wh = capacity_wh / levels
@@ -1024,10 +1088,10 @@ def evaluate_one_kernel(kind, q, battery0, start_cell, rng, W, out_flying_min, o
     KIND_MOST_FIRST (the oracle: one step towards the live rUAV with the most battery, lowest index on
     ties, ``grid.action_of`` of the signs; for one charger, with nothing in the way, that is the move
     ``run_episode``'s rule picks, the closest to the target)."""
-    next_cell, avail, n_avail, ruav_cells, level_pow, fp, ip = W[1], W[2], W[3], W[4], W[13], W[16], W[17]
-    delta_tab, harv_tab, harvest_w = W[18], W[19], W[20]
-    capacity_wh, consumption_w, reserve_wh, step_s = fp[0], fp[1], fp[2], fp[3]
-    cols, levels = ip[1], ip[2]
+    next_cell, avail, n_avail, ruav_cells, level_pow = W.next_cell, W.avail, W.n_avail, W.ruav_cells, W.level_pow
+    delta_tab, harv_tab, harvest_w = W.delta_tab, W.harv_tab, W.harvest_w
+    capacity_wh, consumption_w, reserve_wh, step_s = W.capacity_wh, W.consumption_w, W.reserve_wh, W.step_s
+    cols, levels = W.cols, W.levels
     n = battery0.shape[1]
     level_wh = capacity_wh / levels
     cell_stride = _cell_stride(levels, n)
