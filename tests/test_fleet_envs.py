@@ -3,6 +3,7 @@ env checker on the MultiDiscrete fleet env, and both envs against the fleet mode
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
 import gymnasium as gym
@@ -14,6 +15,7 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 import sim.envs.gym_env
 from companion.core import grid
 from sim.envs.fleet_envs import FleetGymEnv, parallel_env
+from sim.envs.fleet_parallel import FleetParallelEnv
 from sim.model import fleet_reference as ref
 from sim.model.reference import model_arrays
 
@@ -86,3 +88,22 @@ def test_gym_fleet_env_matches_model_and_refuses_unavailable():
     assert reward == r.reward
     masks = info["action_mask"]
     assert len(masks) == 2 and masks[0][grid.HOVER] == 1 and masks[0][0] == 0  # SW leaves the grid at (0,0)
+
+
+def test_parallel_env_pickles_mid_episode_and_is_its_class():
+    """A module-level class: an env pickles (as vectorised wrappers send it to workers), the copy is a
+    FleetParallelEnv and goes on exactly as the original from the same state."""
+    env = parallel_env(str(CONFIGS / "mobile-5x5.yaml"))
+    assert isinstance(env, FleetParallelEnv)
+    env.reset(seed=4)
+    for _ in range(3):
+        env.step({a: 5 for a in env.agents})
+    copy = pickle.loads(pickle.dumps(env))  # noqa: S301 (bytes this test just made)
+    assert isinstance(copy, FleetParallelEnv) and copy is not env
+    for _ in range(20):
+        acts = {a: 1 for a in env.agents}
+        got, want = copy.step(acts), env.step(acts)
+        for g, w in zip(got, want, strict=True):
+            assert g.keys() == w.keys()
+            for agent in g:
+                np.testing.assert_equal(g[agent], w[agent])

@@ -1,4 +1,4 @@
-"""Training: the kernel's Q-learning equals a plain-Python Q-learning over the twin; determinism."""
+"""Training: the kernel's Q-learning equals its plain-Python twin (sim.learn.qlearning_reference); determinism."""
 
 from __future__ import annotations
 
@@ -8,48 +8,11 @@ import numpy as np
 import pytest
 from engine_missions import MISSIONS
 
-from companion.core import grid
 from companion.core.errors import UserError
 from companion.core.policy_file import load_policy, save_policy
 from sim.evaluate.charger import compare, evaluate, sample_conditions
 from sim.learn import qlearning as train
-from sim.model import reference as model
-
-
-def python_q_learning(mission, proto: train.Protocol, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """docs/model.md's Q-learning written plainly over sim.model.reference, drawing the kernel's random numbers in
-    its order."""
-    m = model.model_arrays(mission)
-    q = np.zeros((m.n_states, 9))
-    visits = np.zeros((m.n_states, 9), dtype=np.int64)
-    eps, alpha = proto.eps_schedule(), proto.alpha_table()
-    rng = train.stream(seed, train.STREAM_TRAIN)
-    flying = np.empty(proto.episodes)
-
-    def pick(u, k):
-        return min(int(u * k), k - 1)
-
-    for k in range(proto.episodes):
-        battery = [m.init_lo_wh + (m.init_hi_wh - m.init_lo_wh) * rng.random() for _ in range(m.n_ruavs)]
-        st = model.initial_state(m, battery, pick(rng.random(), m.n_cells))
-        s = model.observe(m, st)
-        while not st.done:
-            mask = model.available(m, st.cell)
-            acts = np.flatnonzero(mask)
-            e = eps[k]
-            if e >= 1.0 or (e > 0.0 and rng.random() < e):
-                a = int(acts[pick(rng.random(), acts.size)])
-            else:
-                a = grid.greedy_action(q[s], mask)
-            r = model.step(m, st, a)
-            s2 = model.observe(m, st)
-            target = r.reward if r.done else r.reward + proto.gamma * q[s2][model.available(m, st.cell) > 0].max()
-            lr = alpha[min(visits[s, a], alpha.size - 1)]
-            q[s, a] = (1.0 - lr) * q[s, a] + lr * target
-            visits[s, a] += 1
-            s = s2
-        flying[k] = np.mean(st.flying_time_s) / 60.0
-    return q, flying
+from sim.learn.qlearning_reference import q_learning
 
 
 @pytest.mark.parametrize("name", ["scenario-1", "grid-5x5-4"])
@@ -59,7 +22,7 @@ def test_kernel_equals_python_q_learning(name, protocol):
     proto = train.get_protocol(protocol, mission).with_episodes(25)  # eps from 1 to 0 within the run
     assert 0 < proto.eps_zero_episode < 25
     res = train.train(mission, proto, seed=3)
-    q_ref, flying_ref = python_q_learning(mission, proto, seed=3)
+    q_ref, flying_ref = q_learning(mission, proto, seed=3)
     np.testing.assert_array_equal(res.q, q_ref)
     np.testing.assert_array_equal(res.episode_flying_time_min, flying_ref)
     assert res.steps > 25 * 100

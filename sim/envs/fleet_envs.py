@@ -50,7 +50,7 @@ def _draw_start(fa: ModelArrays, mission: Mission, rng: np.random.Generator):
     return battery, cells, key
 
 
-def _reset_state(fa, mission, rng, options, strict=True):
+def reset_state(fa, mission, rng, options, strict=True):
     options = options or {}
     unknown = set(options) - {"battery_wh", "start_cells"}
     if unknown and strict:
@@ -97,7 +97,7 @@ class FleetGymEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self._state = _reset_state(self.fa, self.mission, self.np_random, options)
+        self._state = reset_state(self.fa, self.mission, self.np_random, options)
         return ref.observation(self.fa, self._state), self._info()
 
     def step(self, action):
@@ -135,97 +135,8 @@ def render_ansi(fa: ModelArrays, s: ref.FleetState) -> str:
 
 
 def parallel_env(mission: str | Mission, render_mode: str | None = None):
-    """The PettingZoo ParallelEnv of a fleet mission (imports pettingzoo only when asked for)."""
-    from pettingzoo import ParallelEnv
-
-    class FleetParallelEnv(ParallelEnv):
-        metadata: ClassVar[dict] = {"render_modes": ["ansi"], "name": "tuav_fleet_v0", "is_parallelizable": True}
-
-        def __init__(self, mission, render_mode=None):
-            self.mission = mission if isinstance(mission, Mission) else load_mission(mission)
-            self.fa = model_arrays(self.mission)
-            k, n = self.fa.n_chargers, self.fa.n_ruavs
-            self.possible_agents = [f"charger_{j}" for j in range(k)]
-            self.agents: list[str] = []
-            self._obs_space = spaces.Box(0.0, 1.0, (network_policy.observation_size(k, n),), dtype=np.float64)
-            self._act_space = spaces.Discrete(grid.N_ACTIONS)
-            self.render_mode = render_mode
-            self._state: ref.FleetState | None = None
-            self._rng = np.random.default_rng()
-
-        def observation_space(self, agent):
-            return self._obs_space
-
-        def action_space(self, agent):
-            return self._act_space
-
-        def _masks(self) -> np.ndarray:
-            s = self._state
-            drop = ref.dropped(self.fa, s)
-            masks = np.zeros((self.fa.n_chargers, grid.N_ACTIONS), dtype=np.int8)
-            for j in range(self.fa.n_chargers):
-                for a in range(grid.N_ACTIONS):
-                    nc = int(self.fa.next_cell[s.charger_cells[j], a])
-                    if drop[j] and a != grid.HOVER:
-                        continue
-                    others = [int(s.charger_cells[o]) for o in range(self.fa.n_chargers) if o != j]
-                    if nc >= 0 and nc not in others:
-                        masks[j, a] = 1
-            return masks
-
-        def _infos(self):
-            masks = self._masks()
-            s = self._state
-            return {a: {"action_mask": masks[j], "cell": int(s.charger_cells[j]), "t_s": float(s.t_s)}
-                    for j, a in enumerate(self.agents)}
-
-        def reset(self, seed=None, options=None):
-            if seed is not None:
-                self._rng = np.random.default_rng(seed)
-            # Other keys are ignored: PettingZoo's own api test resets with options={"options": 1}.
-            self._state = _reset_state(self.fa, self.mission, self._rng, options, strict=False)
-            self.agents = list(self.possible_agents)
-            obs = ref.observation(self.fa, self._state)
-            return {a: obs.copy() for a in self.agents}, self._infos()
-
-        def step(self, actions):
-            if self._state is None or not self.agents:
-                raise RuntimeError("call reset() before step()")
-            masks = self._masks()
-            s = self._state
-            chosen = []
-            taken: list[int] = []
-            for j, agent in enumerate(self.possible_agents):
-                a = int(actions[agent])
-                if not 0 <= a < grid.N_ACTIONS:
-                    raise ValueError(f"{agent}: action {actions[agent]!r} is outside Discrete(9)")
-                if not masks[j, a]:  # (D) a masked-out move is not taken: the charger hovers
-                    a = grid.HOVER
-                nc = int(self.fa.next_cell[s.charger_cells[j], a])
-                if nc in taken:  # (D) an earlier charger took that free cell this step: hover
-                    a, nc = grid.HOVER, int(s.charger_cells[j])
-                chosen.append(a)
-                taken.append(nc)
-            r = ref.step(self.fa, s, ref.joint_action(chosen))
-            obs = ref.observation(self.fa, s)
-            done = r.done
-            observations = {a: obs.copy() for a in self.agents}
-            rewards = {a: float(r.reward) for a in self.agents}
-            terminations = {a: done for a in self.agents}
-            truncations = {a: False for a in self.agents}
-            infos = self._infos()
-            for j, a in enumerate(self.agents):
-                infos[a]["applied_action"] = chosen[j]
-            if done:
-                self.agents = []
-            return observations, rewards, terminations, truncations, infos
-
-        def render(self):
-            if self.render_mode != "ansi" or self._state is None:
-                return None
-            return render_ansi(self.fa, self._state)
-
-        def close(self):
-            pass
+    """The PettingZoo ParallelEnv of a fleet mission (``sim.envs.fleet_parallel.FleetParallelEnv``; imports
+    pettingzoo only when asked for)."""
+    from sim.envs.fleet_parallel import FleetParallelEnv
 
     return FleetParallelEnv(mission, render_mode)
