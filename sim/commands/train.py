@@ -1,4 +1,4 @@
-"""``tuav train``: train a Q-table for a mission and write it as a policy file."""
+"""``tuav train``: train a Q-table or a network for a mission and write it as a policy file."""
 
 from __future__ import annotations
 
@@ -27,6 +27,42 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "'dqn' (the network learner, sim.learn.dqn), 'dqfd' (the network learner taught by "
                         "most-battery-first, sim.learn.dqfd) or 'residual' (a network correcting "
                         "most-battery-first, sim.learn.residual)")
+    _add_network_arguments(p.add_argument_group(
+        "network learners' hyper-parameters (--learner dqn, dqfd, residual; default: the learner's own, "
+        "sim.learn.deep_q.DQNConfig; each is also a sweep key learner.NAME)"))
+
+
+def _widths(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated layer widths such as 128,128, got {text!r}") \
+            from None
+
+
+def _add_network_arguments(g) -> None:
+    from sim.learn.deep_q import config_fields
+    from sim.learn.registry import DEFAULTS
+
+    for f in config_fields():
+        if f.name == "episodes":
+            continue  # --episodes serves every learner
+        kind = {"int": int, "float": float, "float | None": float, "tuple[int, ...]": _widths}[f.type]
+        defaults = ", ".join(f"{name} {_shown(getattr(DEFAULTS[name], f.name))}" for name in f.metadata["learners"])
+        g.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=None, metavar="N",
+                       help=f"{f.metadata['help']} (default: {defaults})")
+
+
+def _shown(v) -> str:
+    if v is None:
+        return "the mission's qlearning.gamma"
+    return ",".join(str(x) for x in v) if isinstance(v, tuple) else f"{v:g}"
+
+
+def _network_overrides(args: argparse.Namespace) -> dict:
+    from sim.learn.deep_q import config_fields
+
+    return {f.name: getattr(args, f.name) for f in config_fields() if f.name != "episodes"}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -35,6 +71,10 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     if args.seed < 0:
         raise UserError(f"--seed: expected a non-negative integer, got {args.seed}")
+    given = [k for k, v in _network_overrides(args).items() if v is not None]
+    if given and args.learner == "table":
+        raise UserError(f"--{given[0].replace('_', '-')}: a network learner's parameter (use --learner dqn, dqfd "
+                        "or residual)")
     if not mission.is_paper_shaped or args.learner != "table":
         return _run_fleet(args, mission)
     result = train(mission, args.protocol, seed=args.seed, episodes=args.episodes, progress=not args.no_progress)
@@ -64,10 +104,11 @@ def _run_fleet(args: argparse.Namespace, mission) -> int:
     fa = model_arrays(mission)
     if args.learner != "table":
         from companion.core.network_policy import save_network_policy
-        from sim.experiments.fleet_reproduce import NETWORK_TRAINERS
+        from sim.learn.registry import TRAINERS, configured
 
-        result = NETWORK_TRAINERS[args.learner](mission, seed=args.seed, episodes=args.episodes,
-                                                progress=not args.no_progress)
+        config = configured(args.learner, _network_overrides(args))
+        result = TRAINERS[args.learner](mission, seed=args.seed, episodes=args.episodes,
+                                        progress=not args.no_progress, config=config)
         path = _save(args, save_network_policy, result.network, mission, result.metadata)
         print(f"trained {mission.name} ({args.learner}, seed {args.seed}): {result.env_steps} env steps "
               f"in {result.seconds:.1f} s; "

@@ -19,6 +19,7 @@ from companion.core.errors import UserError
 from sim.engine import kernels as engine
 from sim.evaluate.baselines import FLEET_POLICY_NAMES
 from sim.evaluate.charger import SIGNIFICANCE_SE
+from sim.evaluate.occupancy import no_charge_bound, recorded_episodes
 from sim.learn.qlearning import STREAM_CONDITIONS, STREAM_RANDOM_POLICY, stream
 from sim.model.reference import ModelArrays, model_arrays
 
@@ -70,6 +71,16 @@ class FleetResult:
     flying_time_min: np.ndarray  # float64 [E, n]
     harvested_wh: np.ndarray  # float64 [E]
     steps: np.ndarray  # int64 [E]
+    occupied: np.ndarray | None = None  # int64 [E]: charger-steps over a live rUAV (sim.evaluate.occupancy)
+    bound: np.ndarray | None = None  # int64 [E]: the occupancy bound's charger-steps
+
+    @property
+    def occupancy_share(self) -> float | None:
+        """Occupied charger-steps over the bound's, summed over the episodes (None: not recorded)."""
+        if self.occupied is None:
+            return None
+        total = int(self.bound.sum())
+        return float(self.occupied.sum()) / total if total > 0 else 0.0
 
     def metric(self, name: str) -> np.ndarray:
         """[E] per-episode values of one of METRICS."""
@@ -112,9 +123,11 @@ def mask_table(fa: ModelArrays, q: np.ndarray) -> np.ndarray:
 
 
 def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: ModelArrays | None = None,
-                   masked_table: np.ndarray | None = None) -> FleetResult:
+                   masked_table: np.ndarray | None = None, occupancy: bool = False) -> FleetResult:
     """``policy``: a name in FLEET_POLICY_NAMES, a joint Q-table (or object with ``.q``), or a network
-    policy (``companion.core.network_policy.NetworkPolicy``). ``seed`` only matters for ``random``."""
+    policy (``companion.core.network_policy.NetworkPolicy``). ``seed`` only matters for ``random``.
+    With ``occupancy`` every step is recorded and the result holds the occupancy bound's counts
+    (``sim.evaluate.occupancy``); the other figures are the same, bit for bit."""
     fa = fa or model_arrays(mission)
     b0 = np.ascontiguousarray(cond.battery_wh, dtype=np.float64)
     e = b0.shape[0]
@@ -122,7 +135,10 @@ def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: Mo
         raise ValueError(f"conditions do not fit {fa.n_ruavs} rUAVs / {fa.n_chargers} chargers")
     if isinstance(policy, str) and policy == "no-charge":
         ft = (b0 - fa.reserve_wh) / fa.consumption_w * 60.0
-        return FleetResult(ft, np.zeros(e), np.zeros(e, dtype=np.int64))
+        if not occupancy:
+            return FleetResult(ft, np.zeros(e), np.zeros(e, dtype=np.int64))
+        return FleetResult(ft, np.zeros(e), np.zeros(e, dtype=np.int64), np.zeros(e, dtype=np.int64),
+                           no_charge_bound(fa, b0, fa.n_chargers))
     net = engine.NO_NET
     q = table_of(policy)
     cells0 = np.ascontiguousarray(cond.start_cells, dtype=np.int64)
@@ -145,11 +161,15 @@ def evaluate_fleet(mission, policy, cond: FleetConditions, seed: int = 0, fa: Mo
     else:
         raise UserError(f"unknown policy {policy!r} "
                         f"(expected a policy file or one of: {', '.join(FLEET_POLICY_NAMES)})")
+    keys = np.ascontiguousarray(cond.keys, dtype=np.uint64)
+    rng = stream(seed, STREAM_RANDOM_POLICY)
+    if occupancy:
+        return FleetResult(*recorded_episodes(fa, kind, np.ascontiguousarray(qm), b0, cells0, keys, rng, net))
     ft = np.empty((e, fa.n_ruavs))
     hv = np.empty(e)
     steps = np.empty(e, dtype=np.int64)
-    engine.evaluate_kernel(kind, np.ascontiguousarray(qm), b0, cells0, np.ascontiguousarray(cond.keys, dtype=np.uint64),
-                       stream(seed, STREAM_RANDOM_POLICY), engine.kernel_args(fa), ft, hv, steps, *net)
+    engine.evaluate_kernel(kind, np.ascontiguousarray(qm), b0, cells0, keys, rng, engine.kernel_args(fa), ft, hv,
+                           steps, *net)
     return FleetResult(ft, hv, steps)
 
 
@@ -159,8 +179,9 @@ def _mean_se(x: np.ndarray) -> tuple[float, float]:
 
 
 def compare_fleet(mission, policies: dict[str, object], cond: FleetConditions, seed: int = 0,
-                  results: dict[str, FleetResult] | None = None) -> dict:
-    """Every metric's mean and SE per policy and every pair's paired difference per metric (plain data).
+                  results: dict[str, FleetResult] | None = None, occupancy: bool = True) -> dict:
+    """Every metric's mean and SE per policy (with ``occupancy``, its ``occupancy_share`` too) and every
+    pair's paired difference per metric (plain data).
 
     A pair's ``verdict`` (on the mean flying time, the paper's figure) names the better policy only
     beyond 3 paired standard errors.
@@ -169,7 +190,7 @@ def compare_fleet(mission, policies: dict[str, object], cond: FleetConditions, s
     results = dict(results or {})
     for name, pol in policies.items():
         if name not in results:
-            results[name] = evaluate_fleet(mission, pol, cond, seed, fa=fa)
+            results[name] = evaluate_fleet(mission, pol, cond, seed, fa=fa, occupancy=occupancy)
     out = {}
     for name in policies:
         r = results[name]
@@ -178,6 +199,8 @@ def compare_fleet(mission, policies: dict[str, object], cond: FleetConditions, s
             mean, se = _mean_se(r.metric(m))
             out[name][m] = {"mean": mean, "se": se}
         out[name]["per_ruav_mean_min"] = [float(x) for x in r.flying_time_min.mean(axis=0)]
+        if r.occupied is not None:
+            out[name]["occupancy_share"] = r.occupancy_share
     pairs = []
     for a, b in itertools.combinations(policies, 2):
         entry = {"a": a, "b": b}

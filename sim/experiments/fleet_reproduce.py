@@ -21,8 +21,8 @@ import numpy as np
 from companion.core.mission import load_mission
 from sim.evaluate.baselines import FLEET_POLICY_NAMES
 from sim.evaluate.fleet import METRICS, FleetResult, evaluate_fleet, sample_fleet_conditions
-from sim.learn import dqfd, dqn, residual
 from sim.learn import joint_tabular as tabular
+from sim.learn.registry import TRAINERS as NETWORK_TRAINERS
 from sim.model.reference import model_arrays
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -30,7 +30,6 @@ CONFIGS = ROOT / "mission_configs"
 POLICY_DIR = ROOT / "policies" / "fleet"  # where the first seed's network policy ships
 # mission -> learner (D): the table where it fits, the network where it does not or where the
 # rUAVs move (the table does not see where they are).
-NETWORK_TRAINERS = {"dqn": dqn.train_dqn, "dqfd": dqfd.train_dqfd, "residual": residual.train_residual}
 NETWORK_LEARNERS = tuple(NETWORK_TRAINERS)
 LEARNERS = {"fleet-2x6": "residual", "city-10x10": "residual", "mobile-5x5": "residual", "pair-3x3-dropout": "table"}
 EPISODE_TOP_RUAV = {"mobile-5x5": 0}  # the episode picture's rUAV of most battery (default: the last)

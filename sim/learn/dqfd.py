@@ -1,4 +1,4 @@
-"""DQfD for fleets (deep Q-learning from demonstrations): the DQN of ``sim.learn.dqn`` taught by a baseline.
+"""DQfD for fleets (deep Q-learning from demonstrations): ``sim.learn.deep_q``'s loop taught by a baseline.
 
 Why: the plain DQN (``sim.learn.dqn``) learns to find and hover over rUAVs but not whom to charge, and
 stays below most-battery-first on every fleet mission (docs/fleets.md). Here (D, every choice is the
@@ -13,56 +13,41 @@ same policy file and forward pass) is trained with DQfD's two losses (Hester et 
 - double-DQN temporal-difference targets on real transitions, with the reward (D) the share of
   rUAVs still flying after the step (summed over an episode: the mean flying time in steps, the
   figure the policies are judged by), scaled by ``1 - gamma`` so that Q stays in [0, 1], gamma 0.99.
-First ``PRETRAIN_UPDATES`` steps on the demonstrations and spread states, then ``episodes`` of the
-learner's own episodes (epsilon-greedy, ``EPS_START`` -> ``EPS_END``) with a share of
-demonstrations in every batch; the best greedy evaluation is kept, as in ``sim.learn.dqn``.
-Seeded: one SeedSequence for the weights, the demonstrations, the spread states, the episodes,
-the minibatches and the evaluation episodes.
+First ``pretrain_updates`` steps on the demonstrations and spread states, then the learner's own
+episodes (epsilon-greedy, ``eps_start`` -> ``eps_end``) with a share ``demo_share`` of
+demonstrations in every batch.
 """
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from companion.core import network_policy
-from companion.core.errors import UserError
-from companion.core.network_policy import NetworkPolicy, architecture_of
 from sim.engine import kernels as fe
-from sim.learn import dqn
-from sim.learn.qlearning import STREAM_TRAIN
-from sim.model.reference import ModelArrays, model_arrays
+from sim.learn.deep_q import (
+    DQNConfig,
+    DQNResult,
+    Learner,
+    Replay,
+    Run,
+    greedy_mean_flying_min,
+    next_masks,
+    obs_cells,
+    replay_columns,
+    train,
+    training_episodes,
+    transitions,
+)
+from sim.model.reference import ModelArrays
 
-HIDDEN = (128, 128)
 GAMMA = 0.99
-REWARD_SCALE = 1.0 - GAMMA  # the learning reward x this: Q in [0, 1]
-LEARNING_RATE = 1e-3
-BATCH = 256  # transitions per gradient step
-BUFFER = 200_000
-TARGET_EVERY = 1000
-EPS_START = 0.1
-EPS_END = 0.01
-EPS_FRACTION = 0.6
-EPISODES_PER_COLLECT = 8
-STEPS_PER_UPDATE = 8
-EVAL_EVERY = 100
-EVAL_EPISODES = 200
-DEFAULT_EPISODES = 100
+DEFAULTS = DQNConfig(episodes=100, hidden=(128, 128), gamma=GAMMA, reward_scale=1.0 - GAMMA, learning_rate=1e-3,
+                     grad_clip=10.0, batch=256, buffer=200_000, target_every=1000, eps_start=0.1, eps_end=0.01,
+                     eps_fraction=0.6, episodes_per_collect=8, steps_per_update=8, eval_every=100, eval_episodes=200,
+                     demo_episodes=200, pretrain_updates=30000, margin=0.05, margin_weight=1.0, demo_share=0.25,
+                     spread_states=200_000, spread_batch=256)
 DEMO_KIND = fe.KIND_MOST_FIRST
 DEMO_NAME = "most-battery-first"
-DEMO_EPISODES = 200
-PRETRAIN_UPDATES = 30000
-MARGIN = 0.05
-MARGIN_WEIGHT = 1.0
-DEMO_SHARE = 0.25  # of every batch after the pretraining
-SPREAD_STATES = 200_000
-SPREAD_BATCH = 256  # spread states per gradient step (the margin loss only)
-
-
-def _obs_cells(fa: ModelArrays, obs: np.ndarray, first: int, count: int, stride: int) -> np.ndarray:
-    """Cells read back from the scaled (row, col) pairs at ``first + stride * i`` of the observations."""
-    return network_policy._obs_cells(fa.rows, fa.cols, obs, first, count, stride)
 
 
 def most_battery_first_actions(fa: ModelArrays, obs: np.ndarray) -> np.ndarray:
@@ -74,7 +59,7 @@ def most_battery_first_actions(fa: ModelArrays, obs: np.ndarray) -> np.ndarray:
 def demonstrations(fa: ModelArrays, mission, rng: np.random.Generator, count: int, kind: int):
     """``count`` episodes of a baseline (``kind``), recorded as ``collect_kernel`` records a network's:
     (obs rows, joint actions, rewards, done flags, rows used)."""
-    battery, cells, keys = dqn._episodes(fa, mission, rng, count)
+    battery, cells, keys = training_episodes(fa, mission, rng, count)
     t_max = fa.max_steps()
     k, n = fa.n_chargers, fa.n_ruavs
     n_obs = 3 * k + 4 * n
@@ -106,41 +91,6 @@ def demonstrations(fa: ModelArrays, mission, rng: np.random.Generator, count: in
     return out_obs, out_action, out_reward, out_done, row
 
 
-class Replay:
-    """Transitions (obs, per-charger action, learning reward, done, moves available after the step)."""
-
-    def __init__(self, capacity: int, d_obs: int, k: int):
-        self.capacity = capacity
-        self.obs = np.zeros((capacity, d_obs))
-        self.next = np.zeros((capacity, d_obs))
-        self.act = np.zeros((capacity, k), dtype=np.int64)
-        self.rew = np.zeros(capacity)
-        self.done = np.zeros(capacity, dtype=bool)
-        self.mask = np.zeros((capacity, k, 9), dtype=bool)
-        self.mask_now = np.zeros((capacity, k, 9), dtype=bool)  # the moves available at the step
-        self.label = np.zeros((capacity, k), dtype=np.int64)  # the demonstrator's move there
-        self.size = 0
-        self.head = 0
-
-    def add(self, fa, obs, action, done, rows, n_ruavs):
-        k = fa.n_chargers
-        pow9 = 9 ** np.arange(k - 1, -1, -1)
-        starts = np.flatnonzero(action[:rows] >= 0)  # rows that begin a transition
-        m = starts.size
-        idx = (self.head + np.arange(m)) % self.capacity
-        nxt = obs[starts + 1]
-        self.obs[idx] = obs[starts]
-        self.next[idx] = nxt
-        self.act[idx] = (action[starts][:, None] // pow9[None, :]) % 9
-        self.rew[idx] = learning_reward(nxt, k, n_ruavs) * REWARD_SCALE
-        self.done[idx] = done[starts]
-        self.mask[idx] = dqn.next_masks(fa, nxt)
-        self.label[idx], self.mask_now[idx] = labels_and_masks(fa, obs[starts])
-        self.head = (self.head + m) % self.capacity
-        self.size = min(self.capacity, self.size + m)
-        return m
-
-
 def spread_states(fa: ModelArrays, rng: np.random.Generator, obs: np.ndarray, count: int):
     """``count`` demonstration observations with the live chargers moved to random distinct cells, and the
     demonstrator's move and the available moves there: the demonstrator hovers almost every step
@@ -149,7 +99,7 @@ def spread_states(fa: ModelArrays, rng: np.random.Generator, obs: np.ndarray, co
     out = obs[rng.integers(obs.shape[0], size=count)].copy()
     live = out[:, 2:3 * k:3] > 0.5
     keys = rng.random((count, fa.n_cells))
-    held = _obs_cells(fa, out, 0, k, 3)
+    held = obs_cells(fa, out, 0, k, 3)
     for j in range(k):  # a dropped charger keeps its cell: no live one may land there
         keys[np.flatnonzero(~live[:, j]), held[~live[:, j], j]] = 2.0
     cells = np.argsort(keys, axis=1)[:, :k]
@@ -168,7 +118,7 @@ def labels_and_masks(fa: ModelArrays, obs: np.ndarray) -> tuple[np.ndarray, np.n
     """The demonstrator's moves and the moves the margin loss compares them with: those entering no other
     charger's cell, and the demonstrator's own (it may follow an earlier charger into the cell it leaves)."""
     labels = most_battery_first_actions(fa, obs)
-    masks = dqn.next_masks(fa, obs)
+    masks = next_masks(fa, obs)
     np.put_along_axis(masks, labels[:, :, None], True, axis=2)
     return labels, masks
 
@@ -179,132 +129,83 @@ def learning_reward(next_obs: np.ndarray, k: int, n_ruavs: int) -> np.ndarray:
     return next_obs[:, 3 * k + 1:3 * k + 4 * n_ruavs:4].sum(axis=1) / n_ruavs
 
 
-def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bool = False,
-               hidden=HIDDEN) -> dqn.DQNResult:
-    """DQfD on ``mission`` (module docstring); ``episodes`` of fine-tuning after the pretraining."""
-    episodes = DEFAULT_EPISODES if episodes is None else episodes
-    if episodes < 1:
-        raise UserError(f"--episodes: expected a positive number of episodes, got {episodes}")
-    fa = model_arrays(mission)
-    k = fa.n_chargers
-    n = fa.n_ruavs
-    gamma = GAMMA
-    ss = np.random.SeedSequence(int(seed), spawn_key=(STREAM_TRAIN,))
-    s_init, s_env, s_batch, s_explore, s_eval, s_demo, s_spread = ss.spawn(7)
-    sizes = [3 * k + 4 * n, *hidden, 9 * k]
-    weights = dqn.init_weights(sizes, np.random.default_rng(s_init))
-    target = [w.copy() for w in weights]
-    opt = dqn.Adam(weights, LEARNING_RATE)
-    env_rng = np.random.default_rng(s_env)
-    batch_rng = np.random.default_rng(s_batch)
-    explore_rng = np.random.default_rng(s_explore)
-    eval_cond = dqn._episodes(fa, mission, np.random.default_rng(s_eval), EVAL_EPISODES)
-    t_max = fa.max_steps()
-    d_obs = sizes[0]
-    t0 = time.perf_counter()
-    demo = Replay(DEMO_EPISODES * (t_max + 1), d_obs, k)
-    d_obs_rows, d_act, _, d_done, d_rows = demonstrations(fa, mission, np.random.default_rng(s_demo), DEMO_EPISODES,
-                                                          DEMO_KIND)
-    demo.add(fa, d_obs_rows, d_act, d_done, d_rows, n)
-    del d_obs_rows
-    sp_obs, sp_label, sp_mask = spread_states(fa, np.random.default_rng(s_spread), demo.obs[:demo.size], SPREAD_STATES)
-    agent = Replay(BUFFER, d_obs, k)
-    batches = dqn.EpisodeBatches(fa, mission)
-    train_flying = np.zeros(episodes)
-    env_steps = updates = 0
+class DQfD(Learner):
+    name = "dqfd"
+    defaults = DEFAULTS
+    trainer = "sim.learn.dqfd (numpy; episodes by sim.engine.kernels)"
+    parameters = ("hidden", "learning_rate", "reward_scale", "batch", "grad_clip", "buffer", "target_every",
+                  "eps_start", "eps_end", "eps_fraction", "steps_per_update", "gamma", ("demonstrations", DEMO_NAME),
+                  "demo_episodes", "pretrain_updates", "margin", "margin_weight", "demo_share", "spread_states",
+                  "spread_batch", ("reward", "share of rUAVs flying after the step"), "eval_every", "eval_episodes")
 
-    def update(n_demo: int):
-        """One gradient step on BATCH transitions (``n_demo`` of them demonstrations, the rest the learner's)
-        and SPREAD_BATCH spread states (the margin loss only: they have no next state)."""
-        nonlocal target, updates
-        bd = batch_rng.integers(demo.size, size=n_demo)
-        ba = batch_rng.integers(agent.size, size=BATCH - n_demo) if n_demo < BATCH else np.zeros(0, dtype=np.int64)
-        bs = batch_rng.integers(sp_obs.shape[0], size=SPREAD_BATCH)
-        o = np.concatenate([demo.obs[bd], agent.obs[ba], sp_obs[bs]])
-        o2 = np.concatenate([demo.next[bd], agent.next[ba]])
-        a = np.concatenate([demo.act[bd], agent.act[ba]])
-        r = np.concatenate([demo.rew[bd], agent.rew[ba]])
-        d = np.concatenate([demo.done[bd], agent.done[ba]])
-        m2 = np.concatenate([demo.mask[bd], agent.mask[ba]])
-        m_now = np.concatenate([demo.mask_now[bd], agent.mask_now[ba], sp_mask[bs]])
-        lab = np.concatenate([demo.label[bd], agent.label[ba], sp_label[bs]])
-        rows = BATCH + SPREAD_BATCH
-        y = dqn.double_dqn_targets(weights, target, o2, m2, r, d, gamma, k)
-        acts = dqn.forward_all(weights, o)
-        q = acts[-1].reshape(rows, k, 9)
-        q_sa = np.take_along_axis(q[:BATCH], a[:, :, None], axis=2)[:, :, 0]
-        err = q_sa.sum(axis=1) - y
-        g_err = np.clip(err, -1.0, 1.0) / BATCH  # Huber's derivative
-        d_out = np.zeros((rows, k, 9))
-        np.put_along_axis(d_out[:BATCH], a[:, :, None], g_err[:, None, None] * np.ones((BATCH, k, 1)), axis=2)
-        # DQfD's large-margin loss towards the demonstrator's move, on every row (the learner's own states
-        # too, labelled by the demonstrator's rule), per charger's head:
-        # max_a [Q_k(o, a) + margin * (a != label)] - Q_k(o, label), over the moves available
-        aug = q + MARGIN
-        np.put_along_axis(aug, lab[:, :, None], np.take_along_axis(q, lab[:, :, None], axis=2), axis=2)
-        a_star = np.where(m_now, aug, -np.inf).argmax(axis=2)
-        g = np.zeros((rows, k, 9))
-        w = MARGIN_WEIGHT / rows
+    def gamma(self, mission, cfg):
+        return GAMMA if cfg.gamma is None else cfg.gamma
+
+    def columns(self, fa):
+        k = fa.n_chargers
+        return {"mask_now": ((k, 9), np.bool_),  # the moves available at the step
+                "label": ((k,), np.int64)}  # the demonstrator's move there
+
+    def reward(self, fa, mission, obs, next_obs, reward):
+        return learning_reward(next_obs, fa.n_chargers, fa.n_ruavs)
+
+    def store(self, fa, obs, next_obs):
+        label, mask_now = labels_and_masks(fa, obs)
+        return {"label": label, "mask_now": mask_now}
+
+    def prepare(self, run: Run) -> None:
+        """The demonstrations, the spread states, then ``pretrain_updates`` steps on them alone."""
+        fa, cfg = run.fa, run.cfg
+        obs, act, reward, done, rows = demonstrations(fa, run.mission, np.random.default_rng(run.streams["demo"]),
+                                                      cfg.demo_episodes, DEMO_KIND)
+        self.demo = Replay(cfg.demo_episodes * (fa.max_steps() + 1), replay_columns(self, fa, obs.shape[1]))
+        self.demo.add(transitions(self, run, obs, act, reward, done, rows))
+        del obs
+        self.spread = spread_states(fa, np.random.default_rng(run.streams["spread"]),
+                                    self.demo.data["obs"][:self.demo.size], cfg.spread_states)
+        self.n_demo = cfg.batch
+        for _ in range(cfg.pretrain_updates):
+            run.update(self.sample(run, None))
+        self.n_demo = round(cfg.batch * cfg.demo_share)
+        cond = training_episodes(fa, run.mission, np.random.default_rng(run.streams["eval"]), cfg.eval_episodes)
+        self.demo_score = greedy_mean_flying_min(fa, None, *cond, kind=DEMO_KIND)
+
+    def sample(self, run: Run, replay: Replay | None) -> dict:
+        """``batch`` transitions (``n_demo`` of them demonstrations, the rest the learner's), then
+        ``spread_batch`` spread states (the margin loss only: they have no next state)."""
+        rng, cfg = run.batch_rng, run.cfg
+        bd = rng.integers(self.demo.size, size=self.n_demo)
+        ba = rng.integers(replay.size, size=cfg.batch - self.n_demo) if self.n_demo < cfg.batch \
+            else np.zeros(0, dtype=np.int64)
+        bs = rng.integers(self.spread[0].shape[0], size=cfg.spread_batch)
+        demo = self.demo.rows(bd)
+        agent = replay.rows(ba) if replay is not None else {name: col[:0] for name, col in demo.items()}
+        batch = {name: np.concatenate([demo[name], agent[name]]) for name in demo}
+        sp_obs, sp_label, sp_mask = self.spread
+        batch["obs"] = np.concatenate([batch["obs"], sp_obs[bs]])
+        batch["label"] = np.concatenate([batch["label"], sp_label[bs]])
+        batch["mask_now"] = np.concatenate([batch["mask_now"], sp_mask[bs]])
+        return batch
+
+    def extra_gradient(self, q, batch, cfg):
+        """DQfD's large-margin loss towards the demonstrator's move, on every row (the learner's own states
+        too, labelled by the demonstrator's rule), per charger's head:
+        max_a [Q_k(o, a) + margin * (a != label)] - Q_k(o, label), over the moves available."""
+        lab = batch["label"][:, :, None]
+        aug = q + cfg.margin
+        np.put_along_axis(aug, lab, np.take_along_axis(q, lab, axis=2), axis=2)
+        a_star = np.where(batch["mask_now"], aug, -np.inf).argmax(axis=2)
+        g = np.zeros(q.shape)
+        w = cfg.margin_weight / q.shape[0]
         np.put_along_axis(g, a_star[:, :, None], w, axis=2)
-        np.put_along_axis(g, lab[:, :, None], np.take_along_axis(g, lab[:, :, None], axis=2) - w, axis=2)
-        d_out += g
-        dqn.clipped_adam_step(opt, weights, dqn._grads(weights, acts, d_out.reshape(rows, 9 * k)))
-        updates += 1
-        if updates % TARGET_EVERY == 0:
-            target = [w.copy() for w in weights]
+        np.put_along_axis(g, lab, np.take_along_axis(g, lab, axis=2) - w, axis=2)
+        return g
 
-    for _ in range(PRETRAIN_UPDATES):
-        update(BATCH)
-    pretrain_s = time.perf_counter() - t0
-    demo_score = dqn.greedy_mean_flying_min(fa, None, *eval_cond, kind=DEMO_KIND)
-    curve = dqn.GreedyCurve(fa, eval_cond, weights)
-    pending = 0.0
-    bar = dqn.progress_bar(progress, episodes, f"train {mission.name} (dqfd)")
-    done_eps = 0
-    next_eval = 0
-    n_demo = round(BATCH * DEMO_SHARE)
-    try:
-        while done_eps < episodes:
-            if done_eps >= next_eval:
-                curve.evaluate(done_eps, weights)
-                next_eval += EVAL_EVERY
-            count = min(EPISODES_PER_COLLECT, episodes - done_eps)
-            eps = EPS_START + (EPS_END - EPS_START) * min(1.0, done_eps / max(1.0, EPS_FRACTION * episodes))
-            rows = batches.collect(weights, eps, count, env_rng, explore_rng)
-            train_flying[done_eps:done_eps + count] = batches.flying_min[:count].mean(axis=1)
-            done_eps += count
-            m = agent.add(fa, batches.obs, batches.action, batches.done, rows, n)
-            env_steps += m
-            pending += m / STEPS_PER_UPDATE
-            while pending >= 1.0 and agent.size >= BATCH:
-                pending -= 1.0
-                update(n_demo)
-            if bar is not None:
-                bar.update(count)
-                bar.set_postfix_str(f"greedy {curve.y[-1]:.2f} min, eps {eps:.2f}", refresh=False)
-    finally:
-        if bar is not None:
-            bar.close()
-    curve.evaluate(done_eps, weights)
-    best_score, best_weights = curve.best_score, curve.best_weights
-    seconds = time.perf_counter() - t0
-    net = NetworkPolicy(tuple(best_weights), k, {})
-    meta = {"learner": "dqfd", "seed": int(seed), "episodes": int(episodes), "env_steps": int(env_steps),
-            "updates": int(updates),
-            "architecture": architecture_of(best_weights, k),
-            "parameters": {"hidden": list(hidden), "learning_rate": LEARNING_RATE, "reward_scale": REWARD_SCALE,
-                           "batch": BATCH, "grad_clip": dqn.GRAD_CLIP, "buffer": BUFFER, "target_every": TARGET_EVERY,
-                           "eps_start": EPS_START, "eps_end": EPS_END, "eps_fraction": EPS_FRACTION,
-                           "steps_per_update": STEPS_PER_UPDATE, "gamma": gamma,
-                           "demonstrations": DEMO_NAME, "demo_episodes": DEMO_EPISODES,
-                           "pretrain_updates": PRETRAIN_UPDATES, "margin": MARGIN, "margin_weight": MARGIN_WEIGHT,
-                           "demo_share": DEMO_SHARE, "spread_states": SPREAD_STATES,
-                           "spread_batch": SPREAD_BATCH, "reward": "share of rUAVs flying after the step",
-                           "eval_every": EVAL_EVERY, "eval_episodes": EVAL_EPISODES},
-            "demonstrator_greedy_mean_flying_time_min": float(demo_score),
-            "final_greedy_mean_flying_time_min": float(best_score),
-            "trainer": "sim.learn.dqfd (numpy; episodes by sim.engine.kernels)"}
-    # (the wall-clock times stay out of the file's metadata: the same seed then gives the same contents)
-    res = dqn.DQNResult(net, np.array(curve.x), np.array(curve.y), train_flying, env_steps, updates, seconds, meta)
-    res.pretrain_seconds = pretrain_s
-    return res
+    def scores(self, curve):
+        return {"demonstrator_greedy_mean_flying_time_min": float(self.demo_score)}
+
+
+def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bool = False,
+               config: DQNConfig = DEFAULTS) -> DQNResult:
+    """DQfD on ``mission`` (module docstring); ``episodes`` of fine-tuning after the pretraining."""
+    return train(mission, DQfD(), config, seed, episodes, progress)
