@@ -4,6 +4,7 @@ learner is seeded and reproducible and writes a network policy file the companio
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from companion.core.mission import load_mission
 from companion.core.network_policy import load_network_policy, save_network_policy
 from sim.engine import kernels as fe
 from sim.learn import dqfd
+from sim.learn.deep_q import Replay, obs_cells, replay_columns, transitions
 from sim.model.reference import model_arrays
 
 pytestmark = pytest.mark.xdist_group("fleet-kernels")
@@ -23,30 +25,32 @@ MISSIONS = ["fleet-2x6", "city-10x10", "mobile-5x5", "pair-3x3-dropout", "scenar
 
 def _transitions(mission, episodes, seed):
     fa = model_arrays(mission)
-    obs, action, _, done, rows = dqfd.demonstrations(fa, mission, np.random.default_rng(seed), episodes,
-                                                     fe.KIND_MOST_FIRST)
-    buf = dqfd.Replay(rows, obs.shape[1], fa.n_chargers)
-    buf.add(fa, obs, action, done, rows, fa.n_ruavs)
-    return fa, buf
+    obs, action, reward, done, rows = dqfd.demonstrations(fa, mission, np.random.default_rng(seed), episodes,
+                                                          fe.KIND_MOST_FIRST)
+    learner = dqfd.DQfD()
+    buf = Replay(rows, replay_columns(learner, fa, obs.shape[1]))
+    buf.add(transitions(learner, fa, mission, dqfd.DEFAULTS.reward_scale, obs, action, reward, done, rows))
+    return fa, {name: col[:buf.size] for name, col in buf.data.items()}
 
 
 @pytest.mark.parametrize("name", MISSIONS)
 def test_demonstrator_rule_is_the_engines_most_battery_first(name):
     mission = load_mission(CONFIGS / f"{name}.yaml")
     fa, buf = _transitions(mission, 12, 5)
-    assert buf.size > 12 * 50
-    labels = dqfd.most_battery_first_actions(fa, buf.obs[:buf.size])
-    np.testing.assert_array_equal(labels, buf.act[:buf.size])  # the engine's own moves, every step
-    moving = (buf.act[:buf.size] != 4).any(axis=1)
+    assert len(buf["obs"]) > 12 * 50
+    labels = dqfd.most_battery_first_actions(fa, buf["obs"])
+    np.testing.assert_array_equal(labels, buf["act"])  # the engine's own moves, every step
+    np.testing.assert_array_equal(labels, buf["label"])
+    moving = (buf["act"] != 4).any(axis=1)
     assert moving.any()  # the check covers moves, not only hovering
     # the learning reward sums to the mean flying time in steps (an rUAV counts until the step it leaves)
-    assert np.all((buf.rew[:buf.size] >= 0.0) & (buf.rew[:buf.size] <= dqfd.REWARD_SCALE))
+    assert np.all((buf["rew"] >= 0.0) & (buf["rew"] <= dqfd.DEFAULTS.reward_scale))
 
 
 def test_spread_states_move_only_the_live_chargers():
     mission = load_mission(CONFIGS / "pair-3x3-dropout.yaml")
     fa, buf = _transitions(mission, 4, 1)
-    obs = buf.obs[:buf.size]
+    obs = buf["obs"]
     out, labels, masks = dqfd.spread_states(fa, np.random.default_rng(2), obs, 3000)
     k = fa.n_chargers
     live = out[:, 2:3 * k:3] > 0.5
@@ -55,7 +59,7 @@ def test_spread_states_move_only_the_live_chargers():
     rest = out[:, 3 * k:]
     src = {tuple(r) for r in obs[:, 3 * k:]}
     assert all(tuple(r) in src for r in rest[:200])
-    cells = dqfd._obs_cells(fa, out, 0, k, 3)
+    cells = obs_cells(fa, out, 0, k, 3)
     assert np.all(cells[:, 0] != cells[:, 1])
     assert len({tuple(c) for c in cells[live.all(axis=1)]}) > 20  # spread over the grid
     np.testing.assert_array_equal(labels, dqfd.most_battery_first_actions(fa, out))
@@ -63,14 +67,11 @@ def test_spread_states_move_only_the_live_chargers():
     assert masks[np.arange(len(labels))[:, None], np.arange(k)[None, :], labels].all()
 
 
-def test_dqfd_is_seeded_and_reproducible(monkeypatch, tmp_path):
-    for name, value in {"PRETRAIN_UPDATES": 30, "SPREAD_STATES": 2000, "DEMO_EPISODES": 4, "BATCH": 32,
-                        "SPREAD_BATCH": 32, "EVAL_EPISODES": 8, "EVAL_EVERY": 8}.items():
-        monkeypatch.setattr(dqfd, name, value)
+def test_dqfd_is_seeded_and_reproducible(tmp_path):
+    cfg = dataclasses.replace(dqfd.DEFAULTS, pretrain_updates=30, spread_states=2000, demo_episodes=4, batch=32,
+                              spread_batch=32, eval_episodes=8, eval_every=8, hidden=(16, 16))
     mission = load_mission(CONFIGS / "pair-3x3-dropout.yaml")
-    a = dqfd.train_dqfd(mission, seed=3, episodes=16, hidden=(16, 16))
-    b = dqfd.train_dqfd(mission, seed=3, episodes=16, hidden=(16, 16))
-    c = dqfd.train_dqfd(mission, seed=4, episodes=16, hidden=(16, 16))
+    a, b, c = (dqfd.train_dqfd(mission, seed=s, episodes=16, config=cfg) for s in (3, 3, 4))
     assert a.updates > 30 and a.env_steps > 1000
     for x, y in zip(a.network.weights, b.network.weights, strict=True):
         np.testing.assert_array_equal(x, y)
@@ -84,16 +85,34 @@ def test_dqfd_is_seeded_and_reproducible(monkeypatch, tmp_path):
         np.testing.assert_array_equal(x, y)
 
 
-def test_cli_train_dqfd_writes_a_network_policy(monkeypatch, tmp_path, capsys):
+def test_cli_train_dqfd_writes_a_network_policy(tmp_path, capsys):
+    """The hyper-parameters are flags; the file records those set away from the learner's defaults."""
     from sim.cli import main
 
-    for name, value in {"PRETRAIN_UPDATES": 10, "SPREAD_STATES": 500, "DEMO_EPISODES": 2, "BATCH": 32,
-                        "SPREAD_BATCH": 32, "EVAL_EPISODES": 4}.items():
-        monkeypatch.setattr(dqfd, name, value)
     out = tmp_path / "pair-dqfd.npz"
     cfg = CONFIGS / "pair-3x3-dropout.yaml"
     assert main(["train", "--mission", str(cfg), "--learner", "dqfd", "--episodes", "8", "--out", str(out),
-                 "--no-progress"]) == 0
+                 "--no-progress", "--pretrain-updates", "10", "--spread-states", "500", "--demo-episodes", "2",
+                 "--batch", "32", "--spread-batch", "32", "--eval-episodes", "4", "--hidden", "16,8"]) == 0
     assert "(dqfd, seed 0)" in capsys.readouterr().out
     policy = load_network_policy(out, load_mission(cfg))
-    assert policy.meta["training"]["parameters"]["demonstrations"] == "most-battery-first"
+    params = policy.meta["training"]["parameters"]
+    assert params["demonstrations"] == "most-battery-first"
+    assert (params["pretrain_updates"], params["batch"], params["hidden"]) == (10, 32, [16, 8])
+    assert policy.layer_sizes[1:3] == [16, 8]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--learner", "residual", "--margin", "0.1"], "--margin: not a parameter of the residual learner"),
+    (["--learner", "dqn", "--learning-rate", "-1"], "--learning-rate: expected a positive number, got -1.0"),
+    (["--learner", "dqn", "--eps-end", "2"], "--eps-end: expected a value in [0, 1], got 2.0"),
+    (["--learning-rate", "0.1"], "--learning-rate: a network learner's parameter"),
+])
+def test_cli_train_refuses_bad_hyper_parameters(tmp_path, capsys, args, words):
+    from sim.cli import main
+
+    rc = main(["train", "--mission", str(CONFIGS / "pair-3x3-dropout.yaml"), "--episodes", "8", "--out",
+               str(tmp_path / "x.npz"), "--no-progress", *args])
+    err = capsys.readouterr().err
+    assert rc == 2 and words in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.npz").exists()

@@ -4,6 +4,7 @@ learners seeded and reproducible; the fleet command lines."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -33,6 +34,7 @@ from sim.evaluate.fleet import evaluate_fleet, sample_fleet_conditions
 from sim.learn import dqn
 from sim.learn import joint_tabular as tabular
 from sim.learn import qlearning as train
+from sim.learn.mlp import backprop, forward_all, init_weights
 from sim.model import fleet_reference as ref
 from sim.model.fleet_episode import record_episode
 from sim.model.reference import model_arrays
@@ -51,7 +53,7 @@ SCEN1 = load_mission(CONFIGS / "scenario-1.yaml")
 
 def _net(mission, seed=0, hidden=(16, 16), obs="fleet-v1", prior_bonus=0.0, scale=1.0) -> NetworkPolicy:
     k, n = mission.n_chargers, mission.n_ruavs
-    w = dqn.init_weights([input_size(k, n, obs, prior_bonus > 0.0), *hidden, 9 * k], np.random.default_rng(seed))
+    w = init_weights([input_size(k, n, obs, prior_bonus > 0.0), *hidden, 9 * k], np.random.default_rng(seed))
     w = [x + np.random.default_rng(seed + 1).normal(scale=0.1, size=x.shape) for x in w]  # nonzero biases too
     w[-2] *= scale
     w[-1] *= scale
@@ -197,9 +199,8 @@ def test_cli_refuses_bad_network_policy_exit_2(tmp_path):
 
 
 def test_dqn_is_seeded_and_reproducible(tmp_path):
-    a = dqn.train_dqn(PAIR, seed=3, episodes=24, hidden=(16, 16))
-    b = dqn.train_dqn(PAIR, seed=3, episodes=24, hidden=(16, 16))
-    c = dqn.train_dqn(PAIR, seed=4, episodes=24, hidden=(16, 16))
+    cfg = dataclasses.replace(dqn.DEFAULTS, hidden=(16, 16))
+    a, b, c = (dqn.train_dqn(PAIR, seed=s, episodes=24, config=cfg) for s in (3, 3, 4))
     assert a.updates > 0 and a.env_steps > 1000
     for x, y in zip(a.network.weights, b.network.weights, strict=True):
         np.testing.assert_array_equal(x, y)
@@ -212,17 +213,17 @@ def test_dqn_is_seeded_and_reproducible(tmp_path):
 
 def test_dqn_gradient_matches_finite_differences():
     rng = np.random.default_rng(0)
-    w = dqn.init_weights([5, 4, 3], rng)
+    w = init_weights([5, 4, 3], rng)
     x = rng.normal(size=(7, 5))
     d_out = rng.normal(size=(7, 3))
-    grads = dqn._grads(w, dqn.forward_all(w, x), d_out)
+    grads = backprop(w, forward_all(w, x), d_out)
     for wi in (0, 1, 2, 3):
         for idx in [(0,), (1,)] if w[wi].ndim == 1 else [(0, 0), (2, 1)]:
             w2 = [v.copy() for v in w]
             w2[wi][idx] += 1e-6
             w3 = [v.copy() for v in w]
             w3[wi][idx] -= 1e-6
-            num = ((dqn.forward_all(w2, x)[-1] * d_out).sum() - (dqn.forward_all(w3, x)[-1] * d_out).sum()) / 2e-6
+            num = ((forward_all(w2, x)[-1] * d_out).sum() - (forward_all(w3, x)[-1] * d_out).sum()) / 2e-6
             assert grads[wi][idx] == pytest.approx(num, rel=1e-5, abs=1e-8)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -20,7 +21,10 @@ from companion.core.network_policy import (
 )
 from sim.engine import kernels as fe
 from sim.evaluate.fleet import evaluate_fleet, sample_fleet_conditions
-from sim.learn import dqn, residual
+from sim.learn import residual
+from sim.learn.deep_q import EpisodeBatches, greedy_mean_flying_min, training_episodes
+from sim.learn.mlp import init_weights
+from sim.learn.qlearning import STREAM_TRAIN
 from sim.model import fleet_reference as ref
 from sim.model.reference import model_arrays
 
@@ -33,7 +37,7 @@ MOBILE = load_mission(CONFIGS / "mobile-5x5.yaml")
 
 def _zero_residual(mission, bonus=0.5, hidden=(8,)) -> NetworkPolicy:
     k, n = mission.n_chargers, mission.n_ruavs
-    w = dqn.init_weights([input_size(k, n, "fleet-v2", True), *hidden, 9 * k], np.random.default_rng(0))
+    w = init_weights([input_size(k, n, "fleet-v2", True), *hidden, 9 * k], np.random.default_rng(0))
     w[-2][:] = 0.0
     w[-1][:] = 0.0
     return NetworkPolicy(tuple(w), k, {"architecture": architecture_of(w, k, "fleet-v2", bonus)})
@@ -104,8 +108,8 @@ def test_prior_policy_file_round_trip_and_refusals(tmp_path):
 def test_harvest_reward_is_read_back_exactly():
     """The learner's reward: the harvest of each step (in charger-step units) from the engine's reward."""
     fa = model_arrays(MOBILE)
-    batches = dqn.EpisodeBatches(fa, MOBILE, observation_size(1, 4))
-    rows = batches.collect(dqn.init_weights([observation_size(1, 4), 8, 9], np.random.default_rng(0)), 0.5, 2,
+    batches = EpisodeBatches(fa, MOBILE, observation_size(1, 4))
+    rows = batches.collect(init_weights([observation_size(1, 4), 8, 9], np.random.default_rng(0)), 0.5, 2,
                            np.random.default_rng(1), np.random.default_rng(2))
     starts = np.flatnonzero(batches.action[:rows] >= 0)
     units = residual.step_harvest_units(fa, MOBILE, batches.obs[starts], batches.obs[starts + 1],
@@ -122,41 +126,38 @@ def test_harvest_reward_is_read_back_exactly():
     assert total_wh == pytest.approx(((ft_s - uncharged_s) * bat.consumption_w / 3600.0).sum(), rel=1e-9)
 
 
-def test_residual_is_seeded_and_starts_at_most_battery_first(tmp_path, monkeypatch):
-    monkeypatch.setattr(residual, "EVAL_EPISODES", 40)
-    monkeypatch.setattr(residual, "EVAL_EVERY", 8)
-    a = residual.train_residual(MOBILE, seed=2, episodes=16, hidden=(16, 16))
-    b = residual.train_residual(MOBILE, seed=2, episodes=16, hidden=(16, 16))
-    c = residual.train_residual(MOBILE, seed=3, episodes=16, hidden=(16, 16))
-    assert a.updates > 0 and a.network.prior_bonus == residual.PRIOR_BONUS
+def test_residual_is_seeded_and_starts_at_most_battery_first(tmp_path):
+    cfg = dataclasses.replace(residual.DEFAULTS, eval_episodes=40, eval_every=8, hidden=(16, 16))
+    a, b, c = (residual.train_residual(MOBILE, seed=s, episodes=16, config=cfg) for s in (2, 2, 3))
+    assert a.updates > 0 and a.network.prior_bonus == residual.DEFAULTS.prior_bonus
     for x, y in zip(a.network.weights, b.network.weights, strict=True):
         np.testing.assert_array_equal(x, y)
     np.testing.assert_array_equal(a.curve_greedy_min, b.curve_greedy_min)
     assert not np.array_equal(a.curve_greedy_min, c.curve_greedy_min) or \
         not all(np.array_equal(x, y) for x, y in zip(a.network.weights, c.network.weights, strict=True))
     # the first evaluation is most-battery-first's, on the same episodes
-    cond = dqn._episodes(model_arrays(MOBILE), MOBILE, np.random.default_rng(
-        np.random.SeedSequence(2, spawn_key=(residual.STREAM_TRAIN,)).spawn(5)[4]), 40)
-    mbf = dqn.greedy_mean_flying_min(model_arrays(MOBILE), None, *cond, kind=fe.KIND_MOST_FIRST)
+    cond = training_episodes(model_arrays(MOBILE), MOBILE, np.random.default_rng(
+        np.random.SeedSequence(2, spawn_key=(STREAM_TRAIN,)).spawn(5)[4]), 40)
+    mbf = greedy_mean_flying_min(model_arrays(MOBILE), None, *cond, kind=fe.KIND_MOST_FIRST)
     assert a.curve_greedy_min[0] == mbf
     assert a.metadata["final_greedy_mean_flying_time_min"] == a.curve_greedy_min.max() >= mbf
     fa_, fb_ = (save_network_policy(tmp_path / f"{n}.npz", r.network, MOBILE, r.metadata)
                 for n, r in (("a", a), ("b", b)))
     assert Path(fa_).read_bytes() == Path(fb_).read_bytes()
-    assert load_network_policy(fa_, MOBILE).prior_bonus == residual.PRIOR_BONUS
+    assert load_network_policy(fa_, MOBILE).prior_bonus == residual.DEFAULTS.prior_bonus
 
 
-def test_cli_residual_train_evaluate_simulate(tmp_path, capsys, monkeypatch):
+def test_cli_residual_train_evaluate_simulate(tmp_path, capsys):
     """``tuav train --learner residual`` writes a prior network policy that evaluate and simulate fly."""
     from sim.cli import main
 
-    monkeypatch.setattr(residual, "EVAL_EPISODES", 20)
     mission = str(CONFIGS / "mobile-5x5.yaml")
     pol = tmp_path / "mobile.npz"
     assert main(["train", "--mission", mission, "--learner", "residual", "--episodes", "8", "--out", str(pol),
-                 "--no-progress"]) == 0
+                 "--no-progress", "--eval-episodes", "20", "--prior-bonus", "0.75"]) == 0
     assert "residual" in capsys.readouterr().out
-    assert load_network_policy(pol, MOBILE).prior_bonus == residual.PRIOR_BONUS
+    trained = load_network_policy(pol, MOBILE)
+    assert trained.prior_bonus == 0.75 and trained.meta["training"]["parameters"]["eval_episodes"] == 20
     assert main(["evaluate", "--mission", mission, "--policy", str(pol), "most-battery-first", "--episodes", "30",
                  "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -174,8 +175,7 @@ def test_fleet_reproduce_writes_table_figures_and_policy(tmp_path, capsys, monke
     ``--render-only`` rebuilds the same table from the JSON."""
     from sim.cli import main
 
-    monkeypatch.setattr(residual, "EVAL_EPISODES", 20)
-    monkeypatch.setattr(residual, "EVAL_EVERY", 8)
+    monkeypatch.setattr(residual, "DEFAULTS", dataclasses.replace(residual.DEFAULTS, eval_episodes=20, eval_every=8))
     out, pols = tmp_path / "fleet", tmp_path / "pols"
     assert main(["fleet-reproduce", "--missions", "mobile-5x5", "--seeds", "2", "--episodes", "40",
                  "--dqn-episodes", "16", "--out", str(out), "--policies", str(pols)]) == 0
@@ -186,7 +186,8 @@ def test_fleet_reproduce_writes_table_figures_and_policy(tmp_path, capsys, monke
     assert "learner residual" in table and "Kept policy per seed" in table
     for name in ("fleet_policies.png", "fleet_learning_curves.png", "fleet_episode_mobile-5x5.png"):
         assert (out / name).stat().st_size > 10_000
-    assert load_network_policy(pols / "mobile-5x5-residual-seed0.npz", MOBILE).prior_bonus == residual.PRIOR_BONUS
+    kept = load_network_policy(pols / "mobile-5x5-residual-seed0.npz", MOBILE)
+    assert kept.prior_bonus == residual.DEFAULTS.prior_bonus
     (out / "fleet_table.md").unlink()
     assert main(["fleet-reproduce", "--render-only", "--out", str(out), "--policies", str(pols)]) == 0
     assert (out / "fleet_table.md").read_text() == table

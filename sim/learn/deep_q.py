@@ -321,15 +321,15 @@ class Learner:
         return {}
 
 
-def transitions(learner: Learner, run: Run, obs, action, reward, done, rows: int) -> dict[str, np.ndarray]:
+def transitions(learner: Learner, fa: ModelArrays, mission, reward_scale: float, obs, action, reward, done,
+                rows: int) -> dict[str, np.ndarray]:
     """The transitions recorded by ``EpisodeBatches.collect`` (or as it records them), as replay rows."""
-    fa = run.fa
     k = fa.n_chargers
     pow9 = 9 ** np.arange(k - 1, -1, -1)
     starts = np.flatnonzero(action[:rows] >= 0)  # rows that begin a transition
     o, o2 = obs[starts], obs[starts + 1]
     return {"obs": o, "next": o2, "act": (action[starts][:, None] // pow9[None, :]) % 9,
-            "rew": learner.reward(fa, run.mission, o, o2, reward[starts]) * run.cfg.reward_scale,
+            "rew": learner.reward(fa, mission, o, o2, reward[starts]) * reward_scale,
             "done": done[starts], "mask": next_masks(fa, o2), **learner.store(fa, o, o2)}
 
 
@@ -425,7 +425,8 @@ def train(mission, learner: Learner, config: DQNConfig, seed: int = 0, episodes:
             rows = batches.collect(weights, eps, count, env_rng, explore_rng, bonus)
             train_flying[done_eps:done_eps + count] = batches.flying_min[:count].mean(axis=1)
             done_eps += count
-            m = replay.add(transitions(learner, run, batches.obs, batches.action, batches.reward, batches.done, rows))
+            m = replay.add(transitions(learner, fa, mission, cfg.reward_scale, batches.obs, batches.action,
+                                       batches.reward, batches.done, rows))
             env_steps += m
             pending += m / cfg.steps_per_update
             while pending >= 1.0 and replay.size >= cfg.batch:

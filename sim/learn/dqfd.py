@@ -159,7 +159,7 @@ class DQfD(Learner):
         obs, act, reward, done, rows = demonstrations(fa, run.mission, np.random.default_rng(run.streams["demo"]),
                                                       cfg.demo_episodes, DEMO_KIND)
         self.demo = Replay(cfg.demo_episodes * (fa.max_steps() + 1), replay_columns(self, fa, obs.shape[1]))
-        self.demo.add(transitions(self, run, obs, act, reward, done, rows))
+        self.demo.add(transitions(self, fa, run.mission, cfg.reward_scale, obs, act, reward, done, rows))
         del obs
         self.spread = spread_states(fa, np.random.default_rng(run.streams["spread"]),
                                     self.demo.data["obs"][:self.demo.size], cfg.spread_states)
@@ -206,6 +206,6 @@ class DQfD(Learner):
 
 
 def train_dqfd(mission, seed: int = 0, episodes: int | None = None, progress: bool = False,
-               config: DQNConfig = DEFAULTS) -> DQNResult:
+               config: DQNConfig | None = None) -> DQNResult:
     """DQfD on ``mission`` (module docstring); ``episodes`` of fine-tuning after the pretraining."""
-    return train(mission, DQfD(), config, seed, episodes, progress)
+    return train(mission, DQfD(), config or DEFAULTS, seed, episodes, progress)

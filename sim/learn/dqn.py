@@ -20,5 +20,5 @@ class DQN(Learner):
 
 
 def train_dqn(mission, seed: int = 0, episodes: int | None = None, progress: bool = False,
-              config: DQNConfig = DEFAULTS) -> DQNResult:
-    return train(mission, DQN(), config, seed, episodes, progress)
+              config: DQNConfig | None = None) -> DQNResult:
+    return train(mission, DQN(), config or DEFAULTS, seed, episodes, progress)

@@ -119,6 +119,6 @@ class Residual(Learner):
 
 
 def train_residual(mission, seed: int = 0, episodes: int | None = None, progress: bool = False,
-                   config: DQNConfig = DEFAULTS) -> DQNResult:
-    return train(mission, Residual(), config, seed, episodes, progress)
+                   config: DQNConfig | None = None) -> DQNResult:
+    return train(mission, Residual(), config or DEFAULTS, seed, episodes, progress)
 
