@@ -58,7 +58,7 @@ def _check_rows_one_by_one(out: Path, n_points: int, sample: int | None = None) 
         assert alone["key"] == r["point"]
         for k in ("mean_min", "se_min", "harvested_wh_mean"):
             assert float(r[k]) == alone["metrics"][k], (r["point"], k)
-        if alone["config"]["policy"] == LEARNED:
+        if alone["config"]["policy"] == LEARNED and "training_end_min" in alone["metrics"]:
             assert float(r["training_end_min"]) == alone["metrics"]["training_end_min"]
     return table
 
@@ -265,6 +265,11 @@ def test_interrupted_sweep_resumed_finishes_exactly_the_missing_points(tmp_path)
     ("missions: {s1: M}\nlearnerz: [paper]", "learnerz: unknown key"),
     ("missions: {s1: M}\ncases: [{mission: s3}]", "cases[0].mission: expected one of the missions (s1)"),
     ("missions: [", "not valid YAML"),
+    ("missions: {s1: M}\nlearners: [residual]\ngrid: {learner.margin: [0.1]}",
+     "learner.margin: not a parameter of the residual learner"),
+    ("missions: {s1: M}\nlearners: [dqn]\ngrid: {learner.learning_rate: [-1.0]}",
+     "learner.learning_rate: expected a positive number"),
+    ("missions: {s1: M}\nlearners: [dqn]\ngrid: {learner.hidden: [8]}", "learner.hidden: expected a list of layer"),
 ])
 def test_bad_spec_one_line_exit_2(tmp_path, capsys, text, expected):
     p = tmp_path / "bad.yaml"
@@ -273,6 +278,32 @@ def test_bad_spec_one_line_exit_2(tmp_path, capsys, text, expected):
     err = capsys.readouterr().err
     assert expected in err and str(p) in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_network_learner_sweep_sets_its_hyper_parameters(tmp_path):
+    """A network learner in a sweep: ``learner.FIELD`` sets a DQNConfig field (the point's config holds
+    the whole config), each point reruns alone to the same numbers and pairs with the reference policies."""
+    p = tmp_path / "net.yaml"
+    p.write_text(f"""
+missions: {{s1: {ROOT / 'mission_configs' / 'scenario-1.yaml'}}}
+learners: [residual]
+grid: {{learner.learning_rate: [0.001, 0.01]}}
+cases: [{{mission: s1, learner.hidden: [8], learner.eval_episodes: 10, learner.eval_every: 4}}]
+policies: [oracle]
+training: {{episodes: 8}}
+evaluation: {{episodes: 40, seed: 2}}
+""")
+    points = expand(load_spec(p))
+    learned = [pt for pt in points if pt.config["policy"] == LEARNED]
+    assert len(points) == 3 and len(learned) == 2
+    assert {pt.config["learner"]["learning_rate"] for pt in learned} == {0.001, 0.01}
+    assert all(pt.config["learner"]["hidden"] == [8] and pt.config["learner"]["episodes"] == 8 for pt in learned)
+    assert learned[0].config["learner"]["prior_bonus"] == 1.0  # the residual's own defaults elsewhere
+    out = tmp_path / "out"
+    run_sweep(points, out, workers=1, progress=False)
+    table = _check_rows_one_by_one(out, 3)
+    row = next(r for r in table if r["policy"] == "q-residual")
+    assert row["learner.learning_rate"] in ("0.001", "0.01") and row["diff_vs_oracle_min"] != ""
 
 
 def test_cli_argument_errors(tmp_path, capsys):

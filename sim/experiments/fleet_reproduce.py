@@ -81,14 +81,16 @@ def run_mission(name: str, seeds: list[int], eval_episodes: int, dqn_episodes: i
                 save_network_policy(policy_dir / f"{name}-{learner}-seed{seed}.npz", policy, mission,
                                     r.metadata)
         run.curves.append(curve)
-        run.per_seed.append(evaluate_fleet(mission, policy, cond, fa=fa))
+        run.per_seed.append(evaluate_fleet(mission, policy, cond, fa=fa, occupancy=True))
         log(f"{name}: {learner} seed {seed}: {run.train_seconds[-1]:.0f} s, "
             f"{run.per_seed[-1].metric('mean_min').mean():.3f} min")
     ft = np.mean([r.flying_time_min for r in run.per_seed], axis=0)
     hv = np.mean([r.harvested_wh for r in run.per_seed], axis=0)
-    run.results["learned"] = FleetResult(ft, hv, run.per_seed[0].steps)
+    occupied = np.sum([r.occupied for r in run.per_seed], axis=0)  # the seeds' charger-steps pooled
+    bound = np.sum([r.bound for r in run.per_seed], axis=0)
+    run.results["learned"] = FleetResult(ft, hv, run.per_seed[0].steps, occupied, bound)
     for pol in FLEET_POLICY_NAMES:
-        run.results[pol] = evaluate_fleet(mission, pol, cond, fa=fa)
+        run.results[pol] = evaluate_fleet(mission, pol, cond, fa=fa, occupancy=True)
     run.summary = summarise(run, mission)
     return run
 
@@ -100,6 +102,7 @@ def summarise(run: MissionRun, mission) -> dict:
            "learned_per_seed_mean_min": [float(r.metric("mean_min").mean()) for r in run.per_seed]}
     for name, r in run.results.items():
         out["policies"][name] = {m: dict(zip(("mean", "se"), _mean_se(r.metric(m)), strict=True)) for m in METRICS}
+        out["policies"][name]["occupancy_share"] = r.occupancy_share
     learned = run.results["learned"]
     for name in FLEET_POLICY_NAMES:
         out["learned_vs"][name] = {
@@ -116,22 +119,27 @@ def summarise(run: MissionRun, mission) -> dict:
 def table_markdown(summaries: list[dict]) -> str:
     lines = ["# Fleet results (beyond the paper)", "",
              ("Mean and minimum flying time per episode (min), Jain's index of the flying times, harvested energy "
-             "(Wh); `learned` is averaged over the training seeds per episode. `learned - x`: paired difference in "
-             "mean flying time ± its SE; **bold** beyond 3 SE. Regenerate: `tuav fleet-reproduce`."), ""]
+             "(Wh), occupancy share (charger-steps directly over a live rUAV over the occupancy bound's, "
+             "docs/fleets.md); `learned` is averaged over the training seeds per episode. `learned - x`: paired "
+             "difference in mean flying time ± its SE; **bold** beyond 3 SE. Regenerate: `tuav fleet-reproduce`."),
+             ""]
     for s in summaries:
         lines += [(f"## {s['mission']} ({s['n_chargers']} chargers, {s['n_ruavs']} rUAVs; learner {s['learner']}, "
                   f"seeds {s['seeds']}, {s['eval_episodes']} common episodes)"), "",
-                  "| policy | mean min | min min | Jain | harvested Wh | learned - policy (mean min) |",
-                  "|---|---|---|---|---|---|"]
+                  "| policy | mean min | min min | Jain | harvested Wh | occupancy share "
+                  "| learned - policy (mean min) |",
+                  "|---|---|---|---|---|---|---|"]
         for name, v in s["policies"].items():
             diff = ""
             if name in s["learned_vs"]:
                 d = s["learned_vs"][name]["mean_min"]
                 text = f"{d['diff']:+.3f} ± {d['se']:.3f}"
                 diff = f"**{text}**" if abs(d["diff"]) > 3 * d["se"] else text
+            share = v.get("occupancy_share")
+            share = "-" if share is None else f"{100 * share:.2f} %"
             lines.append(f"| {name} | {v['mean_min']['mean']:.3f} ± {v['mean_min']['se']:.3f} | "
                          f"{v['min_min']['mean']:.3f} | {v['jain']['mean']:.4f} | {v['harvested_wh']['mean']:.3f} | "
-                         f"{diff} |")
+                         f"{share} | {diff} |")
         lines += ["", f"Share of most-battery-first's gain over no-charge: "
                       f"{100 * s['share_of_most_battery_first_gain']:.1f} %. Per seed (mean min): "
                       + ", ".join(f"{x:.3f}" for x in s["learned_per_seed_mean_min"])

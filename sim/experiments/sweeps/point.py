@@ -3,7 +3,10 @@
 ``run_point`` is what every executor runs (a local process pool, a Ray cluster, or a plain loop
 in a test), so a point's numbers do not depend on where it ran: training is sim.learn.qlearning.train with
 the point's seed, evaluation is sim.evaluate.charger.evaluate on sim.evaluate.charger.sample_conditions of the
-point's evaluation seed (common random numbers within a setting).
+point's evaluation seed (common random numbers within a setting). A network learner (sim.learn.registry)
+trains with its DQNConfig and is evaluated by sim.evaluate.fleet on sim.evaluate.fleet.sample_fleet_conditions
+of the same seed: for one charger the same episodes and the same numbers, so it pairs with the
+reference policies.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ def run_point(config: dict[str, Any]) -> dict[str, Any]:
     ev = config["evaluation"]
     metrics: dict[str, Any] = {}
     arrays: dict[str, np.ndarray] = {}
+    if config["policy"] == LEARNED and config["learner"]["name"] in _network_learners():
+        return _run_network_point(config, mission, t0, c0)
     if config["policy"] == LEARNED:
         # The learner's parameters as recorded (not looked up by name): a stored config reruns as it ran.
         res = train(mission, Protocol(**config["learner"]), seed=config["seed"])
@@ -57,6 +62,38 @@ def run_point(config: dict[str, Any]) -> dict[str, Any]:
     se = float(episode_mean.std(ddof=1) / np.sqrt(episode_mean.size)) if episode_mean.size > 1 else float("nan")
     metrics.update({"mean_min": float(episode_mean.mean()), "se_min": se,
                     "harvested_wh_mean": float(result.harvested_wh.mean())})
+    return _record(config, metrics, arrays, t0, c0)
+
+
+def _network_learners() -> tuple[str, ...]:
+    from sim.learn.registry import NAMES
+
+    return NAMES
+
+
+def _run_network_point(config: dict[str, Any], mission, t0: float, c0: float) -> dict[str, Any]:
+    """A network learner's point: train with the recorded DQNConfig, evaluate the kept network."""
+    from sim.evaluate.fleet import evaluate_fleet, sample_fleet_conditions
+    from sim.learn.deep_q import DQNConfig
+    from sim.learn.registry import TRAINERS
+
+    params = dict(config["learner"])
+    name = params.pop("name")
+    cfg = DQNConfig(**{**params, "hidden": tuple(params["hidden"])})
+    res = TRAINERS[name](mission, seed=config["seed"], config=cfg)
+    ev = config["evaluation"]
+    result = evaluate_fleet(mission, res.network, sample_fleet_conditions(mission, ev["episodes"], ev["seed"]))
+    episode_mean = result.metric("mean_min")
+    se = float(episode_mean.std(ddof=1) / np.sqrt(episode_mean.size)) if episode_mean.size > 1 else float("nan")
+    metrics = {"mean_min": float(episode_mean.mean()), "se_min": se,
+               "harvested_wh_mean": float(result.harvested_wh.mean()), "episodes": int(params["episodes"]),
+               "training_steps": int(res.env_steps), "training_updates": int(res.updates),
+               "training_greedy_min": res.metadata["final_greedy_mean_flying_time_min"]}
+    arrays = {"episode_mean_min": episode_mean, "curve_greedy_min": np.asarray(res.curve_greedy_min)}
+    return _record(config, metrics, arrays, t0, c0)
+
+
+def _record(config, metrics, arrays, t0: float, c0: float) -> dict[str, Any]:
     timing = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "pid": os.getpid(),
               "host": os.uname().nodename}
     return {"key": point_key(config), "code": code_fingerprint(), "config": config, "metrics": metrics,

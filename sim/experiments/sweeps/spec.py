@@ -13,15 +13,18 @@ Spec keys (docs/sweeps.md has a worked example):
     missions:   {NAME: path, ...}   base missions (paths relative to the spec file)
     cases:      [{mission: NAME, KEY: value, ...}, ...]   optional; default: each mission once
     grid:       {KEY: [values], ...}   optional; every combination, applied on top of each case
-    learners:   [paper, decay]   training protocols (sim.learn.qlearning.PROTOCOLS); [] for none
+    learners:   [paper, decay]   training protocols (sim.learn.qlearning.PROTOCOLS) and/or network
+                learners (dqn, dqfd, residual: sim.learn.registry); [] for none
     seeds:      [0, 1, 2] or {start: 0, count: 3}   training seeds of each learner
     policies:   [random, static, oracle, no-charge]   reference policies evaluated per setting
     training:   {episodes: N}   optional; N training episodes (the eps schedule is stretched)
     evaluation: {episodes: E, seed: S}   common evaluation conditions of every setting
 
 A KEY is a dotted mission key (``radio.pt_w``, ``radio.separation_m``, ``qlearning.gamma``,
-``ruavs``, ...), ``learner`` (a protocol name, in ``cases`` or ``grid`` instead of ``learners``)
-or ``learner.FIELD`` (a field of sim.learn.qlearning.Protocol: ``alpha``, ``gamma``, ``episodes``, ...).
+``ruavs``, ...), ``learner`` (a learner name, in ``cases`` or ``grid`` instead of ``learners``)
+or ``learner.FIELD``: for a protocol a field of sim.learn.qlearning.Protocol (``alpha``, ``gamma``,
+``episodes``, ...), for a network learner a field of sim.learn.deep_q.DQNConfig (``learning_rate``,
+``hidden``, ``prior_bonus``, ...; the ``tuav train`` flags).
 """
 
 from __future__ import annotations
@@ -71,7 +74,10 @@ def _hash(data: Any) -> str:
 # every point key, so that points stored by other code (an engine fix, a changed learner, another
 # numba) are never mistaken for finished ones.
 SCIENCE_MODULES = ("sim.experiments.sweeps.point", "sim.learn.qlearning", "sim.evaluate.charger", "sim.engine.kernels",
-                   "sim.model.reference", "companion.core.mission", "companion.core.grid", "companion.core.power")
+                   "sim.model.reference", "companion.core.mission", "companion.core.grid", "companion.core.power",
+                   "sim.learn.deep_q", "sim.learn.mlp", "sim.learn.dqn", "sim.learn.dqfd", "sim.learn.residual",
+                   "sim.learn.registry", "sim.evaluate.fleet", "sim.evaluate.occupancy",
+                   "companion.core.network_policy")
 
 
 NUMERIC_PACKAGES = ("numpy", "numba")  # their versions too: another LLVM or numpy may round differently
@@ -173,9 +179,35 @@ def _set_dotted(d: dict, dotted: str, value, src: str, where: str) -> None:
             node = node[part]
 
 
+def _network_params(name: str, overrides: dict, episodes: int | None, src: str, where: str) -> dict:
+    """A network learner's DQNConfig, its defaults with the spec's ``learner.FIELD`` values, as JSON data."""
+    from sim.learn.deep_q import config_fields
+    from sim.learn.registry import configured
+
+    fields = {f.name: f for f in config_fields()}
+    values = {} if episodes is None else {"episodes": episodes}
+    for k, v in overrides.items():
+        key = f"{where}.learner.{k}"
+        want = fields[k].type if k in fields else None
+        if want == "tuple[int, ...]":
+            if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
+                raise _err(src, key, f"expected a list of layer widths, got {v!r}")
+        elif want == "int":
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise _err(src, key, f"expected an integer, got {v!r}")
+        elif want is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
+            raise _err(src, key, f"expected a number, got {v!r}")
+        values[k] = float(v) if want in ("float", "float | None") else v
+    cfg = configured(name, values, f"{src}: {where}.learner.")
+    return {"name": name, **{k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}}
+
+
 def _learner_params(name: str, mission, overrides: dict, episodes: int | None, src: str, where: str) -> dict:
     from sim.learn.qlearning import Protocol, get_protocol
+    from sim.learn.registry import NAMES
 
+    if name in NAMES:
+        return _network_params(name, overrides, episodes, src, where)
     try:
         proto = get_protocol(name, mission)
     except UserError as e:
