@@ -1,4 +1,5 @@
-"""``tuav evaluate``: compare policies (files or named baselines) on common random numbers."""
+"""``tuav evaluate``: compare policies (files or named baselines) on common random numbers, each with its
+share of the occupancy bound (sim.evaluate.occupancy)."""
 
 from __future__ import annotations
 
@@ -47,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--policy: {spec!r} is neither a policy file nor one of: {', '.join(POLICY_NAMES)}")
     cond = sample_conditions(mission, args.episodes, args.seed)
     result = compare(mission, policies, cond, seed=args.seed)
+    for name, share in _one_charger_occupancy(mission, policies, args).items():
+        result["policies"][name]["occupancy_share"] = share
     result["mission"] = mission.name
     result["policy_sources"] = dict(zip(policies, args.policy, strict=True))
     if args.json:
@@ -55,9 +58,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{mission.name}: {result['n_episodes']} episodes on common random numbers (seed {args.seed}); "
           "episode mean flying time over the rUAVs")
     w = max(10, *(len(k) for k in policies))
-    print(f"  {'policy':<{w}}  {'mean min':>9}  {'SE':>6}  {'harvested Wh':>12}")
+    print(f"  {'policy':<{w}}  {'mean min':>9}  {'SE':>6}  {'harvested Wh':>12}  {'occupancy':>9}")
     for name, v in result["policies"].items():
-        print(f"  {name:<{w}}  {v['mean_min']:9.3f}  {v['se_min']:6.3f}  {v['harvested_wh_mean']:12.3f}")
+        print(f"  {name:<{w}}  {v['mean_min']:9.3f}  {v['se_min']:6.3f}  {v['harvested_wh_mean']:12.3f}  "
+              f"{100 * v['occupancy_share']:8.2f}%")
     if result["paired"]:
         print("paired differences (a - b), 'better' only beyond 3 paired SE:")
         for d in result["paired"]:
@@ -65,6 +69,17 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {d['a']:>{w}} - {d['b']:<{w}}  {d['mean_diff_min']:+8.4f} ± {d['se_min']:.4f} min{z}  "
                   f"{d['verdict']}")
     return 0
+
+
+def _one_charger_occupancy(mission, policies: dict[str, object], args: argparse.Namespace) -> dict[str, float]:
+    """Each policy's occupancy share (docs/fleets.md), from the fleet engine's recorded episodes: for one
+    charger it flies the same episodes as sim.evaluate.charger (the oracle is most-battery-first)."""
+    from sim.evaluate.fleet import evaluate_fleet, sample_fleet_conditions
+
+    cond = sample_fleet_conditions(mission, args.episodes, args.seed)
+    fleet_name = {"oracle": "most-battery-first"}
+    return {name: evaluate_fleet(mission, fleet_name.get(p, p) if isinstance(p, str) else p, cond, args.seed,
+                                 occupancy=True).occupancy_share for name, p in policies.items()}
 
 
 def _run_fleet(args: argparse.Namespace, mission) -> int:
@@ -90,10 +105,12 @@ def _run_fleet(args: argparse.Namespace, mission) -> int:
     print(f"{mission.name}: {mission.n_chargers} chargers, {result['n_episodes']} episodes on common random numbers "
           f"(seed {args.seed})")
     w = max(10, *(len(k) for k in policies))
-    print(f"  {'policy':<{w}}  {'mean min':>9} {'SE':>6}  {'min min':>8} {'SE':>6}  {'Jain':>6}  {'harvested Wh':>12}")
+    print(f"  {'policy':<{w}}  {'mean min':>9} {'SE':>6}  {'min min':>8} {'SE':>6}  {'Jain':>6}  {'harvested Wh':>12}"
+          f"  {'occupancy':>9}")
     for name, v in result["policies"].items():
         print(f"  {name:<{w}}  {v['mean_min']['mean']:9.3f} {v['mean_min']['se']:6.3f}  {v['min_min']['mean']:8.3f} "
-              f"{v['min_min']['se']:6.3f}  {v['jain']['mean']:6.4f}  {v['harvested_wh']['mean']:12.3f}")
+              f"{v['min_min']['se']:6.3f}  {v['jain']['mean']:6.4f}  {v['harvested_wh']['mean']:12.3f}  "
+              f"{100 * v['occupancy_share']:8.2f}%")
     if result["paired"]:
         print("paired differences (a - b) in mean flying time, 'better' only beyond 3 paired SE "
               f"(also in --json: {', '.join(METRICS)}):")
