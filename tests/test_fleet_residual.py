@@ -145,6 +145,13 @@ def test_residual_is_seeded_and_starts_at_most_battery_first(tmp_path):
                 for n, r in (("a", a), ("b", b)))
     assert Path(fa_).read_bytes() == Path(fb_).read_bytes()
     assert load_network_policy(fa_, MOBILE).prior_bonus == residual.DEFAULTS.prior_bonus
+    # a later evaluation replaces the start only if clearly better: with an unreachable bar the kept
+    # policy is the untrained one, most-battery-first itself
+    strict = residual.train_residual(MOBILE, seed=2, episodes=16, config=dataclasses.replace(cfg, keep_se=1e9))
+    np.testing.assert_array_equal(strict.curve_greedy_min, a.curve_greedy_min)
+    assert strict.metadata["kept_evaluation_episode"] == 0 and strict.metadata["parameters"]["keep_se"] == 1e9
+    assert strict.metadata["final_greedy_mean_flying_time_min"] == mbf
+    assert not strict.network.weights[-2].any()
 
 
 def test_cli_residual_train_evaluate_simulate(tmp_path, capsys):
@@ -175,7 +182,8 @@ def test_fleet_reproduce_writes_table_figures_and_policy(tmp_path, capsys, monke
     ``--render-only`` rebuilds the same table from the JSON."""
     from sim.cli import main
 
-    monkeypatch.setattr(residual, "DEFAULTS", dataclasses.replace(residual.DEFAULTS, eval_episodes=20, eval_every=8))
+    monkeypatch.setattr(residual, "DEFAULTS", dataclasses.replace(residual.DEFAULTS, eval_episodes=20, eval_every=8,
+                                                                  hidden=(16, 16)))
     out, pols = tmp_path / "fleet", tmp_path / "pols"
     assert main(["fleet-reproduce", "--missions", "mobile-5x5", "--seeds", "2", "--episodes", "40",
                  "--dqn-episodes", "16", "--out", str(out), "--policies", str(pols)]) == 0

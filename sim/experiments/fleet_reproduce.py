@@ -42,6 +42,7 @@ class MissionRun:
     seeds: list[int]
     train_seconds: list[float] = field(default_factory=list)
     curves: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    kept: list[int | None] = field(default_factory=list)  # the training episode of each seed's kept network
     results: dict[str, FleetResult] = field(default_factory=dict)
     per_seed: list[FleetResult] = field(default_factory=list)
     summary: dict = field(default_factory=dict)
@@ -67,10 +68,12 @@ def run_mission(name: str, seeds: list[int], eval_episodes: int, dqn_episodes: i
             k = np.arange(r.episode_flying_time_min.size)
             chunk = max(1, k.size // 50)
             curve = (k[::chunk], np.array([r.episode_flying_time_min[i:i + chunk].mean() for i in k[::chunk]]))
+            run.kept.append(None)
         else:
             r = NETWORK_TRAINERS[learner](mission, seed=seed, episodes=dqn_episodes)
             policy = r.network
             curve = (r.curve_episodes, r.curve_greedy_min)
+            run.kept.append(r.metadata.get("kept_evaluation_episode"))
         run.train_seconds.append(time.perf_counter() - t0)
         if run.first_policy is None:
             run.first_policy = policy
@@ -111,8 +114,9 @@ def summarise(run: MissionRun, mission) -> dict:
     nc = run.results["no-charge"].metric("mean_min").mean()
     mbf = run.results["most-battery-first"].metric("mean_min").mean()
     out["share_of_most_battery_first_gain"] = float((learned.metric("mean_min").mean() - nc) / (mbf - nc))
-    out["curves"] = [{"seed": s, "episodes": [int(x) for x in c[0]], "mean_min": [float(y) for y in c[1]]}
-                     for s, c in zip(run.seeds, run.curves, strict=True)]
+    out["curves"] = [{"seed": s, "episodes": [int(x) for x in c[0]], "mean_min": [float(y) for y in c[1]],
+                      **({} if kept is None else {"kept_episode": int(kept)})}
+                     for s, c, kept in zip(run.seeds, run.curves, run.kept, strict=True)]
     return out
 
 
@@ -156,7 +160,7 @@ def _kept_note(s: dict) -> str:
     parts = []
     for c in s["curves"]:
         y = np.asarray(c["mean_min"])
-        best = int(np.argmax(y))
+        best = c["episodes"].index(c["kept_episode"]) if "kept_episode" in c else int(np.argmax(y))
         parts.append(f"{c['episodes'][best]} ({y[best] - y[0]:+.3f} min)")
     return (" Kept policy per seed: its evaluation at training episode (gain over most-battery-first on that "
             "seed's evaluation episodes; episode 0 is the untrained start, most-battery-first itself): "

@@ -74,6 +74,8 @@ class DQNConfig:
     eval_episodes: int = field(default=200, metadata=_param("episodes of each greedy evaluation"))
     prior_bonus: float = field(default=1.0, metadata=_param("value added to most-battery-first's move",
                                                             ("residual",)))
+    keep_se: float = field(default=0.0, metadata=_param("a later greedy evaluation is kept over the first only "
+                                                        "beyond this many paired SE of gain over it (0: the best)"))
     demo_episodes: int = field(default=200, metadata=_param("demonstrator episodes", ("dqfd",)))
     pretrain_updates: int = field(default=30000, metadata=_param("updates on the demonstrations first",
                                                                  ("dqfd",)))
@@ -102,7 +104,7 @@ class DQNConfig:
             elif f.name in ("eps_start", "eps_end", "eps_fraction", "demo_share"):
                 if not 0.0 <= v <= 1.0:
                     raise bad(f.name, "a value in [0, 1]")
-            elif f.name in ("margin", "margin_weight", "pretrain_updates", "prior_bonus"):
+            elif f.name in ("margin", "margin_weight", "pretrain_updates", "prior_bonus", "keep_se"):
                 if v < 0:
                     raise bad(f.name, "a non-negative number")
             elif not v > 0:
@@ -154,6 +156,12 @@ def greedy_mean_flying_min(fa: ModelArrays, weights, battery, cells, keys, kind:
                            prior_bonus: float = 0.0) -> float:
     """Mean flying time (min) of the greedy network (with a prior's bonus), or of the baseline ``kind``
     (weights None)."""
+    return float(greedy_flying_min(fa, weights, battery, cells, keys, kind, prior_bonus).mean())
+
+
+def greedy_flying_min(fa: ModelArrays, weights, battery, cells, keys, kind: int = fe.KIND_NETWORK,
+                      prior_bonus: float = 0.0) -> np.ndarray:
+    """Flying times (min) [E, n] of ``greedy_mean_flying_min``'s episodes."""
     e = battery.shape[0]
     ft = np.empty((e, fa.n_ruavs))
     hv = np.empty(e)
@@ -161,7 +169,7 @@ def greedy_mean_flying_min(fa: ModelArrays, weights, battery, cells, keys, kind:
     flat, sizes = fe.NO_NET if weights is None else fe.net_flat(weights, prior_bonus)
     fe.evaluate_kernel(kind, np.zeros((1, 1)), battery, cells, keys, np.random.default_rng(0),
                        fe.kernel_args(fa), ft, hv, st, flat, sizes)
-    return float(ft.mean())
+    return ft
 
 
 class EpisodeBatches:
@@ -190,20 +198,30 @@ class EpisodeBatches:
 
 
 class GreedyCurve:
-    """The greedy network's evaluations on fixed episodes during training, and the best network so far."""
+    """The greedy network's evaluations on fixed episodes during training, and the network kept: the best
+    so far, and with ``keep_se`` > 0 only if its paired gain over the first evaluation (a prior's
+    policy, for the residual learner) on these episodes is beyond ``keep_se`` standard errors."""
 
-    def __init__(self, fa: ModelArrays, eval_cond, weights, prior_bonus: float = 0.0):
-        self.fa, self.cond, self.prior_bonus = fa, eval_cond, prior_bonus
+    def __init__(self, fa: ModelArrays, eval_cond, weights, prior_bonus: float = 0.0, keep_se: float = 0.0):
+        self.fa, self.cond, self.prior_bonus, self.keep_se = fa, eval_cond, prior_bonus, keep_se
         self.x: list[int] = []
         self.y: list[float] = []
-        self.best_score, self.best_weights = -np.inf, [w.copy() for w in weights]
+        self.first: np.ndarray | None = None  # the first evaluation's per-episode means
+        self.best_score, self.best_weights, self.best_index = -np.inf, [w.copy() for w in weights], 0
 
     def evaluate(self, episode: int, weights) -> None:
-        score = greedy_mean_flying_min(self.fa, weights, *self.cond, prior_bonus=self.prior_bonus)
+        ft = greedy_flying_min(self.fa, weights, *self.cond, prior_bonus=self.prior_bonus)
+        score = float(ft.mean())
         self.x.append(episode)
         self.y.append(score)
+        if self.first is None:
+            self.first = ft.mean(axis=1)
+        elif self.keep_se > 0.0:
+            d = ft.mean(axis=1) - self.first
+            if not d.mean() > self.keep_se * d.std(ddof=1) / np.sqrt(d.size):
+                return  # not clearly better than the start: the start stays in the running
         if score > self.best_score:
-            self.best_score, self.best_weights = score, [w.copy() for w in weights]
+            self.best_score, self.best_weights, self.best_index = score, [w.copy() for w in weights], len(self.x) - 1
 
 
 class Replay:
@@ -408,7 +426,7 @@ def train(mission, learner: Learner, config: DQNConfig, seed: int = 0, episodes:
     # the episodes: collect, store, learn; evaluate the greedy network every eval_every episodes
     replay = Replay(cfg.buffer, replay_columns(learner, fa, n_obs))
     batches = EpisodeBatches(fa, mission, n_obs, cfg.episodes_per_collect)
-    curve = GreedyCurve(fa, eval_cond, weights, bonus)
+    curve = GreedyCurve(fa, eval_cond, weights, bonus, cfg.keep_se)
     train_flying = np.zeros(cfg.episodes)
     env_steps = 0
     pending = 0.0

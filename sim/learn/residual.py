@@ -23,8 +23,9 @@ The reward (D) is the step's harvested energy in units of one charger's step ove
 below the consumption) an rUAV's flying time is ``(B0 - reserve + harvest) / Pc``, so the episode's
 total harvest *is* the mean flying time the policies are judged by, step by step and undiscounted.
 Then ``sim.learn.deep_q``'s loop with ``gamma`` 0.8 (the moves it can improve pay off within a few
-steps: a path rUAV's next cell). Its first greedy evaluation is before any training, so the kept
-policy is never worse there than most-battery-first.
+steps: a path rUAV's next cell). Its first greedy evaluation is before any training, and a later one
+is kept only if its paired gain over that start, on the evaluation episodes, is beyond ``keep_se``
+(3) standard errors: otherwise the kept policy is most-battery-first itself, never worse than it.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from sim.model.reference import ModelArrays
 DEFAULTS = DQNConfig(episodes=800, hidden=(128, 128), gamma=0.8, reward_scale=1.0, learning_rate=1e-3,
                      grad_clip=10.0, batch=256, buffer=200_000, target_every=500, eps_start=0.2, eps_end=0.02,
                      eps_fraction=0.6, episodes_per_collect=8, steps_per_update=8, eval_every=50, eval_episodes=300,
-                     prior_bonus=1.0)
+                     prior_bonus=1.0, keep_se=3.0)
 
 
 def prior_moves(fa: ModelArrays, obs: np.ndarray) -> np.ndarray:
@@ -115,7 +116,7 @@ class Residual(Learner):
         return {"prior_greedy_mean_flying_time_min": float(curve.y[0])}
 
     def summary(self, curve):
-        return {"kept_evaluation_episode": int(curve.x[int(np.argmax(curve.y))])}
+        return {"kept_evaluation_episode": int(curve.x[curve.best_index])}
 
 
 def train_residual(mission, seed: int = 0, episodes: int | None = None, progress: bool = False,
