@@ -190,8 +190,12 @@ def test_fleet_reproduce_writes_table_figures_and_policy(tmp_path, capsys, monke
     assert json.loads(capsys.readouterr().out)["mobile-5x5"] > 70.0
     summary = json.loads((out / "fleet_mobile-5x5.json").read_text())
     assert summary["learner"] == "residual" and summary["eval_episodes"] == 40 and len(summary["curves"]) == 2
+    shares = {p: v["occupancy_share"] for p, v in summary["policies"].items()}
+    assert all(0.0 <= x <= 1.0 for x in shares.values()) and shares["no-charge"] == 0.0
+    assert shares["most-battery-first"] > shares["static"]
+    assert all(c["kept_episode"] in c["episodes"] for c in summary["curves"])
     table = (out / "fleet_table.md").read_text()
-    assert "learner residual" in table and "Kept policy per seed" in table
+    assert "learner residual" in table and "Kept policy per seed" in table and "| occupancy share |" in table
     for name in ("fleet_policies.png", "fleet_learning_curves.png", "fleet_episode_mobile-5x5.png"):
         assert (out / name).stat().st_size > 10_000
     kept = load_network_policy(pols / "mobile-5x5-residual-seed0.npz", MOBILE)

@@ -28,10 +28,12 @@ from sim.model.reference import model_arrays
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "mission_configs"
 POLICY_DIR = ROOT / "policies" / "fleet"  # where the first seed's network policy ships
-# mission -> learner (D): the table where it fits, the network where it does not or where the
-# rUAVs move (the table does not see where they are).
+# mission -> learner (D): the residual network on every mission. It starts from most-battery-first and
+# falls back to it; the joint table, where it fits (pair-3x3-dropout), trails most-battery-first: its
+# battery levels hide the order most-battery-first claims by, and its state has no clock for the drop-out.
 NETWORK_LEARNERS = tuple(NETWORK_TRAINERS)
-LEARNERS = {"fleet-2x6": "residual", "city-10x10": "residual", "mobile-5x5": "residual", "pair-3x3-dropout": "table"}
+LEARNERS = {"fleet-2x6": "residual", "city-10x10": "residual", "mobile-5x5": "residual",
+            "pair-3x3-dropout": "residual"}
 EPISODE_TOP_RUAV = {"mobile-5x5": 0}  # the episode picture's rUAV of most battery (default: the last)
 
 
