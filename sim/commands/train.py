@@ -15,8 +15,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--mission", required=True, metavar="YAML", help="mission config")
     p.add_argument("--seed", type=int, default=0, help="training seed (numpy SeedSequence); default 0")
+    from sim.learn.registry import DEFAULTS
+
+    network = ", ".join(f"{name} {cfg.episodes}" for name, cfg in DEFAULTS.items())
     p.add_argument("--episodes", type=int, default=None,
-                   help="number of training episodes (default: the protocol's; the eps schedule is stretched to fit)")
+                   help=f"number of training episodes (default: the protocol's, or the network learner's: {network}; "
+                        "the eps schedule is stretched to fit)")
     p.add_argument("--protocol", default="paper", choices=PROTOCOLS,
                    help="training protocol: 'paper' (the paper's, from the mission's qlearning section; the default) "
                         "or 'decay' (learning rate 1/visits^0.6, the shipped policies' protocol)")
