@@ -21,18 +21,19 @@ import numpy as np
 from companion.core.mission import load_mission
 from sim.evaluate.baselines import FLEET_POLICY_NAMES
 from sim.evaluate.fleet import METRICS, FleetResult, evaluate_fleet, sample_fleet_conditions
-from sim.learn import dqfd, dqn, residual
 from sim.learn import joint_tabular as tabular
+from sim.learn.registry import TRAINERS as NETWORK_TRAINERS
 from sim.model.reference import model_arrays
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "mission_configs"
 POLICY_DIR = ROOT / "policies" / "fleet"  # where the first seed's network policy ships
-# mission -> learner (D): the table where it fits, the network where it does not or where the
-# rUAVs move (the table does not see where they are).
-NETWORK_TRAINERS = {"dqn": dqn.train_dqn, "dqfd": dqfd.train_dqfd, "residual": residual.train_residual}
+# mission -> learner (D): the residual network on every mission. It starts from most-battery-first and
+# falls back to it; the joint table, where it fits (pair-3x3-dropout), trails most-battery-first: its
+# battery levels hide the order most-battery-first claims by, and its state has no clock for the drop-out.
 NETWORK_LEARNERS = tuple(NETWORK_TRAINERS)
-LEARNERS = {"fleet-2x6": "residual", "city-10x10": "residual", "mobile-5x5": "residual", "pair-3x3-dropout": "table"}
+LEARNERS = {"fleet-2x6": "residual", "city-10x10": "residual", "mobile-5x5": "residual",
+            "pair-3x3-dropout": "residual"}
 EPISODE_TOP_RUAV = {"mobile-5x5": 0}  # the episode picture's rUAV of most battery (default: the last)
 
 
@@ -43,6 +44,7 @@ class MissionRun:
     seeds: list[int]
     train_seconds: list[float] = field(default_factory=list)
     curves: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    kept: list[int | None] = field(default_factory=list)  # the training episode of each seed's kept network
     results: dict[str, FleetResult] = field(default_factory=dict)
     per_seed: list[FleetResult] = field(default_factory=list)
     summary: dict = field(default_factory=dict)
@@ -68,10 +70,12 @@ def run_mission(name: str, seeds: list[int], eval_episodes: int, dqn_episodes: i
             k = np.arange(r.episode_flying_time_min.size)
             chunk = max(1, k.size // 50)
             curve = (k[::chunk], np.array([r.episode_flying_time_min[i:i + chunk].mean() for i in k[::chunk]]))
+            run.kept.append(None)
         else:
             r = NETWORK_TRAINERS[learner](mission, seed=seed, episodes=dqn_episodes)
             policy = r.network
             curve = (r.curve_episodes, r.curve_greedy_min)
+            run.kept.append(r.metadata.get("kept_evaluation_episode"))
         run.train_seconds.append(time.perf_counter() - t0)
         if run.first_policy is None:
             run.first_policy = policy
@@ -82,14 +86,16 @@ def run_mission(name: str, seeds: list[int], eval_episodes: int, dqn_episodes: i
                 save_network_policy(policy_dir / f"{name}-{learner}-seed{seed}.npz", policy, mission,
                                     r.metadata)
         run.curves.append(curve)
-        run.per_seed.append(evaluate_fleet(mission, policy, cond, fa=fa))
+        run.per_seed.append(evaluate_fleet(mission, policy, cond, fa=fa, occupancy=True))
         log(f"{name}: {learner} seed {seed}: {run.train_seconds[-1]:.0f} s, "
             f"{run.per_seed[-1].metric('mean_min').mean():.3f} min")
     ft = np.mean([r.flying_time_min for r in run.per_seed], axis=0)
     hv = np.mean([r.harvested_wh for r in run.per_seed], axis=0)
-    run.results["learned"] = FleetResult(ft, hv, run.per_seed[0].steps)
+    occupied = np.sum([r.occupied for r in run.per_seed], axis=0)  # the seeds' charger-steps pooled
+    bound = np.sum([r.bound for r in run.per_seed], axis=0)
+    run.results["learned"] = FleetResult(ft, hv, run.per_seed[0].steps, occupied, bound)
     for pol in FLEET_POLICY_NAMES:
-        run.results[pol] = evaluate_fleet(mission, pol, cond, fa=fa)
+        run.results[pol] = evaluate_fleet(mission, pol, cond, fa=fa, occupancy=True)
     run.summary = summarise(run, mission)
     return run
 
@@ -101,6 +107,7 @@ def summarise(run: MissionRun, mission) -> dict:
            "learned_per_seed_mean_min": [float(r.metric("mean_min").mean()) for r in run.per_seed]}
     for name, r in run.results.items():
         out["policies"][name] = {m: dict(zip(("mean", "se"), _mean_se(r.metric(m)), strict=True)) for m in METRICS}
+        out["policies"][name]["occupancy_share"] = r.occupancy_share
     learned = run.results["learned"]
     for name in FLEET_POLICY_NAMES:
         out["learned_vs"][name] = {
@@ -109,30 +116,36 @@ def summarise(run: MissionRun, mission) -> dict:
     nc = run.results["no-charge"].metric("mean_min").mean()
     mbf = run.results["most-battery-first"].metric("mean_min").mean()
     out["share_of_most_battery_first_gain"] = float((learned.metric("mean_min").mean() - nc) / (mbf - nc))
-    out["curves"] = [{"seed": s, "episodes": [int(x) for x in c[0]], "mean_min": [float(y) for y in c[1]]}
-                     for s, c in zip(run.seeds, run.curves, strict=True)]
+    out["curves"] = [{"seed": s, "episodes": [int(x) for x in c[0]], "mean_min": [float(y) for y in c[1]],
+                      **({} if kept is None else {"kept_episode": int(kept)})}
+                     for s, c, kept in zip(run.seeds, run.curves, run.kept, strict=True)]
     return out
 
 
 def table_markdown(summaries: list[dict]) -> str:
     lines = ["# Fleet results (beyond the paper)", "",
              ("Mean and minimum flying time per episode (min), Jain's index of the flying times, harvested energy "
-             "(Wh); `learned` is averaged over the training seeds per episode. `learned - x`: paired difference in "
-             "mean flying time ± its SE; **bold** beyond 3 SE. Regenerate: `tuav fleet-reproduce`."), ""]
+             "(Wh), occupancy share (charger-steps directly over a live rUAV over the occupancy bound's, "
+             "docs/fleets.md); `learned` is averaged over the training seeds per episode. `learned - x`: paired "
+             "difference in mean flying time ± its SE; **bold** beyond 3 SE. Regenerate: `tuav fleet-reproduce`."),
+             ""]
     for s in summaries:
         lines += [(f"## {s['mission']} ({s['n_chargers']} chargers, {s['n_ruavs']} rUAVs; learner {s['learner']}, "
                   f"seeds {s['seeds']}, {s['eval_episodes']} common episodes)"), "",
-                  "| policy | mean min | min min | Jain | harvested Wh | learned - policy (mean min) |",
-                  "|---|---|---|---|---|---|"]
+                  "| policy | mean min | min min | Jain | harvested Wh | occupancy share "
+                  "| learned - policy (mean min) |",
+                  "|---|---|---|---|---|---|---|"]
         for name, v in s["policies"].items():
             diff = ""
             if name in s["learned_vs"]:
                 d = s["learned_vs"][name]["mean_min"]
                 text = f"{d['diff']:+.3f} ± {d['se']:.3f}"
                 diff = f"**{text}**" if abs(d["diff"]) > 3 * d["se"] else text
+            share = v.get("occupancy_share")
+            share = "-" if share is None else f"{100 * share:.2f} %"
             lines.append(f"| {name} | {v['mean_min']['mean']:.3f} ± {v['mean_min']['se']:.3f} | "
                          f"{v['min_min']['mean']:.3f} | {v['jain']['mean']:.4f} | {v['harvested_wh']['mean']:.3f} | "
-                         f"{diff} |")
+                         f"{share} | {diff} |")
         lines += ["", f"Share of most-battery-first's gain over no-charge: "
                       f"{100 * s['share_of_most_battery_first_gain']:.1f} %. Per seed (mean min): "
                       + ", ".join(f"{x:.3f}" for x in s["learned_per_seed_mean_min"])
@@ -149,7 +162,7 @@ def _kept_note(s: dict) -> str:
     parts = []
     for c in s["curves"]:
         y = np.asarray(c["mean_min"])
-        best = int(np.argmax(y))
+        best = c["episodes"].index(c["kept_episode"]) if "kept_episode" in c else int(np.argmax(y))
         parts.append(f"{c['episodes'][best]} ({y[best] - y[0]:+.3f} min)")
     return (" Kept policy per seed: its evaluation at training episode (gain over most-battery-first on that "
             "seed's evaluation episodes; episode 0 is the untrained start, most-battery-first itself): "
