@@ -29,13 +29,9 @@ def recorded_episodes(fa: ModelArrays, kind: int, q, battery0, cells0, keys, rng
     k = cells0.shape[1]
     t_max = fa.max_steps()
     W = engine.kernel_args(fa)
-    rcc = np.empty((t_max, k), dtype=np.int64)
-    rrc = np.empty((t_max, n), dtype=np.int64)
-    rb = np.empty((t_max, n))
-    rh = np.empty(t_max)
-    rr = np.empty(t_max)
-    ra = np.empty(t_max, dtype=np.int64)
-    robs = np.empty((t_max + 1, 3 * k + 4 * n))  # fleet-v1 at each step's start: the live flags
+    pol = engine.policy_args(kind, q, net=net)
+    rec = engine.recording(t_max, k, n, n_obs=3 * k + 4 * n)  # fleet-v1 at each step's start: the live flags
+    learn = engine.no_learning()
     ft = np.empty(n)
     out_ft = np.empty((e, n))
     out_hv = np.empty(e)
@@ -43,14 +39,11 @@ def recorded_episodes(fa: ModelArrays, kind: int, q, battery0, cells0, keys, rng
     occupied = np.zeros(e, dtype=np.int64)
     bound = np.zeros(e, dtype=np.int64)
     for i in range(e):
-        steps, harvested = engine.run_episode(kind, q, battery0[i], cells0[i], keys[i], rng,
-                                              np.empty(1, dtype=np.int64), W, ft, True, rcc, rrc, rb, rh, rr, ra,
-                                              False, 0.0, np.empty(1), 0.0, np.empty((1, 1), dtype=np.int64),
-                                              *net, robs)
+        steps, harvested = engine.run_episode(pol, battery0[i], cells0[i], keys[i], rng, W, learn, rec, ft)
         out_ft[i] = ft / 60.0
         out_hv[i] = harvested
         out_steps[i] = steps
-        occupied[i], bound[i] = occupancy(robs[:steps], rcc[:steps], rrc[:steps], k, n)
+        occupied[i], bound[i] = occupancy(rec.obs[:steps], rec.ccell[:steps], rec.rcell[:steps], k, n)
     return out_ft, out_hv, out_steps, occupied, bound
 
 
