@@ -125,22 +125,6 @@ def test_gps_global_origin_on_request():
 VELOCITY_ONLY_MASK = 0b110111000111  # SET_POSITION_TARGET_LOCAL_NED: velocity only, no yaw
 
 
-def test_ardupilot_guided_refuses_a_destination_outside_the_fence():
-    """As ArduCopter's GUIDED (ModeGuided::set_destination: check_destination_within_fence): a
-    position target outside an enabled polygon fence is refused; the PX4 flavour takes it."""
-    with mock_in_thread("ardupilot", speedup=5.0) as (server, url):
-        c = Client(url)
-        try:
-            assert c.wait_heartbeat() is not None
-            v = server.vehicle
-            ring = [v.global_of(x, y, 0.0)[:2] for x, y in SQUARE_NED]
-            assert _upload_over(c, ring) == mavlink.MAV_MISSION_ACCEPTED
-            _param(c, "FENCE_ENABLE", 1, mavlink.MAV_PARAM_TYPE_INT8)
-            assert v.rejects_destination(30.0, 5.0) and not v.rejects_destination(5.0, 5.0)
-        finally:
-            c.close()
-
-
 def _wait_text(c: Client, words: str, timeout_s: float):
     return c.wait("STATUSTEXT", timeout_s, lambda m: words in m.text)
 
@@ -173,6 +157,8 @@ def test_breach_by_a_setpoint_outside_makes_the_vehicle_return(flavour):
             assert _upload_over(c, ring) == mavlink.MAV_MISSION_ACCEPTED
             if flavour == "ardupilot":
                 _param(c, "FENCE_ENABLE", 1, mavlink.MAV_PARAM_TYPE_INT8)
+                # as ArduCopter's GUIDED (ModeGuided::set_destination): no destination outside the fence
+                assert v.rejects_destination(30.0, 5.0) and not v.rejects_destination(5.0, 5.0)
                 assert c.set_mode("GUIDED").result == mavlink.MAV_RESULT_ACCEPTED
                 assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
                 assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5).result == \
