@@ -520,6 +520,8 @@ def test_fence_uploaded_verified_and_enforced(target):
         c.run_for(3.0)
         assert c.horizontal_error(HOP) < 1.0 and c.mode_is("GUIDED"), c.diagnostics()
         c.stream(None)
+        if not target.is_mock:  # its avoidance (AVOID_ENABLE) would stop a velocity short of the fence
+            assert c.set_param("AVOID_ENABLE", 0, mavlink.MAV_PARAM_TYPE_INT8) is not None
         assert _fly_north_by_velocity(c, 5.0, 30.0, lambda: c.mode_is(rtl)), c.diagnostics()
     if px4(c):
         # PX4 SIH v1.16 reports it as a failsafe in its HEARTBEAT (system_status CRITICAL); its

@@ -2,11 +2,12 @@
 is a pilot, not PX4's setpoint-loss fallback, and the companion stays passive (docs/companion.md,
 "Failsafe table"). PX4's own fallback after a blackout still resumes: tests/test_sitl_faults.py.
 
-The pause: the companion process is stopped (SIGSTOP) for 1.5 s of wall time, 6 vehicle s at 4x,
+The pause: the companion process is stopped (SIGSTOP) for 2 s of wall time, 8 vehicle s at 4x,
 longer than the 1 s the companion reads as a pause, shorter than COM_OF_LOSS_T (set to 20 s here) so
-that PX4 itself does not fall back. Meanwhile a test-only pilot on PX4's payload link (14280/14030)
-streams MANUAL_CONTROL (centred sticks, as a joystick through a ground station) and switches to
-Position; the companion, continued, reads POSCTL in its backlog with no failsafe reported."""
+that PX4 itself does not fall back. A test-only pilot on PX4's payload link (14280/14030) streams
+MANUAL_CONTROL (centred sticks, as a joystick through a ground station) and, 3 vehicle s into the
+pause, switches to Position; the companion, continued, reads POSCTL in its backlog with no failsafe
+reported."""
 
 from __future__ import annotations
 
@@ -24,7 +25,11 @@ from sim.standins.sitl import Sitl
 from tests.sitl_support import require_sitl
 
 SPEEDUP = 4.0
-PAUSE_WALL_S = 1.5
+PAUSE_WALL_S = 2.0
+# The pilot switches once the pause is longer than PX4's stock COM_OF_LOSS_T (1 s) would allow:
+# 0.75 s of wall time, 3 vehicle s at 4x. Earlier, the switch is no candidate for PX4's fallback at
+# all (it could not have fallen back yet), and the companion rightly reads a pilot either way.
+SWITCH_AFTER_WALL_S = 0.75
 PARAMS = {"COM_OBL_RC_ACT": 5, "COM_OF_LOSS_T": 20.0, "COM_RC_IN_MODE": 1}  # 1: MAVLink joystick input only
 MANUAL_CONTROL_PERIOD_S = 0.05  # paces the pilot's stick stream (20 Hz), as a joystick sends it
 POSCTL = ap.px4_mode("POSCTL")
@@ -81,6 +86,7 @@ def test_pilot_switch_to_position_during_a_stream_pause_leaves_the_companion_pas
             comp.proc.send_signal(signal.SIGSTOP)
             t_stop = time.monotonic()
             try:
+                time.sleep(SWITCH_AFTER_WALL_S)  # paces the pause: the switch comes 3 vehicle s into it
                 pilot.switch(POSCTL)
                 assert wait_until(lambda: ap.in_mode(ap.PX4, pilot.mode() or 0, POSCTL), 5.0), "PX4 refused POSCTL"
                 time.sleep(max(0.0, PAUSE_WALL_S - (time.monotonic() - t_stop)))  # paces the pause's length
