@@ -507,9 +507,6 @@ class Pilot:
         self.stream_sp = setpoint
         self.next_sp_v = self.clock.now()
 
-    def stop_streaming(self) -> None:
-        self.stream_sp = None
-
     # ------------------------------------------------------------------ lockstep
 
     def answer_tick(self) -> None:

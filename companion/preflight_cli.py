@@ -15,7 +15,7 @@ import tempfile
 
 from companion import autopilot as ap
 from companion.core.errors import UserError
-from companion.preflight import FAIL, PASS, WARN, Check
+from companion.preflight import FAIL, PASS, WARN, Check, after_flight
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -107,7 +107,6 @@ def run(args) -> int:
                 say(Check("pre-arm checks", FAIL, str(e)))
                 return 1
             if pre.fence_installed:
-                from companion.preflight import after_flight
                 say(after_flight(p, pre))
         finally:
             ctl.leave_lockstep()

@@ -98,7 +98,10 @@ class FenceMixin:
         return out
 
     def _outside_polygons(self) -> bool:
-        x, y = self.kin.pos[0], self.kin.pos[1]
+        return self.outside_polygons(self.kin.pos[0], self.kin.pos[1])
+
+    def outside_polygons(self, x: float, y: float) -> bool:
+        """Is local-NED (x, y) outside an inclusion polygon or inside an exclusion one?"""
         for command, ring in self.fence_polygons():
             inside = inside_polygon(x, y, ring)
             if (command == INCLUSION and not inside) or (command == EXCLUSION and inside):
@@ -112,11 +115,7 @@ class FenceMixin:
         p = self.params
         if self.fl.is_px4 or int(p.get("FENCE_ENABLE")) != 1 or not int(p.get("FENCE_TYPE")) & AP_POLYGON:
             return False
-        for command, ring in self.fence_polygons():
-            inside = inside_polygon(x, y, ring)
-            if (command == INCLUSION and not inside) or (command == EXCLUSION and inside):
-                return True
-        return False
+        return self.outside_polygons(x, y)
 
     def _alt_above_home(self) -> float:
         return self.home[2] - self.kin.pos[2]
